@@ -27,11 +27,15 @@ def info(
     dataset: Optional[str] = typer.Argument(None, help="A registered dataset name or a file/folder path (default: the bundled dataset)."),
     as_json: bool = typer.Option(False, "--json", help="Print a JSON object."),
 ) -> None:
-    """Rows, participants, sessions per task, label shares, budget use and session outcomes."""
+    """Rows, participants, sessions per task, label shares, budget use, session outcomes and
+    teaching statistics (feedback valence and agreement, delays, bursts, timing by fifth)."""
+    from hirlbench.data.judge import optimal_moves
     from hirlbench.data.summary import summarize
+    from hirlbench.ui import registry
 
     ds = _open(dataset)
-    stats = {"dataset": ds.name, "path": ds.path, "sha256": ds.sha256, **summarize(ds.frame)}
+    optimal = optimal_moves(registry(), ds.frame["task"].unique())
+    stats = {"dataset": ds.name, "path": ds.path, "sha256": ds.sha256, **summarize(ds.frame, optimal=optimal)}
     if as_json:
         print(json.dumps(stats, indent=2, default=str))
         return
@@ -41,6 +45,20 @@ def info(
     )
     shares = stats["label_share"]
     console.print("labels: " + ", ".join(f"{k} {v:.1%}" for k, v in shares.items()))
+    pos, agree = stats["feedback_positive_share"], stats["feedback_agrees_with_judged_move"]
+    by_person = stats["feedback_positive_share_by_participant"]
+    delay = stats["reaction_delay_s"]
+    console.print(
+        "feedback: "
+        + (f"positive {pos:.1%}" if pos is not None else "none")
+        + (f" (per participant q1 {by_person['q1']:.2f}, median {by_person['median']:.2f}, q3 {by_person['q3']:.2f})" if by_person else "")
+        + (f"; agrees with the judged move {agree:.1%}" if agree is not None else "")
+        + (f"; reaction delay median {delay['median']:.2f} s" if delay else ""),
+        highlight=False,
+    )
+    for task, rates in stats["intervention_rate_by_fifth"].items():
+        console.print(f"interventions per decision point by fifth of the session, {task}: "
+                      + " ".join(f"{r:.3f}" for r in rates), highlight=False)
     per_task = stats.get("per_task", {})
     if per_task:
         table = Table(title="sessions per task", title_justify="left")
@@ -81,7 +99,8 @@ def generate(
     tasks: Optional[str] = typer.Option(None, "--tasks", help="Comma-separated task names (default: reach,reach_obstacle,sequential)."),
     backend: str = typer.Option("pybullet", "--backend", help="pybullet or kinematic."),
     jobs: int = typer.Option(1, "--jobs", min=1, help="Worker processes (results do not depend on it)."),
-    teacher: str = typer.Option("persona", "--teacher", help="The scripted teacher playing the participants."),
+    teacher: str = typer.Option("persona", "--teacher", help="The scripted teacher playing the participants (persona_v1 reproduces hirl-synth-v1)."),
+    rows_per_move: int = typer.Option(1, "--rows-per-move", min=1, max=50, help="Rows (frames) logged per move, as a study GUI sampling K frames per move would; every frame carries the move's label."),
 ) -> None:
     """Generate a synthetic dataset folder: data file, datacard and checksum."""
     from hirlbench.data.generate import DEFAULT_TASKS, generate as run_generator
@@ -99,7 +118,7 @@ def generate(
         job = bar.add_task("generating sessions", total=n)
         card = run_generator(
             out, participants=participants, seed=seed, tasks=task_list, backend=backend,
-            teacher=teacher, jobs=jobs, on_session=lambda: bar.advance(job),
+            teacher=teacher, jobs=jobs, on_session=lambda: bar.advance(job), rows_per_move=rows_per_move,
         )
     share = card["calibration"]["label_share"]
     console.print(

@@ -24,10 +24,12 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     return (DatasetError, EvaluationError, UnknownNameError, UserError)
 
 
-def _protocols(protocol: str) -> list[str]:
+def _protocols(protocols: list[str]) -> list[str]:
     from hirlbench.evaluate import PROTOCOLS, check_protocol
 
-    return list(PROTOCOLS) if protocol == "all" else [check_protocol(protocol)]
+    if "all" in protocols:
+        return list(PROTOCOLS)
+    return [check_protocol(p) for p in dict.fromkeys(protocols or ["grouped"])]
 
 
 def _learned_specs(names: list[str], all_learned: bool) -> list[Any]:
@@ -92,8 +94,9 @@ def _table(records: list[dict], protocol: str) -> Table:
     for i, rec in enumerate(records):
         if i:
             table.add_section()
+        name = f"{rec['teacher']} (ceiling)" if rec.get("reference") else rec["teacher"]
         model = [
-            f"[bold]{rec['teacher']}[/]",
+            f"[bold]{name}[/]",
             f"[dim]macro-F1 {rec['macro_f1']:.2f}[/]",
             f"[dim]bal. acc {rec['balanced_accuracy']:.2f}[/]",
         ]
@@ -111,7 +114,7 @@ def register(app, dataset_app) -> None:
     def evaluate_cmd(
         teacher: list[str] = typer.Option([], "--teacher", "-t", help="A learned teacher (repeat for several)."),
         all_learned: bool = typer.Option(False, "--all", help="Every registered learned teacher."),
-        protocol: str = typer.Option("grouped", "--protocol", help=PROTOCOL_HELP + "; grouped is the leaderboard's headline."),
+        protocol: list[str] = typer.Option(["grouped"], "--protocol", help=PROTOCOL_HELP + " (repeatable); grouped is the leaderboard's headline."),
         dataset: Optional[str] = typer.Option(None, "--dataset", help="A registered dataset name or a file/folder path (default: the bundled dataset)."),
         seed: int = typer.Option(0, "--seed", help="Seed of the split and of the models."),
         params: list[Path] = typer.Option([], "--params", help="JSON params file: `hirlbench tune` output or a plain mapping (repeatable)."),
@@ -120,7 +123,7 @@ def register(app, dataset_app) -> None:
         """Fit learned teachers and score them: per-class precision/recall/F1 (the paper's Table I)."""
         try:
             from hirlbench.data.catalog import open_dataset
-            from hirlbench.evaluate import evaluate_teacher
+            from hirlbench.evaluate import evaluate_teacher, generator_record
 
             protocols = _protocols(protocol)
             specs = _learned_specs(teacher, all_learned)
@@ -134,6 +137,9 @@ def register(app, dataset_app) -> None:
                         bar.update(task, description=f"{spec.name} / {proto}")
                         records.append(evaluate_teacher(spec, data, proto, seed, params=overrides[spec.name] or None))
                         bar.advance(task)
+                    ceiling = generator_record(data, proto, seed)
+                    if ceiling is not None:
+                        records.append(ceiling)
         except _user_errors() as exc:
             fail(str(exc))
         if as_json:
@@ -141,6 +147,11 @@ def register(app, dataset_app) -> None:
             return
         for proto in protocols:
             console.print(_table([r for r in records if r["protocol"] == proto], proto))
+        if any(r.get("reference") for r in records):
+            console.print(
+                "generator (ceiling): a predictor that knows the generating process's true decision "
+                "probabilities (synthetic data only) - how far the features let any model get."
+            )
         for rec in records:
             if rec["sampler_fallback"]:
                 console.print(f"note: {rec['teacher']} ({rec['protocol']}): " + "; ".join(rec["sampler_fallback"]))

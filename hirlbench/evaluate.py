@@ -255,6 +255,62 @@ def fit_and_score(
     }, model
 
 
+#: the optional per-row columns with the generating process's own decision probabilities
+GENERATOR_PROBABILITIES: tuple[str, str, str] = ("p_none", "p_demonstration", "p_feedback")
+_WEIGHT_GRID = np.geomspace(1.0, 200.0, 24)
+
+
+def _ceiling_weights(P: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Class weights ``w`` (none fixed at 1) maximising macro-F1 of ``argmax(P * w)`` on ``(P, y)``."""
+    best, best_w = -1.0, np.ones(3)
+    for w_demo in _WEIGHT_GRID:
+        for w_fb in _WEIGHT_GRID:
+            w = np.array([1.0, w_demo, w_fb])
+            f1 = scores(y, np.argmax(P * w, axis=1))["macro_f1"]
+            if f1 > best:
+                best, best_w = f1, w
+    return best_w
+
+
+def generator_record(dataset: Dataset | pd.DataFrame, protocol: str, seed: int) -> dict | None:
+    """The predictive ceiling under ``protocol``: scores of a predictor that knows the generator's
+    true decision probabilities (synthetic data only; ``None`` when the file has no such columns).
+
+    It predicts ``argmax_k P_k * w_k``, the class weights ``w`` chosen on the protocol's training
+    rows to maximise macro-F1 (the rule a model with perfect probabilities would be tuned to),
+    and is scored on the same test rows as every model.
+    """
+    data = _as_dataset(dataset)
+    frame = data.frame
+    if not all(c in frame.columns for c in GENERATOR_PROBABILITIES):
+        return None
+    train, test = split(frame, protocol, seed)
+    P = frame[list(GENERATOR_PROBABILITIES)].to_numpy(dtype=float)
+    y = label_codes(frame)
+    weights = _ceiling_weights(P[train], y[train])
+    participants = frame["participant_id"].astype(str)
+    return {
+        "kind": "predictive",
+        "teacher": "generator",
+        "reference": "generator ceiling (synthetic data only)",
+        "teacher_version": None,
+        "plugin": None,
+        "params": {"rule": "argmax(p * w)", "w": [round(float(v), 4) for v in weights]},
+        "protocol": protocol,
+        "seed": seed,
+        "n_train": int(len(train)),
+        "n_test": int(len(test)),
+        "n_train_participants": int(participants.iloc[train].nunique()),
+        "n_test_participants": int(participants.iloc[test].nunique()),
+        **scores(y[test], np.argmax(P[test] * weights, axis=1)),
+        "feature_importances": None,
+        "sampler_fallback": [],
+        "fit_seconds": 0.0,
+        "dataset": data.name,
+        "dataset_sha256": data.sha256,
+    }
+
+
 def _jsonable(value: Any) -> Any:
     if isinstance(value, Mapping):
         return {str(k): _jsonable(v) for k, v in value.items()}

@@ -12,7 +12,7 @@ import platform
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import pandas as pd
@@ -41,8 +41,18 @@ def plan_jobs(participants: int, seed: int, tasks: Sequence[str]) -> list[Sessio
     return jobs
 
 
+#: optional columns a generator may add (docs/dataset-schema.md): its own decision probabilities
+#: at each row, and the reaction delay of a feedback press
+GENERATOR_COLUMNS: tuple[str, ...] = ("p_none", "p_demonstration", "p_feedback", "reaction_delay_s")
+
+
 def run_job(job: SessionJob, teacher: str, backend: str) -> tuple[pd.DataFrame, dict]:
-    """Run one generator session in this process; returns its rows and the persona."""
+    """Run one generator session in this process; returns its rows and the persona.
+
+    A teacher that keeps a ``trace`` (session step -> (p_none, p_demonstration, p_feedback,
+    delay)) gets those as the optional :data:`GENERATOR_COLUMNS`; a demonstration's continuation
+    rows are certain (p_demonstration 1).
+    """
     from hirlbench.plugins import get_registry
     from hirlbench.session import run_session
 
@@ -58,7 +68,53 @@ def run_job(job: SessionJob, teacher: str, backend: str) -> tuple[pd.DataFrame, 
     finally:
         env.close()
     persona = tutor.persona.as_dict() if hasattr(tutor, "persona") else {}
-    return result.rows, {"participant_id": pid, **persona}
+    rows = result.rows
+    trace = getattr(tutor, "trace", None)
+    if trace is not None:
+        rows = with_generator_columns(rows, trace)
+    return rows, {"participant_id": pid, **persona}
+
+
+def with_generator_columns(rows: pd.DataFrame, trace: dict) -> pd.DataFrame:
+    """``rows`` of one session with the teacher's per-step probabilities as extra columns."""
+    n = len(rows)
+    probs = np.zeros((n, 3))
+    probs[:, 1] = 1.0  # rows the teacher was not asked about: inside a demonstration
+    delay = np.full(n, np.nan)
+    for step, (p_none, p_demo, p_fb, d) in trace.items():
+        i = step - 1  # one row per session step, in order
+        if i < n:
+            probs[i] = (p_none, p_demo, p_fb)
+            if d is not None and rows["label"].iat[i] == "feedback":
+                delay[i] = d
+    out = rows.copy()
+    for k, name in enumerate(GENERATOR_COLUMNS[:3]):
+        out[name] = np.round(probs[:, k], 6)
+    out["reaction_delay_s"] = np.round(delay, 3)
+    return out
+
+
+def expand_moves(frame: pd.DataFrame, rows_per_move: int) -> pd.DataFrame:
+    """Log ``rows_per_move`` rows (frames) per move, as a GUI sampling K frames per move would.
+
+    Frame j (0-based) of a move repeats the move's row with ``t_episode`` / ``t_session``
+    advanced by ``j / K`` of a step and ``step`` numbering frames within the episode; every
+    frame carries the move's label, feedback value and demonstration id (the decision holds for
+    the whole move), the counts before the move, and ``episode_success`` only on the episode's
+    last frame.
+    """
+    k = int(rows_per_move)
+    if k == 1:
+        return frame
+    gap = frame.groupby("session_id", sort=False)["t_session"].diff().where(lambda g: g > 0)
+    step_len = float(gap.median()) if gap.notna().any() else 1.0
+    out = frame.loc[frame.index.repeat(k)].reset_index(drop=True)
+    j = np.tile(np.arange(k), len(frame))
+    out["step"] = (out["step"] - 1) * k + j + 1
+    out["t_episode"] = out["t_episode"] + j * step_len / k
+    out["t_session"] = out["t_session"] + j * step_len / k
+    out["episode_success"] = out["episode_success"] & (j == k - 1)
+    return out
 
 
 def generate(
@@ -71,6 +127,7 @@ def generate(
     jobs: int = 1,
     on_session: Callable[[], None] | None = None,
     name: str | None = None,
+    rows_per_move: int = 1,
 ) -> dict:
     """Generate the dataset folder ``out_dir`` (data file, datacard, checksum); returns the card."""
     from joblib import Parallel, delayed
@@ -89,26 +146,36 @@ def generate(
         results.append(res)
         if on_session:
             on_session()
-    frame = pd.concat([r[0] for r in results], ignore_index=True)
+    frame = expand_moves(pd.concat([r[0] for r in results], ignore_index=True), rows_per_move)
     personas = {p["participant_id"]: p for _, p in results}
     validate(frame, source="generated dataset", known_tasks=tasks)
     out.mkdir(parents=True, exist_ok=True)
     data_path = out / DATA_FILE
     write_table(frame, data_path)
     digest = sha256_file(data_path)
-    stats = summarize(frame)
+    from hirlbench.data.judge import optimal_moves
+    from hirlbench.plugins import get_registry
+
+    reg = get_registry()
+    optimal = optimal_moves(reg, tasks)
+    stats = summarize(frame, optimal=optimal)
+    spec = reg.teacher(teacher)
+    command = f"hirlbench dataset generate --participants {participants} --seed {seed} --backend {backend}"
+    command += f" --teacher {teacher}" if teacher != "persona" else ""
+    command += f" --rows-per-move {rows_per_move}" if rows_per_move != 1 else ""
     card = {
         "name": name or out.name,
-        "version": 1,
+        "version": spec.version,
         "synthetic": True,
         "generator": {
-            "command": f"hirlbench dataset generate --participants {participants} --seed {seed} "
-            f"--backend {backend} --out {out}",
+            "command": f"{command} --out {out}",
             "participants": participants,
             "seed": seed,
             "tasks": list(tasks),
             "backend": backend,
             "teacher": teacher,
+            "teacher_version": spec.version,
+            "rows_per_move": rows_per_move,
             "seconds": round(time.perf_counter() - started, 1),
             "python": platform.python_version(),
         },
@@ -116,7 +183,7 @@ def generate(
         "sha256": digest,
         "size_bytes": data_path.stat().st_size,
         "licence": "CC0-1.0 (synthetic data generated by hirlbench)",
-        "calibration": calibration(frame),
+        "calibration": calibration(frame, stats),
         "summary": stats,
         "personas": list(personas.values()),
     }
@@ -126,27 +193,57 @@ def generate(
     return card
 
 
-def calibration(frame: pd.DataFrame) -> dict:
-    """The statistics the generator is calibrated to (DESIGN section 4), measured on ``frame``."""
-    from hirlbench.data.summary import session_table
+#: (statistic, target text, check, source) of the calibration table in every datacard
+def _within(lo: float, hi: float) -> Callable[[Any], bool]:
+    return lambda v: v is not None and lo <= v <= hi
 
-    share = frame["label"].value_counts(normalize=True).to_dict()
+
+CALIBRATION_TARGETS: tuple[tuple[str, str, Callable[[Any], bool], str], ...] = (
+    ("label_share.none", "0.84 +- 0.03", _within(0.81, 0.87), "paper (Christofi et al. data): about 84-85 %"),
+    ("label_share.demonstration", "0.10 +- 0.03", _within(0.07, 0.13), "paper: about 9-10 %"),
+    ("label_share.feedback", "0.06 +- 0.03", _within(0.03, 0.09), "paper: about 6 %"),
+    ("feedback_positive_share", "0.60-0.78", _within(0.60, 0.78), "CHARM: 66 % positive; Thomaz & Breazeal 2008"),
+    ("positive_share_iqr", ">= 0.10", lambda v: v is not None and v >= 0.10, "CHARM: per-person IQR 0.59-0.77"),
+    ("feedback_agrees_with_judged_move", ">= 0.75", lambda v: v is not None and v >= 0.75, "assumption (informative feedback)"),
+    ("reaction_delay_median_s", "0.8-1.3", _within(0.8, 1.3), "CHARM: median 1.01 s (p10 0.45, p90 2.38)"),
+    ("interventions_per_session_cv", ">= 0.3", lambda v: v is not None and v >= 0.3, "paper Fig. 5: people vary widely"),
+    ("sessions_with_a_budget_spent", "> 0", lambda v: v is not None and v > 0, "assumption: budgets bind for some people"),
+    ("reach_rate_last_over_first_fifth", "> 1", lambda v: v is not None and v > 1, "paper Fig. 5, task 1: more interventions later"),
+)
+
+
+def calibration(frame: pd.DataFrame, stats: dict | None = None) -> dict:
+    """The statistics the generator is calibrated to, measured on ``frame``, beside their targets."""
+    from hirlbench.data.summary import session_table, summarize
+
+    stats = stats if stats is not None else summarize(frame)
     sessions = session_table(frame)
     counts = sessions["interventions"].to_numpy(dtype=float)
-    length = frame.groupby("session_id")["t_session"].transform("max").replace(0, np.nan)
-    progress = frame["t_session"] / length
-    from hirlbench.data.structure import decision_points
-
-    starts = frame["label"].eq("demonstration").to_numpy() & decision_points(frame)
-    fb = frame["label"].eq("feedback")
-    values = frame.loc[fb, "feedback_value"].astype(int)
+    by_person = stats.get("feedback_positive_share_by_participant") or {}
+    delay = stats.get("reaction_delay_s") or {}
+    fifths = stats.get("intervention_rate_by_fifth", {})
+    reach = fifths.get("reach")
+    spent = (sessions["demo_steps"] >= sessions["demo_budget"]) | (sessions["feedback"] >= sessions["feedback_budget"])
+    measured = {
+        "label_share.none": stats["label_share"]["none"],
+        "label_share.demonstration": stats["label_share"]["demonstration"],
+        "label_share.feedback": stats["label_share"]["feedback"],
+        "feedback_positive_share": stats.get("feedback_positive_share"),
+        "positive_share_iqr": (by_person["q3"] - by_person["q1"]) if by_person else None,
+        "feedback_agrees_with_judged_move": stats.get("feedback_agrees_with_judged_move"),
+        "reaction_delay_median_s": delay.get("median"),
+        "interventions_per_session_cv": float(counts.std() / counts.mean()) if counts.mean() else None,
+        "sessions_with_a_budget_spent": int(spent.sum()),
+        "reach_rate_last_over_first_fifth": (reach[4] / reach[0]) if reach and reach[0] else None,
+    }
+    table = []
+    for name, target, check, source in CALIBRATION_TARGETS:
+        value = measured[name]
+        value = round(float(value), 4) if isinstance(value, float) else value
+        table.append({"statistic": name, "measured": value, "target": target, "met": bool(check(value)), "source": source})
     return {
-        "label_share": {k: round(float(share.get(k, 0.0)), 4) for k in ("none", "demonstration", "feedback")},
-        "interventions_per_session_cv": round(float(counts.std() / counts.mean()), 3) if counts.mean() else None,
-        "mean_progress_of_feedback": round(float(progress[fb].mean()), 3),
-        "mean_progress_of_demonstration_starts": round(float(progress[starts].mean()), 3),
-        "feedback_positive": int((values > 0).sum()),
-        "feedback_negative": int((values < 0).sum()),
+        "targets": table,
+        "label_share": {k: round(float(v), 4) for k, v in stats["label_share"].items()},
         "max_demo_steps_per_session": int(sessions["demo_steps"].max()),
         "max_feedback_per_session": int(sessions["feedback"].max()),
     }
@@ -175,6 +272,7 @@ def datacard_markdown(card: dict) -> str:
         "## How it was made",
         "",
         f"- Command: `{gen['command']}` ({gen['seconds']} s on this machine)",
+        f"- Teacher `{gen['teacher']}` version {gen.get('teacher_version', 1)}; rows per move: {gen.get('rows_per_move', 1)}",
         f"- {gen['participants']} participants x {len(gen['tasks'])} tasks ({', '.join(gen['tasks'])}), "
         f"backend `{gen['backend']}`, teacher `{gen['teacher']}`, root seed {gen['seed']}",
         "- Budgets per session: 150 demonstration steps, 75 feedback signals",
@@ -185,16 +283,22 @@ def datacard_markdown(card: dict) -> str:
         f"- File: `{card['file']}`, {card['size_bytes']:,} bytes, sha256 `{card['sha256']}`",
         f"- Rows: {s['rows']:,}; participants: {s['participants']}; sessions: {s['sessions']}",
         f"- Labels: none {share['none']:.1%}, demonstration {share['demonstration']:.1%}, "
-        f"feedback {share['feedback']:.1%} (target about 85 / 9 / 6 %)",
+        f"feedback {share['feedback']:.1%} (target about 84 / 10 / 6 %)",
         "",
         "## Calibration (measured on this file)",
         "",
-        f"- Coefficient of variation of interventions per session: {cal['interventions_per_session_cv']} (target >= 0.3)",
-        f"- Mean normalised session progress of feedback: {cal['mean_progress_of_feedback']}; "
-        f"of demonstration starts: {cal['mean_progress_of_demonstration_starts']} (feedback earlier)",
-        f"- Feedback good / bad: {cal['feedback_positive']} / {cal['feedback_negative']} (more positive)",
-        f"- Most demonstration steps in one session: {cal['max_demo_steps_per_session']} (budget 150); "
-        f"most feedback: {cal['max_feedback_per_session']} (budget 75)",
+        "| statistic | measured | target | met | source |",
+        "| --- | ---: | --- | --- | --- |",
+        *[
+            f"| {t['statistic']} | {t['measured']} | {t['target']} | {'yes' if t['met'] else 'NO'} | {t['source']} |"
+            for t in cal["targets"]
+        ],
+        "",
+        f"Most demonstration steps in one session: {cal['max_demo_steps_per_session']} (budget 150); "
+        f"most feedback: {cal['max_feedback_per_session']} (budget 75). Intervention rate per fifth of the "
+        "session, by task: " + "; ".join(
+            f"{task} {', '.join(f'{v:.3f}' for v in rates)}" for task, rates in s.get("intervention_rate_by_fifth", {}).items()
+        ) + ".",
         "",
         "## Licence",
         "",

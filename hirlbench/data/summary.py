@@ -19,7 +19,7 @@ or rows built by :func:`hirlbench.session.run_session`).
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 import pandas as pd
@@ -112,8 +112,9 @@ def session_table(df: pd.DataFrame) -> pd.DataFrame:
     return table[list(SESSION_COLUMNS)]
 
 
-def summarize(df: pd.DataFrame) -> dict[str, Any]:
-    """A JSON-able summary: sizes, label balance, budget use, Done/Time and per-task outcomes.
+def summarize(df: pd.DataFrame, optimal: Mapping[str, Mapping[str, frozenset]] | None = None) -> dict[str, Any]:
+    """A JSON-able summary: sizes, label balance, budget use, Done/Time, per-task outcomes and
+    the teaching statistics of :func:`teaching_statistics`.
 
     Undefined numbers (a mean over no sessions, a share of no feedback) are ``None``.
     """
@@ -138,7 +139,88 @@ def summarize(df: pd.DataFrame) -> dict[str, Any]:
             "Time": int((sessions["outcome"] == "Time").sum()),
         },
         "per_task": {str(task): _outcomes(group) for task, group in sessions.groupby("task", sort=True)},
+        **teaching_statistics(df, optimal),
     }
+
+
+def _quartiles(values: np.ndarray, extra: bool = False) -> dict[str, Any] | None:
+    values = np.asarray(values, dtype=float)
+    values = values[~np.isnan(values)]
+    if not len(values):
+        return None
+    qs = {"min": 0, "q1": 25, "median": 50, "q3": 75, "max": 100}
+    if extra:
+        qs = {"p10": 10, **qs, "p90": 90}
+    out: dict[str, Any] = {k: round(float(np.percentile(values, q)), 4) for k, q in qs.items()}
+    out["n"] = int(len(values))
+    return out
+
+
+def teaching_statistics(
+    df: pd.DataFrame, optimal: Mapping[str, Mapping[str, frozenset]] | None = None, min_feedback: int = 5
+) -> dict[str, Any]:
+    """How people teach in ``df``: valence, informativeness, delays, bursts and timing.
+
+    - ``feedback_positive_share``: share of feedback rows with value +1;
+      ``feedback_positive_share_by_participant``: quartiles over participants with at least
+      ``min_feedback`` feedback rows.
+    - ``feedback_agrees_with_judged_move``: share of feedback whose value agrees with whether the
+      logged move was a shortest-path move (``optimal``: ``{task: {state_key: actions}}``, see
+      :mod:`hirlbench.data.judge`); ``None`` without it. Also per task.
+    - ``reaction_delay_s``: p10/quartiles/p90 of the optional ``reaction_delay_s`` column.
+    - ``feedback_bursts``: share of feedback rows that follow another feedback row of the same
+      session within 2 rows.
+    - ``intervention_rate_by_fifth``: per task, the share of decision points with an intervention
+      (a feedback or a demonstration start) in each fifth of the session's duration.
+    """
+    from hirlbench.data.structure import decision_points
+
+    fb = (df["label"] == "feedback").to_numpy()
+    values = df["feedback_value"].to_numpy(dtype=float, na_value=np.nan)
+    positive = values > 0
+    stats: dict[str, Any] = {"feedback_positive_share": _number(positive[fb].mean()) if fb.any() else None}
+    per_person = pd.DataFrame({"p": df["participant_id"].to_numpy()[fb], "pos": positive[fb]}).groupby("p")["pos"]
+    counts = per_person.size()
+    stats["feedback_positive_share_by_participant"] = _quartiles(
+        per_person.mean()[counts >= min_feedback].to_numpy()
+    )
+    agree: dict[str, Any] | None = None
+    if optimal:
+        tasks = df["task"].to_numpy()[fb]
+        keys = df["state_key"].to_numpy()[fb]
+        actions = df["action"].to_numpy()[fb]
+        good = np.array([
+            (int(a) in optimal[t].get(str(k), ())) if t in optimal else np.nan
+            for t, k, a in zip(tasks, keys, actions)
+        ], dtype=float)
+        known = ~np.isnan(good)
+        ok = (good[known] > 0) == positive[fb][known]
+        if known.any():
+            agree = {"all": _number(ok.mean()), "n": int(known.sum())}
+            for t in sorted(set(tasks[known])):
+                sel = tasks[known] == t
+                agree[str(t)] = _number(ok[sel].mean())
+    stats["feedback_agrees_with_judged_move"] = agree["all"] if agree else None
+    stats["feedback_agreement_by_task"] = agree
+    stats["reaction_delay_s"] = (
+        _quartiles(df["reaction_delay_s"].to_numpy(dtype=float, na_value=np.nan)[fb], extra=True)
+        if "reaction_delay_s" in df.columns else None
+    )
+    session = df["session_id"].to_numpy()
+    position = df.groupby("session_id", sort=False).cumcount().to_numpy()
+    fb_pos, fb_sess = position[fb], session[fb]
+    follows = (fb_sess[1:] == fb_sess[:-1]) & (fb_pos[1:] - fb_pos[:-1] <= 2)
+    stats["feedback_bursts"] = _number(follows.sum() / fb.sum()) if fb.any() else None
+    decide = decision_points(df)
+    length = df.groupby("session_id", sort=False)["t_session"].transform("max").replace(0, np.nan)
+    fifth = np.clip((df["t_session"] / length).to_numpy(dtype=float, na_value=0.0) * 5, 0, 4.999).astype(int)
+    acted = (df["label"] != "none").to_numpy()
+    timing = pd.DataFrame({"task": df["task"].to_numpy(), "fifth": fifth, "acted": acted})[decide]
+    stats["intervention_rate_by_fifth"] = {
+        str(task): [round(float(v), 4) for v in group.groupby("fifth")["acted"].mean().reindex(range(5)).fillna(0.0)]
+        for task, group in timing.groupby("task", sort=True)
+    }
+    return stats
 
 
 def _budget_use(used: pd.Series, budget: pd.Series) -> dict[str, Any]:

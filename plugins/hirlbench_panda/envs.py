@@ -126,6 +126,15 @@ class GridEnv(gym.Env):
         """Every move that lies on some shortest path from the current state."""
         return list(self.mdp.optimal[self._subgoal][self._cell])
 
+    def optimal_actions_by_state(self) -> dict[str, tuple[int, ...]]:
+        """Every state's shortest-path moves, ``{state_key: actions}`` (the goal has none)."""
+        mdp = self.mdp
+        return {
+            mdp.state_keys[g][c]: tuple(mdp.optimal[g][c])
+            for g in range(mdp.n_subgoals)
+            for c in range(mdp.n_cells)
+        }
+
     def expert_path(self, max_len: int | None = None) -> list[int]:
         """The expert's moves from the current state to the goal (at most ``max_len``)."""
         return self.mdp.expert_path(self._cell, self._subgoal, max_len)

@@ -8,7 +8,8 @@
   dimensions: frequency, delay, strictness, bias, accuracy.
 * ``bpref_stoc``, ``bpref_mistake``, ``bpref_skip``, ``bpref_myopic``: B-Pref's (Lee et al. 2021)
   irrational teachers applied to evaluative feedback on the expert advantage of the judged action.
-* ``persona``: human-like personas (:mod:`hirlbench_teachers.persona`).
+* ``persona``: human-like personas v2 (:mod:`hirlbench_teachers.persona`); ``persona_v1`` the
+  first version (:mod:`hirlbench_teachers.persona_v1`), kept for ``hirl-synth-v1``.
 
 Every formula, parameter and default is in ``docs/teachers-scripted.md``. All teachers draw
 their randomness from the session's teacher stream (``session_context.rng``), so a session seed
@@ -491,7 +492,15 @@ SCRIPTED_TEACHERS: tuple[TeacherSpec, ...] = (
         name="persona",
         factory="hirlbench_teachers.persona:PersonaTeacher",
         family="scripted",
-        description="Human-like persona drawn from a population by participant_seed (generates the synthetic dataset).",
+        description="Human-like persona v2 (generates hirl-synth-v2): a new person per session from the population, or one by participant_seed.",
+        version=2,
+        params={"participant_seed": None},
+    ),
+    TeacherSpec(
+        name="persona_v1",
+        factory="hirlbench_teachers.persona_v1:PersonaTeacher",
+        family="scripted",
+        description="Persona v1, kept to reproduce hirl-synth-v1: one person drawn by participant_seed.",
         version=1,
         params={"participant_seed": 0},
     ),

@@ -1,0 +1,29 @@
+"""Which logged moves were good: the shortest-path moves of a registered task, per state.
+
+Used to measure how informative a dataset's feedback is (``feedback_agrees_with_judged_move``).
+A task's environment answers through the optional method ``optimal_actions_by_state()``
+(``{state_key: actions on a shortest path}``); tasks without it are left out.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Iterable, Mapping
+
+
+def optimal_moves(registry: Any, tasks: Iterable[str]) -> dict[str, Mapping[str, frozenset[int]]]:
+    """``{task: {state_key: optimal actions}}`` for the registered ``tasks`` whose env can say."""
+    out: dict[str, Mapping[str, frozenset[int]]] = {}
+    known = set(registry.names("tasks"))
+    for task in dict.fromkeys(str(t) for t in tasks):
+        if task not in known:
+            continue
+        spec = registry.task(task)
+        backend = "kinematic" if "kinematic" in spec.backends else None
+        env = spec.make(backend=backend)
+        try:
+            table = getattr(env, "optimal_actions_by_state", None)
+            if table is not None:
+                out[task] = {str(k): frozenset(int(a) for a in v) for k, v in table().items()}
+        finally:
+            env.close()
+    return out
