@@ -3,6 +3,12 @@
 Session ``i`` of task ``t`` gets ``SeedSequence(root, spawn_key=(crc32(t), i))`` for every
 teacher (common random numbers: teachers meet the same learner seeds), so records depend only
 on the seed, never on the number of workers or on which other teachers run.
+
+Cross-fitting: the participants are dealt into ``folds`` folds (:func:`hirlbench.evaluate.participant_folds`);
+session ``i`` belongs to fold ``i % folds``. A learned teacher's fold-``k`` model is fitted on the
+other folds' participants and deployed only in fold-``k`` sessions, with the content policy of
+those participants' sessions of the same task; scripted teachers that use data (``human_rate``)
+get the same per-fold policy. Every teacher is compared with every participant of the task.
 """
 
 from __future__ import annotations
@@ -34,7 +40,8 @@ class TeacherPlan:
     plugin: str
     params: dict[str, Any]
     decision: str
-    predictor: Any = None  #: learned only: features (1, 6) -> probabilities (3,)
+    predictor: Any = None  #: learned only: features (1, 6) -> probabilities (3,), fold ``fold``'s model
+    fold: int = 0  #: the fold whose model and content this plan deploys (records carry it)
 
     def identity(self) -> dict[str, Any]:
         return {
@@ -65,6 +72,8 @@ class RunConfig:
     out: Path = Path("hirlbench-results")
     resume: bool = False
     compiled: bool = True  #: False: deploy the fitted scikit-learn model itself (slow reference)
+    folds: int = 5  #: cross-fitting folds over participants
+    fit_rows: str = "decision"  #: deployed models are fitted on "decision" points (default) or "all" rows
 
 
 def session_seed(root: int, task: str, index: int) -> np.random.SeedSequence:
@@ -80,10 +89,10 @@ def params_digest(params: dict[str, Any]) -> str:
     return hashlib.sha1(json.dumps(params, sort_keys=True, default=str).encode()).hexdigest()[:8]
 
 
-def session_key(plan: TeacherPlan, task: str, task_version: int, backend: str, index: int) -> str:
+def session_key(plan: TeacherPlan, task: str, task_version: int, backend: str, index: int, folds: int = 5) -> str:
     return (
         f"session|{plan.name}@{plan.version}#{params_digest(plan.params)}|{task}@{task_version}|"
-        f"{backend}|{plan.decision}|{index:04d}"
+        f"{backend}|{plan.decision}|f{index % folds}of{folds}|{index:04d}"
     )
 
 
@@ -113,7 +122,9 @@ def run_chunk(plan: TeacherPlan, task: str, indices: Sequence[int], ctx: dict[st
     config: SessionConfig = ctx["session_config"]
     seeds = [session_seed(ctx["seed"], task, i) for i in indices]
     ids = [f"{plan.name}-{task}-{i:04d}" for i in indices]
-    extra = {"content_policy": ctx["content_policy"]}
+    fold = indices[0] % ctx["folds"] if len(indices) else 0
+    assert all(i % ctx["folds"] == fold for i in indices), "a chunk holds sessions of one fold"
+    extra = {"content_policy": ctx["content_policy"][fold][task]}
     started = time.perf_counter()
     if ctx["backend"] == "kinematic":
         from hirlbench.vector_session import run_sessions_vectorised
@@ -125,7 +136,7 @@ def run_chunk(plan: TeacherPlan, task: str, indices: Sequence[int], ctx: dict[st
         done = []
         for ss, sid in zip(seeds, ids):
             t0 = time.perf_counter()
-            teacher = _teacher(plan, ctx)
+            teacher = _teacher(plan, extra["content_policy"])
             result = run_session(env, teacher, seed=ss, config=config, task_name=task, session_id=sid, extra=extra)
             sources = dict(getattr(teacher, "sources", {}) or {})
             done.append((result.outcome, session_trace(result.rows), sources, time.perf_counter() - t0))
@@ -134,7 +145,8 @@ def run_chunk(plan: TeacherPlan, task: str, indices: Sequence[int], ctx: dict[st
         {
             **provenance(),
             "kind": "session",
-            "key": session_key(plan, task, ctx["task_versions"][task], ctx["backend"], i),
+            "key": session_key(plan, task, ctx["task_versions"][task], ctx["backend"], i, ctx["folds"]),
+            "fold": {"index": i % ctx["folds"], "folds": ctx["folds"]},
             "run": {"seed": ctx["seed"], "dataset": ctx["dataset"]},
             "teacher": plan.identity(),
             "task": {"name": task, "version": ctx["task_versions"][task], "geometry": geometry},
@@ -150,52 +162,55 @@ def run_chunk(plan: TeacherPlan, task: str, indices: Sequence[int], ctx: dict[st
     ]
 
 
-def _teacher(plan: TeacherPlan, ctx: dict[str, Any]) -> Any:
+def _teacher(plan: TeacherPlan, policy: Any) -> Any:
     from hirlbench.deploy import DeployedTeacher
     from hirlbench.plugins import get_registry
 
     if plan.family == "learned":
-        return DeployedTeacher(plan.predictor, ctx["content_policy"], plan.decision)
+        return DeployedTeacher(plan.predictor, policy, plan.decision)
     return get_registry().teacher(plan.name).build(**plan.params)
 
 
-def plan_teachers(config: RunConfig, dataset, train_frame, seed: int) -> tuple[list[TeacherPlan], list[dict]]:
-    """Resolve teacher names; fit learned ones on the training participants. Returns plans and predictive records."""
+def plan_teachers(config: RunConfig, dataset, seed: int) -> tuple[list[TeacherPlan], list[dict]]:
+    """Resolve teacher names; cross-fit learned ones (one model per fold). Returns plans (one per
+    teacher, decision mode and fold) and the predictive records (out-of-fold scores)."""
+    from hirlbench.compile import FittedPredictor, compile_model
+    from hirlbench.data.features import compute_features
+    from hirlbench.data.structure import decision_points
     from hirlbench.evaluate import fit_and_score
     from hirlbench.plugins import get_registry
 
     reg = get_registry()
+    frame = dataset.frame
+    protocol = "decision" if config.fit_rows == "decision" else "grouped"
+    X = compute_features(frame)
+    rows = decision_points(frame) if config.fit_rows == "decision" else np.ones(len(frame), dtype=bool)
     plans, predictive = [], []
     for name in config.teachers:
         spec = reg.teacher(name)
         params = dict(config.params.get(name, {}))
-        if spec.family == "learned":
-            # the grouped protocol trains on exactly the run's training participants
-            record, model = fit_and_score(spec, dataset, "grouped", seed, params=params or None)
-            predictive.append(
-                {
-                    **provenance(),
-                    "kind": "predictive",
-                    "key": f"predictive|{spec.name}@{spec.version}#{params_digest(record.get('params', {}))}|grouped",
-                    "run": {"seed": seed, "dataset": dataset.provenance()},
-                    **record,
-                }
-            )
-            from hirlbench.compile import compile_model
-            from hirlbench.data.features import compute_features
-
-            if config.compiled:
-                predictor = compile_model(model, X_check=compute_features(train_frame))
-            else:
-                from hirlbench.compile import FittedPredictor
-
-                predictor = FittedPredictor(model)
-            resolved = {**dict(spec.params), **params}
-            for mode in config.decision.split(","):
-                plans.append(TeacherPlan(spec.name, spec.version, spec.family, spec.plugin, resolved, mode, predictor))
-        else:
-            resolved = {**dict(spec.params), **params}
+        resolved = {**dict(spec.params), **params}
+        if spec.family != "learned":
             plans.append(TeacherPlan(spec.name, spec.version, spec.family, spec.plugin, resolved, "scripted"))
+            continue
+        record, models = fit_and_score(spec, dataset, protocol, seed, params=params or None, folds=config.folds)
+        predictive.append(
+            {
+                **provenance(),
+                "key": f"predictive|{spec.name}@{spec.version}#{params_digest(record.get('params', {}))}|{protocol}|{config.folds}",
+                "run": {"seed": seed, "dataset": dataset.provenance()},
+                **record,
+            }
+        )
+        who = frame["participant_id"].astype(str)
+        for k, (model, held) in enumerate(zip(models, record["fold_participants"])):
+            if config.compiled:
+                train_rows = rows & ~who.isin(held).to_numpy()
+                predictor = compile_model(model, X_check=X[train_rows])
+            else:
+                predictor = FittedPredictor(model)
+            for mode in config.decision.split(","):
+                plans.append(TeacherPlan(spec.name, spec.version, spec.family, spec.plugin, resolved, mode, predictor, k))
     return plans, predictive
 
 
@@ -203,8 +218,8 @@ def run_benchmark(config: RunConfig, on_start: Callable[[int], None] | None = No
                   on_done: Callable[[int], None] | None = None) -> dict[str, Any]:
     """Run ``config``: records into ``config.out``; returns a summary (counts, timings)."""
     from hirlbench.data.catalog import open_dataset
-    from hirlbench.deploy import ContentPolicy
-    from hirlbench.evaluate import grouped_participants
+    from hirlbench.deploy import content_policies
+    from hirlbench.evaluate import participant_folds
     from hirlbench.plugins import get_registry
     from hirlbench.session import SessionConfig
 
@@ -217,10 +232,9 @@ def run_benchmark(config: RunConfig, on_start: Callable[[int], None] | None = No
             raise ValueError(f"task {t!r} has no backend {config.backend!r}")
     dataset = open_dataset(config.dataset)
     frame = dataset.frame
-    train_p, test_p = grouped_participants(frame, config.seed)
-    train = frame[frame["participant_id"].isin(train_p)]
-    held_out = frame[frame["participant_id"].isin(test_p)]
-    policy = ContentPolicy.from_frame(train)
+    folds = participant_folds(frame, config.folds, config.seed)
+    who = frame["participant_id"].astype(str)
+    policies = [content_policies(frame[~who.isin(held)]) for held in folds]
 
     store = RecordStore(config.out)
     if not config.resume:
@@ -230,17 +244,22 @@ def run_benchmark(config: RunConfig, on_start: Callable[[int], None] | None = No
     for task in tasks:
         key = f"human|{dataset.sha256}|{task}@{task_versions[task]}"
         if key not in done:
-            sessions = human_sessions(held_out[held_out["task"] == task])
+            rows = frame[frame["task"] == task]
+            sessions = human_sessions(rows)
+            fold_of = {p: k for k, held in enumerate(folds) for p in held}
+            for sess in sessions:
+                sess["fold"] = fold_of.get(sess["participant_id"])
             store.add({
                 **provenance(), "kind": "human", "key": key,
                 "run": {"seed": config.seed, "dataset": dataset.provenance()},
                 "task": {"name": task, "version": task_versions[task]},
                 "dataset": dataset.provenance(),
-                "participants": sorted(map(str, test_p)),
+                "participants": sorted(map(str, rows["participant_id"].unique())),
+                "folds": folds,
                 "sessions": sessions,
             })
 
-    plans, predictive = plan_teachers(config, dataset, train, config.seed)
+    plans, predictive = plan_teachers(config, dataset, config.seed)
     for rec in predictive:
         store.add(rec)
 
@@ -248,18 +267,21 @@ def run_benchmark(config: RunConfig, on_start: Callable[[int], None] | None = No
         "seed": config.seed,
         "backend": config.backend,
         "session_config": SessionConfig(),
-        "content_policy": policy,
+        "content_policy": policies,
+        "folds": config.folds,
         "task_versions": task_versions,
         "dataset": dataset.provenance(),
     }
     jobs = []
     for plan in plans:
+        learned = plan.family == "learned"
         for task in tasks:
-            todo = [i for i in range(config.sessions)
-                    if session_key(plan, task, task_versions[task], config.backend, i) not in done]
-            size = KINEMATIC_CHUNK if config.backend == "kinematic" else CHUNK
-            for k in range(0, len(todo), size):
-                jobs.append((plan, task, todo[k:k + size]))
+            for fold in ([plan.fold] if learned else range(config.folds)):
+                todo = [i for i in range(fold, config.sessions, config.folds)
+                        if session_key(plan, task, task_versions[task], config.backend, i, config.folds) not in done]
+                size = KINEMATIC_CHUNK if config.backend == "kinematic" else CHUNK
+                for k in range(0, len(todo), size):
+                    jobs.append((plan, task, todo[k:k + size]))
     total = sum(len(j[2]) for j in jobs)
     if on_start:
         on_start(total)
@@ -274,10 +296,9 @@ def run_benchmark(config: RunConfig, on_start: Callable[[int], None] | None = No
     return {
         "records": str(path),
         "sessions_run": n_done,
-        "sessions_skipped": config.sessions * len(plans) * len(tasks) - n_done,
+        "sessions_skipped": config.sessions * len({(p.name, p.decision) for p in plans}) * len(tasks) - n_done,
         "seconds": round(time.perf_counter() - started, 2),
-        "train_participants": sorted(map(str, train_p)),
-        "test_participants": sorted(map(str, test_p)),
+        "folds": folds,
     }
 
 

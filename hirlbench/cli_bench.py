@@ -37,7 +37,7 @@ def run(
     tasks: str = typer.Option("reach,reach_obstacle,sequential", "--tasks", help="Comma-separated tasks."),
     sessions: int = typer.Option(30, "--sessions", min=1, help="Sessions per teacher and task."),
     seed: int = typer.Option(0, "--seed", help="Root seed (same seed, same numbers, whatever --jobs)."),
-    dataset: Optional[str] = typer.Option(None, "--dataset", help="Dataset name or file (default: the bundled hirl-synth-v1)."),
+    dataset: Optional[str] = typer.Option(None, "--dataset", help="Dataset name or file (default: the bundled hirl-synth-v2)."),
     decision: str = typer.Option("argmax", "--decision", help="Learned teachers: argmax (the paper's), sample, or argmax,sample for both."),
     params_file: Optional[Path] = typer.Option(None, "--params", help="Teacher parameters (a `hirlbench tune` result)."),
     backend: str = typer.Option("pybullet", "--backend", help="pybullet or kinematic."),
@@ -47,6 +47,8 @@ def run(
     out: Path = typer.Option(Path("hirlbench-results"), "--out", help="Output folder."),
     resume: bool = typer.Option(False, "--resume", help="Keep finished records and run only what is missing."),
     no_compile: bool = typer.Option(False, "--no-compile", help="Deploy the fitted scikit-learn model itself (slow; same numbers)."),
+    folds: int = typer.Option(5, "--folds", min=2, help="Cross-fitting folds over participants: each fold's model meets only the fold's held-out people."),
+    fit_rows: str = typer.Option("decision", "--fit-rows", help="Fit deployed models on decision points (default) or on all rows (the paper's)."),
 ) -> None:
     """The main job: fit, deploy, score; records, leaderboard and figures in --out."""
     from hirlbench.benchmark import RunConfig, run_benchmark
@@ -72,12 +74,16 @@ def run(
     decision = ",".join(dict.fromkeys(modes))
     if executor not in ("loky", "dask"):
         fail(f"--executor must be loky or dask, got {executor!r}")
+    if fit_rows not in ("decision", "all"):
+        fail(f"--fit-rows must be decision or all, got {fit_rows!r}")
     config = RunConfig(
         teachers=names, tasks=task_list, sessions=sessions, seed=seed, dataset=dataset,
         decision=decision, params=_load_params(params_file, names), backend=backend, jobs=jobs,
         executor=executor, scheduler=scheduler, out=out, resume=resume, compiled=not no_compile,
+        folds=folds, fit_rows=fit_rows,
     )
     from hirlbench.data.errors import DatasetError
+    from hirlbench.evaluate import EvaluationError
 
     with progress() as bar:
         task_id = bar.add_task("fitting teachers", total=None)
@@ -87,7 +93,7 @@ def run(
 
         try:
             summary = run_benchmark(config, on_start=start, on_done=lambda n: bar.advance(task_id, n))
-        except DatasetError as exc:
+        except (DatasetError, EvaluationError) as exc:
             fail(str(exc))
     err_console.print(
         f"{summary['sessions_run']} sessions run, {summary['sessions_skipped']} already done, "
@@ -114,7 +120,9 @@ def _print_table_one(records: list[dict]) -> None:
     preds = [r for r in records if r.get("kind") == "predictive"]
     if not preds:
         return
-    table = Table(title="Table I: predicting human teaching decisions (grouped protocol: held-out participants)",
+    first = preds[0]
+    table = Table(title=f"Table I: predicting human teaching decisions ({first['protocol']} protocol, "
+                        f"cross-fitted over {first.get('folds')} folds of participants: out-of-fold scores)",
                   title_justify="left")
     for col in ("model", "class", "precision", "recall", "F1"):
         table.add_column(col, justify="left" if col in ("model", "class") else "right")
@@ -124,7 +132,9 @@ def _print_table_one(records: list[dict]) -> None:
         for i, cls in enumerate(LABELS):  # the paper's order: nothing, demonstration, feedback
             m = rec["per_class"][cls]
             table.add_row(rec["teacher"] if i == 0 else "", cls, f"{m['precision']:.2f}", f"{m['recall']:.2f}", f"{m['f1']:.2f}")
-        table.add_row("", "macro-F1", "", "", f"{rec['macro_f1']:.2f}", end_section=True)
+        sd = rec.get("fold_macro_f1_sd")
+        table.add_row("", "macro-F1" + (f" (sd over folds {sd:.2f})" if sd is not None else ""), "", "",
+                      f"{rec['macro_f1']:.2f}", end_section=True)
     console.print(table)
 
 

@@ -80,8 +80,10 @@ def _table(records: list[dict], protocol: str) -> Table:
         title=f"Table I - protocol {protocol}",
         caption=(
             f"dataset {first['dataset']} ({first['dataset_sha256'][:12]}), seed {first['seed']}, "
-            f"train {first['n_train']:,} rows / {first['n_train_participants']} participants, "
-            f"test {first['n_test']:,} rows / {first['n_test_participants']} participants"
+            + (f"cross-fitted over {first['folds']} folds of participants (out-of-fold scores), "
+               f"train {first['n_train']:,} rows / {first['n_train_participants']} participants per fold, "
+               if first.get("folds") else f"train {first['n_train']:,} rows / {first['n_train_participants']} participants, ")
+            + f"test {first['n_test']:,} rows / {first['n_test_participants']} participants"
         ),
         title_justify="left",
         caption_justify="left",
@@ -98,7 +100,8 @@ def _table(records: list[dict], protocol: str) -> Table:
         model = [
             f"[bold]{name}[/]",
             f"[dim]macro-F1 {rec['macro_f1']:.2f}[/]",
-            f"[dim]bal. acc {rec['balanced_accuracy']:.2f}[/]",
+            f"[dim]bal. acc {rec['balanced_accuracy']:.2f}[/]"
+            + (f"[dim]; folds sd {rec['fold_macro_f1_sd']:.2f}[/]" if rec.get("fold_macro_f1_sd") is not None else ""),
         ]
         for label, (cls, row) in zip(model, rec["per_class"].items()):
             table.add_row(
@@ -117,6 +120,7 @@ def register(app, dataset_app) -> None:
         protocol: list[str] = typer.Option(["grouped"], "--protocol", help=PROTOCOL_HELP + " (repeatable); grouped is the leaderboard's headline."),
         dataset: Optional[str] = typer.Option(None, "--dataset", help="A registered dataset name or a file/folder path (default: the bundled dataset)."),
         seed: int = typer.Option(0, "--seed", help="Seed of the split and of the models."),
+        folds: int = typer.Option(5, "--folds", min=2, help="Cross-fitting folds over participants (grouped, decision)."),
         params: list[Path] = typer.Option([], "--params", help="JSON params file: `hirlbench tune` output or a plain mapping (repeatable)."),
         as_json: bool = typer.Option(False, "--json", help="Print the records as a JSON list."),
     ) -> None:
@@ -135,9 +139,9 @@ def register(app, dataset_app) -> None:
                 for proto in protocols:
                     for spec in specs:
                         bar.update(task, description=f"{spec.name} / {proto}")
-                        records.append(evaluate_teacher(spec, data, proto, seed, params=overrides[spec.name] or None))
+                        records.append(evaluate_teacher(spec, data, proto, seed, params=overrides[spec.name] or None, folds=folds))
                         bar.advance(task)
-                    ceiling = generator_record(data, proto, seed)
+                    ceiling = generator_record(data, proto, seed, folds)
                     if ceiling is not None:
                         records.append(ceiling)
         except _user_errors() as exc:

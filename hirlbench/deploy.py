@@ -7,10 +7,15 @@ The decision model says *whether and how* to intervene; the content policy says 
   it reduces the obstacle-aware grid distance to the goal; in free space exactly the moves that
   reduce the Euclidean distance);
 - demonstration: a recorded human demonstration that started in this state, replayed, else a
-  length drawn from a Gaussian fitted to the human demonstration lengths, of shortest-path moves.
+  length drawn from a Gaussian fitted to the human demonstration lengths, with moves taken from
+  the recorded demonstrations of the *most similar* state (same target index, nearest grid cell
+  by city-block distance, ties to the lowest key), repeated or cut to that length; where state
+  keys are not grid cells, moves drawn from the recorded demonstration moves' frequencies. Never
+  expert paths: the paper's fallback is dataset-derived or random.
 
-Every answer's source is counted in ``teacher.sources`` so a run can report how often each
-fallback was used.
+A policy is built per task (:func:`content_policies`): a state two tasks share answers from its
+own task's sessions only. Every answer's source is counted in ``teacher.sources`` so a run can
+report how often each fallback was used.
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ class ContentPolicy:
     demo_length_mean: float
     demo_length_sd: float
     label_share: dict[str, float] = field(default_factory=dict)  #: at decision points
+    demo_action_share: tuple[float, ...] = (1 / 6,) * 6  #: frequencies of demonstrated moves
 
     @classmethod
     def from_frame(cls, frame: pd.DataFrame) -> "ContentPolicy":
@@ -57,6 +63,7 @@ class ContentPolicy:
 
         # label frequencies at decision points: a demonstration counts once, at its start
         share = frame.loc[decision_points(frame), "label"].value_counts(normalize=True)
+        moves = np.bincount(demos["action"].astype(int).to_numpy(), minlength=6)[:6].astype(float)
         return cls(
             feedback_by_state_action={(str(s), int(a)): v for (s, a), v in by_sa.items()},
             feedback_by_state={str(s): v for s, v in by_s.items()},
@@ -64,6 +71,7 @@ class ContentPolicy:
             demo_length_mean=float(np.mean(lengths)) if lengths else 3.0,
             demo_length_sd=float(np.std(lengths)) if len(lengths) > 1 else 1.0,
             label_share={k: float(share.get(k, 0.0)) for k in ("none", "demonstration", "feedback")},
+            demo_action_share=tuple((moves / moves.sum()).tolist()) if moves.sum() else (1 / 6,) * 6,
         )
 
     def feedback(self, env: Any, state: str, action: int) -> tuple[int, str]:
@@ -84,8 +92,41 @@ class ContentPolicy:
             return actions[: max(budget_left, 1)], "replay"
         n = int(round(rng.normal(self.demo_length_mean, self.demo_length_sd)))
         n = max(1, min(n, MAX_DEMO_LENGTH, budget_left))
-        plan = list(env.expert_path(n)) or [int(env.expert_action())]
-        return plan, "gaussian"
+        near = self._similar_state(state)
+        if near is not None:
+            recorded = self.demos_by_state[near]
+            source = list(recorded[int(rng.integers(len(recorded)))])
+            return [source[k % len(source)] for k in range(n)], "similar_state"
+        return [int(a) for a in rng.choice(6, size=n, p=np.asarray(self.demo_action_share))], "random"
+
+    def _similar_state(self, state: str) -> str | None:
+        """The recorded demonstration start state nearest to ``state`` (same target), if keys are cells."""
+        here = _parse_state(state)
+        if here is None:
+            return None
+        best, best_d = None, None
+        for key in sorted(self.demos_by_state):
+            there = _parse_state(key)
+            if there is None or there[1] != here[1]:
+                continue
+            d = sum(abs(a - b) for a, b in zip(here[0], there[0]))
+            if best_d is None or d < best_d:
+                best, best_d = key, d
+        return best
+
+
+def _parse_state(key: str) -> tuple[tuple[int, ...], str] | None:
+    """``("i,j,k|g")`` -> ((i, j, k), "g"); None when the key is not a grid cell."""
+    cell, _, target = str(key).partition("|")
+    try:
+        return tuple(int(v) for v in cell.split(",")), target
+    except ValueError:
+        return None
+
+
+def content_policies(frame: pd.DataFrame) -> dict[str, ContentPolicy]:
+    """One :class:`ContentPolicy` per task of ``frame``, each from that task's sessions only."""
+    return {str(task): ContentPolicy.from_frame(rows) for task, rows in frame.groupby("task", sort=True)}
 
 
 def _majority(net: pd.Series) -> dict:

@@ -4,9 +4,15 @@ Protocols (DESIGN section 5):
 
 - ``paper``: random stratified 80/20 split over timesteps, as in the paper. Neighbouring steps
   of one session land on both sides, so it rewards memorising sessions.
-- ``grouped``: 20 % of the participants held out; no participant on both sides.
+- ``grouped``: participants held out, **cross-fitted**: K folds over participants (``folds``,
+  default 5, stratified so every fold holds participants of every task); each fold's model is
+  fitted on the other folds and predicts its own fold, and the scores pool the out-of-fold
+  predictions of every participant (``fold_macro_f1`` gives their spread over folds).
 - ``decision``: ``grouped``, keeping only decision points: steps inside an ongoing demonstration
   (whose label is implied by the step before) are left out of train and test.
+
+:func:`split` is the single 80/20 split (the paper's, or one held-out fifth of the participants),
+used by ``hirlbench tune``'s nested loops.
 """
 
 from __future__ import annotations
@@ -28,6 +34,9 @@ from hirlbench.teaching import LABEL_CODES, LABELS
 
 PROTOCOLS: tuple[str, ...] = ("paper", "grouped", "decision")
 TEST_FRACTION = 0.2
+DEFAULT_FOLDS = 5
+#: which rows a deployed decision model is fitted on: decision points (default) or every row (the paper's)
+FIT_ROWS: tuple[str, ...] = ("decision", "all")
 
 
 class EvaluationError(ValueError):
@@ -88,6 +97,46 @@ def split(frame: pd.DataFrame, protocol: str, seed: int) -> tuple[np.ndarray, np
     overlap = set(frame["participant_id"].iloc[train]) & set(frame["participant_id"].iloc[test])
     assert not overlap, f"participants on both sides of a grouped split: {sorted(overlap)[:3]}"
     return train, test
+
+
+def participant_folds(frame: pd.DataFrame, folds: int = DEFAULT_FOLDS, seed: int = 0) -> list[list[str]]:
+    """``folds`` disjoint lists of participant ids covering every participant.
+
+    Stratified by the set of tasks a participant did: each stratum is shuffled (seeded) and dealt
+    round-robin, continuing where the previous stratum stopped, so every fold holds participants
+    of every task whenever a task has at least ``folds`` participants.
+    """
+    tasks_of = frame.groupby(frame["participant_id"].astype(str))["task"].agg(lambda t: tuple(sorted(set(map(str, t)))))
+    n = len(tasks_of)
+    if folds < 2:
+        raise EvaluationError(f"cross-fitting needs at least 2 folds, got {folds}")
+    if n < folds:
+        raise EvaluationError(f"{folds} folds need at least {folds} participants, the dataset has {n}")
+    rng = np.random.default_rng(seed)
+    out: list[list[str]] = [[] for _ in range(folds)]
+    k = 0
+    for _, group in sorted(tasks_of.groupby(tasks_of), key=lambda kv: kv[0]):
+        ids = sorted(group.index)
+        for i in rng.permutation(len(ids)):
+            out[k % folds].append(ids[i])
+            k += 1
+    return [sorted(f) for f in out]
+
+
+def fold_splits(
+    frame: pd.DataFrame, protocol: str, seed: int, folds: int = DEFAULT_FOLDS
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per fold: (train row positions, test row positions) of the cross-fitted ``protocol``."""
+    check_protocol(protocol)
+    if protocol == "paper":
+        return [split(frame, protocol, seed)]
+    keep = decision_points(frame) if protocol == "decision" else np.ones(len(frame), dtype=bool)
+    who = frame["participant_id"].astype(str)
+    out = []
+    for held in participant_folds(frame, folds, seed):
+        in_test = who.isin(held).to_numpy()
+        out.append((np.flatnonzero(keep & ~in_test), np.flatnonzero(keep & in_test)))
+    return out
 
 
 # -- building and fitting models ---------------------------------------------------------------
@@ -207,9 +256,10 @@ def evaluate_teacher(
     protocol: str,
     seed: int,
     params: Mapping[str, Any] | None = None,
+    folds: int = DEFAULT_FOLDS,
 ) -> dict:
     """Fit ``spec`` on the protocol's training rows and score it on its test rows: one record."""
-    return fit_and_score(spec, dataset, protocol, seed, params)[0]
+    return fit_and_score(spec, dataset, protocol, seed, params, folds)[0]
 
 
 def fit_and_score(
@@ -218,22 +268,35 @@ def fit_and_score(
     protocol: str,
     seed: int,
     params: Mapping[str, Any] | None = None,
-) -> tuple[dict, Any]:
-    """:func:`evaluate_teacher`'s record and the fitted model (for ``grouped``: the model
-    :func:`fit_teacher_model` gives on the training participants, so a run deploys it as is)."""
+    folds: int = DEFAULT_FOLDS,
+) -> tuple[dict, list[Any]]:
+    """:func:`evaluate_teacher`'s record and the fitted models, one per fold (one for ``paper``).
+
+    Cross-fitted protocols pool the out-of-fold predictions; ``fold_participants`` lists each
+    fold's held-out participants, so fold ``k``'s model is deployed only against them.
+    """
     data = _as_dataset(dataset)
     frame = data.frame
     resolved = resolve_params(spec, params, seed)
-    train, test = split(frame, protocol, seed)
-    if len(train) == 0 or len(test) == 0:
-        raise EvaluationError(f"the {protocol} split of dataset {data.name!r} left no rows on one side")
+    splits = fold_splits(frame, protocol, seed, folds)
     X, y = compute_features(frame), label_codes(frame)
-    model = resolve(spec.factory)(**resolved)
-    start = time.perf_counter()
-    model.fit(X[train], y[train])
-    fit_seconds = time.perf_counter() - start
-    y_pred = np.asarray(model.predict(X[test])).astype(int)
     participants = frame["participant_id"].astype(str)
+    models, tests, preds, fold_f1, fit_seconds = [], [], [], [], 0.0
+    for train, test in splits:
+        if len(train) == 0 or len(test) == 0:
+            raise EvaluationError(f"the {protocol} split of dataset {data.name!r} left no rows on one side")
+        model = resolve(spec.factory)(**resolved)
+        start = time.perf_counter()
+        model.fit(X[train], y[train])
+        fit_seconds += time.perf_counter() - start
+        y_pred = np.asarray(model.predict(X[test])).astype(int)
+        models.append(model)
+        tests.append(test)
+        preds.append(y_pred)
+        fold_f1.append(scores(y[test], y_pred)["macro_f1"])
+    test_all = np.concatenate(tests)
+    pred_all = np.concatenate(preds)
+    cross = protocol != "paper"
     return {
         "kind": "predictive",
         "teacher": spec.name,
@@ -242,22 +305,36 @@ def fit_and_score(
         "params": _jsonable(resolved),
         "protocol": protocol,
         "seed": seed,
-        "n_train": int(len(train)),
-        "n_test": int(len(test)),
-        "n_train_participants": int(participants.iloc[train].nunique()),
-        "n_test_participants": int(participants.iloc[test].nunique()),
-        **scores(y[test], y_pred),
-        "feature_importances": feature_importances(model),
-        "sampler_fallback": list(getattr(model, "sampler_fallback_", [])),
+        "folds": len(splits) if cross else None,
+        "n_train": int(round(np.mean([len(tr) for tr, _ in splits]))),
+        "n_test": int(len(test_all)),
+        "n_train_participants": int(round(np.mean([participants.iloc[tr].nunique() for tr, _ in splits]))),
+        "n_test_participants": int(participants.iloc[test_all].nunique()),
+        **scores(y[test_all], pred_all),
+        "fold_macro_f1": [round(f, 4) for f in fold_f1] if cross else None,
+        "fold_macro_f1_sd": round(float(np.std(fold_f1)), 4) if cross else None,
+        "fold_participants": (
+            [sorted(participants.iloc[t].unique().tolist()) for t in tests] if cross else None
+        ),
+        "feature_importances": feature_importances(models[0]),
+        "sampler_fallback": sorted({m for model in models for m in getattr(model, "sampler_fallback_", [])}),
         "fit_seconds": round(fit_seconds, 4),
         "dataset": data.name,
         "dataset_sha256": data.sha256,
-    }, model
+    }, models
 
 
 #: the optional per-row columns with the generating process's own decision probabilities
 GENERATOR_PROBABILITIES: tuple[str, str, str] = ("p_none", "p_demonstration", "p_feedback")
 _WEIGHT_GRID = np.geomspace(1.0, 200.0, 24)
+
+
+def _macro_f1(y: np.ndarray, pred: np.ndarray) -> float:
+    """Macro-F1 over the three labels (as :func:`scores`), from a confusion count."""
+    cm = np.bincount(y * 3 + pred, minlength=9).reshape(3, 3).astype(float)
+    tp = np.diag(cm)
+    denom = cm.sum(axis=0) + cm.sum(axis=1)
+    return float(np.mean(np.divide(2 * tp, denom, out=np.zeros(3), where=denom > 0)))
 
 
 def _ceiling_weights(P: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -266,13 +343,15 @@ def _ceiling_weights(P: np.ndarray, y: np.ndarray) -> np.ndarray:
     for w_demo in _WEIGHT_GRID:
         for w_fb in _WEIGHT_GRID:
             w = np.array([1.0, w_demo, w_fb])
-            f1 = scores(y, np.argmax(P * w, axis=1))["macro_f1"]
+            f1 = _macro_f1(y, np.argmax(P * w, axis=1))
             if f1 > best:
                 best, best_w = f1, w
     return best_w
 
 
-def generator_record(dataset: Dataset | pd.DataFrame, protocol: str, seed: int) -> dict | None:
+def generator_record(
+    dataset: Dataset | pd.DataFrame, protocol: str, seed: int, folds: int = DEFAULT_FOLDS
+) -> dict | None:
     """The predictive ceiling under ``protocol``: scores of a predictor that knows the generator's
     true decision probabilities (synthetic data only; ``None`` when the file has no such columns).
 
@@ -284,10 +363,15 @@ def generator_record(dataset: Dataset | pd.DataFrame, protocol: str, seed: int) 
     frame = data.frame
     if not all(c in frame.columns for c in GENERATOR_PROBABILITIES):
         return None
-    train, test = split(frame, protocol, seed)
+    splits = fold_splits(frame, protocol, seed, folds)
     P = frame[list(GENERATOR_PROBABILITIES)].to_numpy(dtype=float)
     y = label_codes(frame)
-    weights = _ceiling_weights(P[train], y[train])
+    tests, preds = [], []
+    for train, test in splits:
+        weights = _ceiling_weights(P[train], y[train])
+        tests.append(test)
+        preds.append(np.argmax(P[test] * weights, axis=1))
+    test = np.concatenate(tests)
     participants = frame["participant_id"].astype(str)
     return {
         "kind": "predictive",
@@ -295,14 +379,15 @@ def generator_record(dataset: Dataset | pd.DataFrame, protocol: str, seed: int) 
         "reference": "generator ceiling (synthetic data only)",
         "teacher_version": None,
         "plugin": None,
-        "params": {"rule": "argmax(p * w)", "w": [round(float(v), 4) for v in weights]},
+        "params": {"rule": "argmax(p * w), w per fold", "w": [round(float(v), 4) for v in weights]},
         "protocol": protocol,
         "seed": seed,
-        "n_train": int(len(train)),
+        "folds": len(splits) if protocol != "paper" else None,
+        "n_train": int(round(np.mean([len(tr) for tr, _ in splits]))),
         "n_test": int(len(test)),
-        "n_train_participants": int(participants.iloc[train].nunique()),
+        "n_train_participants": int(round(np.mean([participants.iloc[tr].nunique() for tr, _ in splits]))),
         "n_test_participants": int(participants.iloc[test].nunique()),
-        **scores(y[test], np.argmax(P[test] * weights, axis=1)),
+        **scores(y[test], np.concatenate(preds)),
         "feature_importances": None,
         "sampler_fallback": [],
         "fit_seconds": 0.0,

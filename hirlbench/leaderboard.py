@@ -2,7 +2,7 @@
 
 Session records are grouped by (teacher, teacher version, decision, task, task version, backend,
 dataset): one row per group, never pooled across versions, backends or datasets. Each group is
-compared with the ``human`` record of its task and dataset (the held-out participants). Tables are
+compared with the ``human`` record of its task and dataset (every participant; runs cross-fit). Tables are
 split into sections, one per (task, task version, backend, dataset), ranked by realism score
 (descending) within a section, with the human reference as the last, unranked row. Metrics come
 from the registry (``kind`` downstream and realism), so the core names the columns it lays out but
@@ -42,6 +42,8 @@ TESTS: dict[str, tuple[str, str]] = {
     "p_interventions": ("interventions", "mann_whitney"),
 }
 PREDICTIVE_PROTOCOL = "grouped"
+#: a run's predictive record: cross-fitted grouped (models fitted on all rows) or decision points
+PREDICTIVE_PROTOCOLS = ("grouped", "decision")
 FIG5_GRID = 50
 MAX_FIGURE_TEACHERS = 5  # plus the human reference: at most six series per panel
 
@@ -124,7 +126,7 @@ def group_sessions(records: Sequence[dict]) -> list[Group]:
 
 
 def _human_sessions(humans: list[dict], task: str, sha: str) -> list[dict]:
-    """The held-out human sessions of ``task`` from the same dataset (any dataset if unrecorded)."""
+    """The human sessions of ``task`` from the same dataset (any dataset if unrecorded)."""
     same_task = [h for h in humans if (h.get("task") or {}).get("name") == task]
     matching = [h for h in same_task if _dataset_of(h).get("sha256") == sha] if sha else same_task
     if not matching:
@@ -137,7 +139,7 @@ def _predictive_record(predictive: list[dict], teacher: str, version: Any, sha: 
     found = [
         p for p in predictive
         if p.get("teacher") == teacher and p.get("teacher_version") == version
-        and p.get("protocol") == PREDICTIVE_PROTOCOL
+        and p.get("protocol") in PREDICTIVE_PROTOCOLS
     ]
     same_data = [p for p in found if sha and _dataset_of(p).get("sha256") == sha]
     chosen = same_data or found
@@ -204,6 +206,9 @@ def _identity(ref: Group, teacher: Group | None, n_sessions: int) -> dict:
     return {
         "section": ref.section,
         "rank": None,
+        "rank_range": None,
+        "p_rank": None,
+        "reference": None,
         "teacher": teacher.teacher if teacher else HUMAN,
         "teacher_version": teacher.teacher_version if teacher else None,
         "family": teacher.family if teacher else HUMAN,
@@ -260,12 +265,20 @@ def score_groups(
         row.update(macro_f1=_num(predictive.get("macro_f1")),
                    balanced_accuracy=_num(predictive.get("balanced_accuracy")))
         row.update(_tests(g.sessions, g.human, down_fns))
-        row.update({name: _num(real_fns[name](g.sessions, g.human)) if g.human else None for name in components})
+        values = {name: _num(real_fns[name](g.sessions, g.human)) if g.human else None for name in components}
+        row.update(values)
+        row["realism_components"] = values
+        row["reference"] = GENERATOR_REFERENCE if _is_generator(g, registry) else None
         return {**row, **recorded}
 
-    def human_row(ref: Group) -> dict:
+    def human_row(ref: Group, n_sim: int) -> dict:
+        from hirlbench_metrics.realism import human_ceiling
+
         row = _identity(ref, None, len(ref.human))
-        row.update(realism=None, realism_ci_low=None, realism_ci_high=None)
+        ceiling = human_ceiling(ref.human, n_sim, n_splits=realism_resamples, seed=seed)
+        row.update(realism=_num(ceiling["estimate"]), realism_ci_low=_num(ceiling["low"]),
+                   realism_ci_high=_num(ceiling["high"]), reference=CEILING_REFERENCE,
+                   ceiling_n_sim=n_sim, realism_components=None)
         row.update(_downstream(ref.human, down_fns, columns, seed, n_resamples))
         row.update(macro_f1=None, balanced_accuracy=None)
         row.update({name: None for name in (*TESTS, *components)})
@@ -279,16 +292,44 @@ def score_groups(
         members = sections[key]
         for g in members:
             g.row = teacher_row(g)
-        ranked = sorted((g.row for g in members), key=_rank_order)
-        for i, row in enumerate(ranked, start=1):
-            row["rank"] = i
-        rows.extend(ranked)
+        ranked_groups = sorted((g for g in members if not g.row["reference"]), key=lambda g: _rank_order(g.row))
+        for i, g in enumerate(ranked_groups, start=1):
+            g.row["rank"] = i
+        if ranked_groups and ranked_groups[0].human and realism_resamples:
+            from hirlbench_metrics.realism import rank_confidence
+
+            conf = rank_confidence([g.sessions for g in ranked_groups], ranked_groups[0].human,
+                                   n_resamples=realism_resamples, seed=seed)
+            for g, c in zip(ranked_groups, conf):
+                low, high = c["rank_low"], c["rank_high"]
+                g.row["rank_range"] = f"{low}" if low == high else f"{low}–{high}"
+                g.row["p_rank"] = round(c["p_rank"], 3)
+        references = [g for g in members if g.row["reference"]]
+        ordered = [g.row for g in ranked_groups] + [g.row for g in references]
         if members[0].human:
-            reference = human_row(members[0])
-            rows.append(reference)
+            reference = human_row(members[0], max(len(g.sessions) for g in members))
+            ceiling = reference["realism"]
+            for row in ordered:
+                row["realism_share_of_ceiling"] = (
+                    round(row["realism"] / ceiling, 4) if row.get("realism") is not None and ceiling else None
+                )
+            ordered.append(reference)
             for g in members:
                 g.human_row = reference
+        rows.extend(ordered)
     return rows
+
+
+GENERATOR_REFERENCE = "generator (synthetic data only)"
+CEILING_REFERENCE = "ceiling: people vs other people"
+
+
+def _is_generator(g: Group, registry: Any) -> bool:
+    """True when ``g``'s teacher is the registered generator of ``g``'s dataset, drawn per session."""
+    for spec in registry.items("datasets"):
+        if spec.name == g.dataset and getattr(spec, "generator", None) == g.teacher:
+            return True
+    return False
 
 
 def _section_order(g: Group) -> tuple:
@@ -307,12 +348,14 @@ def _rank_order(row: dict) -> tuple:
 
 # (header, column, how, digits): how is text | int | ci | num | p
 DISPLAY: tuple[tuple[str, str, str, int], ...] = (
-    ("#", "rank", "int", 0),
+    ("#", "rank_range", "text", 0),
     ("teacher", "teacher", "teacher", 0),
     ("family", "family", "text", 0),
     ("decision", "decision", "text", 0),
     ("n", "n_sessions", "int", 0),
     ("realism", "realism", "ci", 2),
+    ("of ceiling", "realism_share_of_ceiling", "num", 2),
+    ("p rank", "p_rank", "num", 2),
     ("success", "success_rate", "ci", 2),
     ("time to completion (s, Done)", "time_to_completion", "ci", 1),
     ("attempts (Done)", "attempts", "ci", 1),
@@ -321,7 +364,7 @@ DISPLAY: tuple[tuple[str, str, str, int], ...] = (
     ("feedback / session", "feedback", "ci", 1),
     ("greedy success", "greedy_success", "ci", 2),
     ("greedy path ratio", "greedy_path_ratio", "ci", 2),
-    ("macro-F1 (grouped)", "macro_f1", "num", 2),
+    ("macro-F1 (cross-fitted)", "macro_f1", "num", 2),
     ("p success", "p_success", "p", 3),
     ("p time", "p_time_to_completion", "p", 3),
     ("p attempts", "p_attempts", "p", 3),
@@ -334,7 +377,8 @@ def format_cell(row: dict, column: str, how: str, digits: int) -> str:
     """One table cell as text: ``0.83 [0.70, 0.93]`` for intervals, ``<0.001`` for small p, — if undefined."""
     value = row.get(column)
     if how == "teacher":
-        return HUMAN if row.get("family") == HUMAN else f"{value} v{row.get('teacher_version')}"
+        name = HUMAN if row.get("family") == HUMAN else f"{value} v{row.get('teacher_version')}"
+        return f"{name} ({row['reference']})" if row.get("reference") else name
     if value is None or value == "":
         return DASH
     if how in ("text", "int"):
@@ -363,7 +407,10 @@ def _caption(rows: Sequence[dict]) -> str:
         f"Intervals: 95 % percentile bootstrap (seed {first.get('bootstrap_seed')}, "
         f"{first.get('bootstrap_resamples')} resamples; realism: sessions resampled on both sides, "
         f"{first.get('realism_resamples')} resamples, interval centred on the estimate). Ranked by realism score within each table; "
-        "the human row is the held-out reference (unranked). p: teacher vs human, Fisher's exact "
+        "# is the 95 % bootstrap range of the rank (p rank: how often the point rank holds). The human row is the "
+        "reference; its realism is the ceiling: people against other people at a teacher's sample sizes. "
+        "Of ceiling: realism / ceiling. A generator row (synthetic data only) is the data's own generating process, "
+        "unranked. p: teacher vs human, Fisher's exact "
         "test (success) and two-sided Mann–Whitney U (time and attempts over Done sessions, "
         "interventions over all sessions)."
     )
@@ -386,9 +433,11 @@ def render_markdown(rows: Sequence[dict]) -> str:
         for row in members:
             cells = [format_cell(row, c, how, d) for _, c, how, d in DISPLAY]
             if row.get("family") == HUMAN:
-                cells[1] = "**human** (held-out)"
+                cells[1] = "**human** (ceiling)"
             else:
                 cells[1] = f"`{row['teacher']}` v{row['teacher_version']}"
+                if row.get("reference"):
+                    cells[1] += f" ({row['reference']})"
             out.append("| " + " | ".join(cells) + " |")
     return "\n".join(out) + "\n"
 
@@ -505,7 +554,7 @@ def print_tables(rows: Sequence[dict], console: Any) -> None:
         if header in _TERMINAL
     ]
     for section, members in _sections(rows).items():
-        table = Table(title=f"{section}: teachers ranked by realism (human = held-out reference)", title_justify="left")
+        table = Table(title=f"{section}: teachers ranked by realism (human = reference, realism = ceiling)", title_justify="left")
         for header, _, how, _ in display:
             table.add_column(header, justify="right" if how in ("int", "ci", "num") else "left")
         for row in members:

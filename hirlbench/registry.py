@@ -161,7 +161,11 @@ class MetricSpec:
 
 @dataclass(frozen=True)
 class DatasetSpec:
-    """A dataset of teaching sessions in schema v1; ``path`` is its data file (Parquet or CSV)."""
+    """A dataset of teaching sessions in schema v1; ``path`` is its data file (Parquet or CSV).
+
+    generator: for a synthetic dataset, the scripted teacher whose default (drawn per session)
+        is its generating process; leaderboards show that teacher as a reference row.
+    """
 
     name: str
     path: str
@@ -169,6 +173,7 @@ class DatasetSpec:
     version: int = 1
     default: bool = False
     plugin: str = ""
+    generator: str | None = None
 
     def __post_init__(self) -> None:
         _check_name("dataset", self.name, _DATASET_NAME_RE)

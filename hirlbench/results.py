@@ -79,7 +79,7 @@ def session_trace(rows: pd.DataFrame) -> dict[str, Any]:
     """
     n = len(rows)
     if n == 0:
-        return {"demo_progress": [], "feedback_progress": [], "demonstrations": 0, "feedback": 0}
+        return {"demo_progress": [], "feedback_progress": [], "feedback_gaps": [], "demonstrations": 0, "feedback": 0}
     t = rows["t_session"].to_numpy(dtype=float)
     length = float(t.max()) if t.max() > 0 else 1.0
     label = rows["label"].to_numpy()
@@ -92,6 +92,7 @@ def session_trace(rows: pd.DataFrame) -> dict[str, Any]:
     return {
         "demo_progress": np.round(t[starts] / length, 4).tolist(),
         "feedback_progress": np.round(t[fb] / length, 4).tolist(),
+        "feedback_gaps": np.round(np.diff(t[fb]), 4).tolist(),
         "demonstrations": int(starts.sum()),
         "feedback": int(fb.sum()),
     }
@@ -119,6 +120,7 @@ def human_sessions(frame: pd.DataFrame) -> list[dict[str, Any]]:
                     "demo_steps": int(row["demo_steps"]),
                     "demonstrations": int(row["demonstrations"]),
                     "feedback": int(row["feedback"]),
+                    "feedback_positive": int(row["feedback_positive"]),
                     "steps": int(row["steps"]),
                 },
                 "trace": session_trace(rows),

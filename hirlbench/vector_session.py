@@ -732,7 +732,7 @@ def _traces(n, session_step, sps, demo_events, fb_events) -> list[dict[str, Any]
     for i in range(n):
         steps = int(session_step[i])
         if steps == 0:
-            out.append({"demo_progress": [], "feedback_progress": [], "demonstrations": 0, "feedback": 0})
+            out.append({"demo_progress": [], "feedback_progress": [], "feedback_gaps": [], "demonstrations": 0, "feedback": 0})
             continue
         t_max = (steps - 1) * sps
         length = float(t_max) if t_max > 0 else 1.0
@@ -740,6 +740,7 @@ def _traces(n, session_step, sps, demo_events, fb_events) -> list[dict[str, Any]
             {
                 "demo_progress": np.round(np.asarray(demo_t[i], dtype=float) / length, 4).tolist(),
                 "feedback_progress": np.round(np.asarray(fb_t[i], dtype=float) / length, 4).tolist(),
+                "feedback_gaps": np.round(np.diff(np.asarray(fb_t[i], dtype=float)), 4).tolist(),
                 "demonstrations": len(demo_t[i]),
                 "feedback": len(fb_t[i]),
             }

@@ -67,13 +67,13 @@ def test_feedback_comes_from_state_action_then_state_then_progress():
     assert policy.feedback(env, "s4", 5) == (-1, "progress")
 
 
-def test_demonstrations_are_replayed_by_start_state_else_gaussian_shortest_moves():
+def test_demonstrations_are_replayed_by_start_state_else_drawn_from_the_recorded_moves():
     policy = ContentPolicy.from_frame(FRAME)
     rng = np.random.default_rng(0)
     assert policy.demonstration(FakeEnv(), "s3", rng, 150) == ([2, 2, 3], "replay")
     assert policy.demonstration(FakeEnv(), "s3", rng, 2) == ([2, 2], "replay")  # budget cuts it
-    actions, source = policy.demonstration(FakeEnv(), "s9", rng, 150)
-    assert source == "gaussian" and set(actions) == {4} and 1 <= len(actions) <= 12
+    actions, source = policy.demonstration(FakeEnv(), "s9", rng, 150)  # keys are not cells here
+    assert source == "random" and set(actions) <= {2, 3} and 1 <= len(actions) <= 12
     assert policy.demo_length_mean == 3.0
 
 
@@ -102,7 +102,7 @@ def test_answers_respect_the_budgets_and_count_their_sources():
     assert isinstance(answer(DEMONSTRATION, _Ctx(), policy, rng, sources), Demonstration)
     assert answer(DEMONSTRATION, _Ctx(demo_left=0), policy, rng, sources) is None
     assert answer(NONE, _Ctx(), policy, rng, sources) is None
-    assert sources == {"feedback_state_action": 1, "demo_gaussian": 1}
+    assert sources == {"feedback_state_action": 1, "demo_random": 1}
 
 
 class _Fixed:

@@ -118,7 +118,9 @@ def test_evaluation_record_is_consistent(frame):
         "demo_followed", "feedback_followed", "t_episode", "t_session", "distance_to_goal", "cum_reward"
     }
     assert (rec["dataset"], rec["dataset_sha256"], rec["teacher_version"]) == ("synth", "f" * 64, spec.version)
-    assert rec["n_train"] + rec["n_test"] == len(frame)
+    assert rec["n_test"] == len(frame)  # cross-fitted: every row is scored out of fold once
+    assert rec["folds"] == 5 and len(rec["fold_macro_f1"]) == 5
+    assert rec["n_train"] < len(frame)
     json.dumps(rec)  # a record is plain JSON
 
 

@@ -174,9 +174,9 @@ def test_markdown_has_one_table_per_task_with_intervals(built):
     md = paths["md"].read_text(encoding="utf-8")
     assert md.count("\n## ") == len(TASKS)
     assert "## reach v1 · kinematic · hirl-synth-v1" in md
-    assert "**human** (held-out)" in md
+    assert "**human** (ceiling)" in md
     row = next(line for line in md.splitlines() if "`human_like` v1" in line)
-    assert row.count("[") >= 5 and row.count("|") == 20
+    assert row.count("[") >= 5 and row.count("|") == 22
 
 
 def test_html_is_self_contained_and_sortable(built):
@@ -198,7 +198,7 @@ def test_rows_are_ranked_by_realism_within_each_task_with_the_human_reference_la
         section = [r for r in rows if r["task"] == task]
         teachers = section[:-1]
         assert section[-1]["family"] == "human" and section[-1]["rank"] is None
-        assert section[-1]["realism"] is None
+        assert 0 < section[-1]["realism"] <= 1 and section[-1]["reference"].startswith("ceiling")
         assert [r["rank"] for r in teachers] == list(range(1, len(teachers) + 1))
         realism = [r["realism"] for r in teachers]
         assert realism == sorted(realism, reverse=True)
@@ -351,7 +351,7 @@ def test_print_tables_shows_every_section_and_teacher(built):
         assert f"{task} v1 · kinematic" in text
     for teacher in ("human_like v1", "layered_rf v1", "oracle v1", "none v1"):
         assert teacher in text
-    assert sum(line.startswith("│ — │ human ") for line in text.splitlines()) == len(TASKS)
+    assert sum(line.startswith("│ —   │ human ") for line in text.splitlines()) == len(TASKS)
 
 
 def test_print_tables_accepts_rows_read_back_from_json(built):

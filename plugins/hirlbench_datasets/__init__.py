@@ -14,6 +14,7 @@ BUNDLED = (
         description="Synthetic (default): 30 persona-v2 teachers x 3 tasks, calibrated to published human statistics; `hirlbench dataset generate --seed 0`.",
         version=2,
         default=True,
+        generator="persona",
     ),
     DatasetSpec(
         name="hirl-synth-v1",

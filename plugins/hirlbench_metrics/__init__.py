@@ -31,6 +31,8 @@ _REALISM = (
     ("ks_timing_feedback", False, "KS statistic, normalised progress of feedback signals (pooled)"),
     ("ks_time_to_completion", False, "KS statistic, time to completion of Done sessions"),
     ("ks_attempts", False, "KS statistic, attempts of Done sessions"),
+    ("ks_feedback_gap", False, "KS statistic, seconds between consecutive feedback signals (pooled): bursts and silences"),
+    ("ks_positive_share", False, "KS statistic, per-session share of positive feedback"),
 )
 _PREDICTIVE = (
     ("macro_f1", True, "unweighted mean of per-class F1 over none / demonstration / feedback"),

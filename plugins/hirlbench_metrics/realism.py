@@ -15,8 +15,15 @@ Components (``realism_report``), per modality m in (demonstration, feedback):
 - ``rate_ratio_m``: mean count per simulated session / mean count per human session;
 
 and, over Done sessions only, ``ks_time_to_completion``, ``ratio_time_to_completion``,
-``ks_attempts``, ``ratio_attempts`` (ratios of means). ``realism_score`` = 1 − the mean of the six
-``ks_*`` statistics that are defined. A KS statistic is undefined (NaN) when either side has no
+``ks_attempts``, ``ratio_attempts`` (ratios of means); and two components of *how* people teach:
+
+- ``ks_feedback_gap``: KS statistic between the seconds from one feedback to the next, pooled
+  per side (bursts, reaction delays and silences shape it; a teacher that gives feedback at
+  random moments has geometric gaps);
+- ``ks_positive_share``: KS statistic between the per-session shares of positive feedback
+  (sessions with feedback; valence and its spread between people).
+
+``realism_score`` = 1 − the mean of the eight ``ks_*`` statistics that are defined. A KS statistic is undefined (NaN) when either side has no
 value (e.g. a teacher that never gives feedback has no feedback times; no Done session on one side
 has no completion times); an undefined component is left out of the mean, not counted as 0 or 1.
 A ratio is undefined when the human mean is 0. The score is NaN when no component is defined.
@@ -42,6 +49,8 @@ KS_COMPONENTS: tuple[str, ...] = (
     "ks_timing_feedback",
     "ks_time_to_completion",
     "ks_attempts",
+    "ks_feedback_gap",
+    "ks_positive_share",
 )
 _TRACE_COUNT = {"demonstration": "demonstrations", "feedback": "feedback"}
 _TRACE_PROGRESS = {"demonstration": "demo_progress", "feedback": "feedback_progress"}
@@ -85,7 +94,10 @@ def _numbers(session: Mapping[str, Any]) -> tuple:
             v = metrics.get(_TRACE_COUNT[m])
         counts.append(NAN if v is None else float(v))
     progress = [trace.get(_TRACE_PROGRESS[m]) or () for m in MODALITIES]
-    return counts, progress, _time_to_completion(metrics), _attempts(metrics)
+    gaps = trace.get("feedback_gaps") or ()
+    n_fb, n_pos = metrics.get("feedback"), metrics.get("feedback_positive")
+    share = float(n_pos) / float(n_fb) if n_fb and n_pos is not None else NAN
+    return counts, progress, _time_to_completion(metrics), _attempts(metrics), gaps, share
 
 
 class _Side:
@@ -102,6 +114,9 @@ class _Side:
         att = np.array([n[3] for n in numbers], dtype=float)
         self.time_to_completion = ttc[~np.isnan(ttc)]
         self.attempts = att[~np.isnan(att)]
+        self.feedback_gaps = np.array([g for n in numbers for g in n[4]], dtype=float)
+        share = np.array([n[5] for n in numbers], dtype=float)
+        self.positive_share = share[~np.isnan(share)]
 
 
 def _ratio(sim: np.ndarray, human: np.ndarray) -> float:
@@ -120,6 +135,8 @@ def _ks_components(s: _Side, h: _Side) -> dict[str, float]:
         out[f"ks_timing_{m}"] = ks_statistic(s.timing[m], h.timing[m])
     out["ks_time_to_completion"] = ks_statistic(s.time_to_completion, h.time_to_completion)
     out["ks_attempts"] = ks_statistic(s.attempts, h.attempts)
+    out["ks_feedback_gap"] = ks_statistic(s.feedback_gaps, h.feedback_gaps)
+    out["ks_positive_share"] = ks_statistic(s.positive_share, h.positive_share)
     return out
 
 
@@ -200,3 +217,92 @@ ks_timing_demonstration = _component("ks_timing_demonstration")
 ks_timing_feedback = _component("ks_timing_feedback")
 ks_time_to_completion = _component("ks_time_to_completion")
 ks_attempts = _component("ks_attempts")
+ks_feedback_gap = _component("ks_feedback_gap")
+ks_positive_share = _component("ks_positive_share")
+
+
+def human_ceiling(
+    human: Sequence[Mapping[str, Any]], n_sim: int, *, n_splits: int = 200, seed: int = 0, confidence: float = 0.95
+) -> dict[str, Any]:
+    """The realism people reach against other people, at a teacher's sample sizes.
+
+    The ``human`` sessions (one task) are split ``n_splits`` times at random into two disjoint
+    halves; each split's KS components are computed between the halves and rescaled from the
+    halves' sizes ``(a, b)`` to a teacher's ``(n_sim, n_human)`` by the null scaling of the KS
+    statistic, ``sqrt((1/n_sim + 1/n_human) / (1/a + 1/b))`` (capped at 1); the split's ceiling is
+    1 − the mean of the defined rescaled components. The estimate is the mean over splits, the
+    interval their central ``confidence`` share. A perfect generator of these people, run for
+    ``n_sim`` sessions, scores about this much.
+    """
+    n = len(human)
+    if n < 4 or n_sim < 1:
+        return {"estimate": NAN, "low": NAN, "high": NAN, "n_human": n, "n_sim": n_sim, "n_splits": 0}
+    a = n // 2
+    scale = math.sqrt((1.0 / n_sim + 1.0 / n) / (1.0 / a + 1.0 / (n - a)))
+    rng = np.random.default_rng(seed)
+    values = []
+    for _ in range(n_splits):
+        perm = rng.permutation(n)
+        ks = _ks_components(_Side([human[i] for i in perm[:a]]), _Side([human[i] for i in perm[a:]]))
+        defined = [min(1.0, ks[k] * scale) for k in KS_COMPONENTS if not math.isnan(ks[k])]
+        if defined:
+            values.append(1.0 - sum(defined) / len(defined))
+    if not values:
+        return {"estimate": NAN, "low": NAN, "high": NAN, "n_human": n, "n_sim": n_sim, "n_splits": 0}
+    tail = (1.0 - confidence) / 2.0 * 100.0
+    return {
+        "estimate": float(np.mean(values)),
+        "low": float(np.percentile(values, tail)),
+        "high": float(np.percentile(values, 100.0 - tail)),
+        "n_human": n,
+        "n_sim": n_sim,
+        "n_splits": len(values),
+    }
+
+
+def rank_confidence(
+    teachers: Sequence[Sequence[Mapping[str, Any]]],
+    human: Sequence[Mapping[str, Any]],
+    *,
+    n_resamples: int = 200,
+    seed: int = 0,
+    confidence: float = 0.95,
+) -> list[dict[str, Any]]:
+    """Per teacher (sessions lists, in any order): how sure its realism rank is.
+
+    Every resample draws the human sessions and each teacher's sessions with replacement, scores
+    every teacher and ranks them (1 = most realistic). Returns per teacher ``rank`` (the point
+    rank), ``rank_low`` / ``rank_high`` (the central ``confidence`` share of the resampled ranks)
+    and ``p_rank`` (the share of resamples in which the teacher holds its point rank).
+    """
+    k = len(teachers)
+    if k == 0:
+        return []
+    point = np.array([realism_score(t, human) for t in teachers], dtype=float)
+    point_rank = _ranks(point)
+    rng = np.random.default_rng(seed)
+    ranks = np.empty((n_resamples, k), dtype=int)
+    nh = len(human)
+    for b in range(n_resamples):
+        h = [human[i] for i in rng.integers(nh, size=nh)]
+        scores = [realism_score([t[i] for i in rng.integers(len(t), size=len(t))], h) if len(t) else NAN for t in teachers]
+        ranks[b] = _ranks(np.array(scores, dtype=float))
+    tail = (1.0 - confidence) / 2.0 * 100.0
+    return [
+        {
+            "rank": int(point_rank[j]),
+            "rank_low": int(np.floor(np.percentile(ranks[:, j], tail))),
+            "rank_high": int(np.ceil(np.percentile(ranks[:, j], 100.0 - tail))),
+            "p_rank": float(np.mean(ranks[:, j] == point_rank[j])),
+        }
+        for j in range(k)
+    ]
+
+
+def _ranks(scores: np.ndarray) -> np.ndarray:
+    """1-based ranks, highest score first; NaN last; ties by position."""
+    order = sorted(range(len(scores)), key=lambda j: (math.isnan(scores[j]), -scores[j] if not math.isnan(scores[j]) else 0.0, j))
+    ranks = np.empty(len(scores), dtype=int)
+    for r, j in enumerate(order, start=1):
+        ranks[j] = r
+    return ranks

@@ -7,7 +7,7 @@ HUMAN_RATE = TeacherSpec(
     factory="hirlbench.deploy:HumanRateTeacher",
     family="scripted",
     description="Intervenes at random with the dataset's decision-point label rates, content policy answers (baseline).",
-    version=1,
+    version=2,
 )
 
 

@@ -100,13 +100,14 @@ def _learned(name: str, description: str, params: dict, search_space: Any) -> Te
         factory=f"{_MODELS}:{name}",
         family="learned",
         description=description,
-        version=1,
+        version=2,
         params=params,
         search_space=search_space,
     )
 
 
-_LAYERED = {"decision": "argmax"}
+#: the paper's Fig. 3: intervene if stage 1 says so, then stage 2 picks the type ("argmax": the composed argmax)
+_LAYERED = {"decision": "staged"}
 
 LEARNED_TEACHERS: tuple[TeacherSpec, ...] = (
     _learned(

@@ -388,7 +388,7 @@ def flat_rf(
 
 def layered_rf(
     n_estimators=100, max_depth=None, min_samples_leaf=1, max_features="sqrt", class_weight=None,
-    decision="argmax", n_jobs=1, random_state=None,
+    decision="staged", n_jobs=1, random_state=None,
 ) -> LayeredClassifier:
     """The paper's layered random forest: the same forest settings in both stages."""
     args = (n_estimators, max_depth, min_samples_leaf, max_features, class_weight, n_jobs)
@@ -406,7 +406,7 @@ def xgboost(
 
 def layered_xgboost(
     n_estimators=200, max_depth=6, learning_rate=0.1, subsample=1.0, colsample_bytree=1.0, min_child_weight=1.0,
-    reg_lambda=1.0, class_weight=None, decision="argmax", n_jobs=1, random_state=None,
+    reg_lambda=1.0, class_weight=None, decision="staged", n_jobs=1, random_state=None,
 ) -> LayeredClassifier:
     """The layered model with xgboost in both stages."""
     args = (n_estimators, max_depth, learning_rate, subsample, colsample_bytree, min_child_weight, reg_lambda, n_jobs)
@@ -439,7 +439,7 @@ def _layered_resampled(make_sampler, rf_args, decision, random_state) -> Layered
 
 
 def smote_layered_rf(
-    k_neighbors=5, n_estimators=100, max_depth=None, min_samples_leaf=1, max_features="sqrt", decision="argmax",
+    k_neighbors=5, n_estimators=100, max_depth=None, min_samples_leaf=1, max_features="sqrt", decision="staged",
     n_jobs=1, random_state=None,
 ) -> LayeredClassifier:
     """The layered forest with SMOTE inside each stage."""
@@ -449,7 +449,7 @@ def smote_layered_rf(
 
 def borderline_smote_layered_rf(
     k_neighbors=5, m_neighbors=10, kind="borderline-1", n_estimators=100, max_depth=None, min_samples_leaf=1,
-    max_features="sqrt", decision="argmax", n_jobs=1, random_state=None,
+    max_features="sqrt", decision="staged", n_jobs=1, random_state=None,
 ) -> LayeredClassifier:
     """The layered forest with Borderline-SMOTE inside each stage."""
     from imblearn.over_sampling import BorderlineSMOTE
@@ -460,7 +460,7 @@ def borderline_smote_layered_rf(
 
 
 def adasyn_layered_rf(
-    n_neighbors=5, n_estimators=100, max_depth=None, min_samples_leaf=1, max_features="sqrt", decision="argmax",
+    n_neighbors=5, n_estimators=100, max_depth=None, min_samples_leaf=1, max_features="sqrt", decision="staged",
     n_jobs=1, random_state=None,
 ) -> LayeredClassifier:
     """The layered forest with ADASYN inside each stage (SMOTE where ADASYN finds no neighbours)."""
@@ -472,7 +472,7 @@ def adasyn_layered_rf(
 
 
 def smote_tomek_layered_rf(
-    k_neighbors=5, n_estimators=100, max_depth=None, min_samples_leaf=1, max_features="sqrt", decision="argmax",
+    k_neighbors=5, n_estimators=100, max_depth=None, min_samples_leaf=1, max_features="sqrt", decision="staged",
     n_jobs=1, random_state=None,
 ) -> LayeredClassifier:
     """The layered forest with SMOTE + Tomek-link cleaning inside each stage."""
@@ -485,7 +485,7 @@ def smote_tomek_layered_rf(
 
 def smote_enn_layered_rf(
     k_neighbors=5, enn_n_neighbors=3, n_estimators=100, max_depth=None, min_samples_leaf=1, max_features="sqrt",
-    decision="argmax", n_jobs=1, random_state=None,
+    decision="staged", n_jobs=1, random_state=None,
 ) -> LayeredClassifier:
     """The layered forest with SMOTE + edited-nearest-neighbours cleaning inside each stage."""
     from imblearn.combine import SMOTEENN
