@@ -1,4 +1,4 @@
-"""The published leaderboard is generated from its committed records, never edited by hand."""
+"""The published leaderboards are generated from their committed records, never edited by hand."""
 
 from __future__ import annotations
 
@@ -6,12 +6,21 @@ from pathlib import Path
 
 from hirlbench.leaderboard import build_leaderboard, load_records
 
-PUBLISHED = Path(__file__).resolve().parents[1] / "leaderboards" / "hirl-v1"
+FOLDER = Path(__file__).resolve().parents[1] / "leaderboards"
+NEWEST = max(FOLDER.glob("hirl-v*"), key=lambda p: int(p.name.split("-v")[1]))
 
 
-def test_published_tables_rebuild_byte_for_byte_from_their_records(tmp_path):
-    records = load_records(PUBLISHED)
+def test_the_newest_published_tables_rebuild_byte_for_byte_from_their_records(tmp_path):
+    records = load_records(NEWEST)
     assert len(records) > 3000
     build_leaderboard(records, tmp_path, seed=0)
     for name in ("leaderboard.md", "leaderboard.csv", "leaderboard.json", "leaderboard.html"):
-        assert (tmp_path / name).read_bytes() == (PUBLISHED / name).read_bytes(), name
+        assert (tmp_path / name).read_bytes() == (NEWEST / name).read_bytes(), name
+
+
+def test_older_leaderboards_keep_their_records_and_say_they_are_superseded():
+    older = [p for p in FOLDER.glob("hirl-v*") if p != NEWEST]
+    assert older
+    for folder in older:
+        assert len(load_records(folder)) > 3000
+        assert NEWEST.name in (folder / "SUPERSEDED.md").read_text()

@@ -63,7 +63,11 @@ def test_learned_teacher_common_checks(spec, data, tmp_path):
     assert model.classes_.tolist() == [0, 1, 2]
     pred = model.predict(X)
     assert set(np.unique(pred)) <= {0, 1, 2}
-    np.testing.assert_array_equal(pred, model.classes_[np.argmax(proba, axis=1)])
+    if getattr(model, "decision", "argmax") == "staged":  # the paper's Fig. 3 rule on the same probabilities
+        rule = np.where(1 - proba[:, 0] >= 0.5, np.where(proba[:, 1] >= proba[:, 2], 1, 2), 0)
+        np.testing.assert_array_equal(pred, rule)
+    else:
+        np.testing.assert_array_equal(pred, model.classes_[np.argmax(proba, axis=1)])
 
     again = small(spec, random_state=7).fit(X, y)
     np.testing.assert_array_equal(again.predict_proba(X), proba)

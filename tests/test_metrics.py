@@ -31,8 +31,10 @@ def _session(demos=(), feedback=(), *, done=True, ttc=100.0, attempts=3, demo_co
             "time_to_completion": ttc if done else None, "attempts": attempts if done else None,
             "demonstrations": n_demo, "feedback": n_fb, "demo_steps": 4 * n_demo, "total_reward": -50.0,
             "greedy_success": 1.0, "greedy_path_ratio": 1.2 if done else None,
+            "feedback_positive": (2 * n_fb) // 3,
         },
         "trace": {"demo_progress": list(demos), "feedback_progress": list(feedback),
+                  "feedback_gaps": np.round(np.diff(np.sort(np.asarray(feedback, dtype=float))) * 300, 3).tolist(),
                   "demonstrations": n_demo, "feedback": n_fb},
     }
 
@@ -144,7 +146,7 @@ def test_a_teacher_compared_with_itself_has_realism_exactly_one():
     report = realism_report(humans, humans)
     assert report["realism_score"] == 1.0
     assert all(report[k] == 0.0 for k in KS_COMPONENTS)
-    assert report["n_ks"] == 6
+    assert report["n_ks"] == len(KS_COMPONENTS) == 8
     assert report["rate_ratio_demonstration"] == report["rate_ratio_feedback"] == 1.0
     assert report["ratio_time_to_completion"] == report["ratio_attempts"] == 1.0
 
