@@ -26,7 +26,7 @@ from hirlbench.results import RecordStore
 from hirlbench_metrics.realism import realism_report
 
 SHA = "5" * 64
-DATASET = {"name": "hirl-synth-v1", "path": "datasets/hirl-synth-v1/sessions.parquet", "sha256": SHA}
+DATASET = {"name": "hirl-synth-v1", "path": "plugins/hirlbench_datasets/hirl-synth-v1/sessions.parquet", "sha256": SHA}
 PROVENANCE = {"schema_version": 1, "hirlbench_version": "0.1.0", "git_commit": None, "packages": {}}
 FAST = {"n_resamples": 200, "realism_resamples": 20}
 

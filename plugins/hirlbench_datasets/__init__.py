@@ -1,11 +1,17 @@
-"""Built-in datasets: the bundled synthetic teaching datasets ``hirl-synth-v2`` (default) and ``hirl-synth-v1``."""
+"""Built-in datasets: the bundled synthetic teaching datasets ``hirl-synth-v2`` (default) and ``hirl-synth-v1``.
 
+Each lives in a folder of this package (data file, datacard, checksum) and ships inside the
+wheel, found through :mod:`importlib.resources`, so a regular install finds them as an editable
+one does.
+"""
+
+from importlib.resources import files
 from pathlib import Path
 
 from hirlbench import DatasetSpec, hookimpl
 
-#: the repository's datasets/ folder (the package is installed in editable mode from the repo)
-DATASETS_DIR = Path(__file__).resolve().parents[2] / "datasets"
+#: this package's folder, which holds one folder per bundled dataset
+DATASETS_DIR = Path(str(files(__name__)))
 
 BUNDLED = (
     DatasetSpec(
