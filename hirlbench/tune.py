@@ -79,26 +79,28 @@ def macro_f1_objective(
 
 
 #: short deployments scored by the realism objective (kinematic backend: the same grid MDP)
-REALISM_SESSIONS = 8
+REALISM_SESSIONS = 10
 REALISM_TASKS = ("reach", "reach_obstacle", "sequential")
+REALISM_FOLDS = 5
 
 
 def realism_objective(
     spec: TeacherSpec, params: Mapping[str, Any], dataset: Dataset, protocol: str, seed: int
 ) -> float:
-    """Realism score of short deployments against participants the candidate was not fitted on.
+    """Realism score of short cross-fitted deployments against participants the models never saw.
 
-    Within the protocol's training participants, an inner grouped split fits the candidate on
-    some and holds out the rest as the human reference; the fitted model is deployed
-    (argmax decisions, the content policy of its training rows) for ``REALISM_SESSIONS``
-    sessions per task on the kinematic backend, and the registered ``realism_score`` metric
-    compares them with the held-out sessions; the objective is the mean over tasks. The
-    outer test participants are never seen.
+    Within the protocol's training participants (the outer test participants are never seen),
+    the candidate is cross-fitted as ``hirlbench run`` does it: :data:`REALISM_FOLDS` folds of
+    participants, each fold's model fitted on the other folds' decision points and deployed
+    (its decision rule, the per-task content of its training participants) in the sessions
+    ``i`` with ``i % folds == k``, ``REALISM_SESSIONS`` sessions per task on the kinematic
+    backend; the pooled sessions are compared with every inner participant's sessions by the
+    registered ``realism_score``; the objective is the mean over tasks.
     """
     from hirlbench.benchmark import session_seed
     from hirlbench.compile import compile_model
-    from hirlbench.deploy import ContentPolicy, DeployedTeacher
-    from hirlbench.evaluate import fit_teacher_model, grouped_participants
+    from hirlbench.deploy import DeployedTeacher, content_policies
+    from hirlbench.evaluate import fit_and_score, grouped_participants
     from hirlbench.plugins import get_registry
     from hirlbench.results import human_sessions, session_trace
     from hirlbench.session import run_session
@@ -106,22 +108,27 @@ def realism_objective(
     reg = get_registry()
     frame = dataset.frame
     outer_train, _ = grouped_participants(frame, seed)
-    inner = frame[frame["participant_id"].isin(outer_train)]
-    fit_p, ref_p = grouped_participants(inner, _inner_seed(seed, 0))
-    train = inner[inner["participant_id"].isin(fit_p)]
-    reference = inner[inner["participant_id"].isin(ref_p)]
-    model = fit_teacher_model(spec, train, params=dict(params) or None, seed=seed)
-    predictor = compile_model(model)
-    policy = ContentPolicy.from_frame(train)
+    inner = frame[frame["participant_id"].isin(outer_train)].reset_index(drop=True)
+    inner_data = Dataset(name=dataset.name, path=dataset.path, sha256=dataset.sha256, frame=inner)
+    folds = min(REALISM_FOLDS, inner["participant_id"].nunique())
+    record, models = fit_and_score(spec, inner_data, "decision", _inner_seed(seed, 0), params=dict(params) or None,
+                                   folds=folds)
+    who = inner["participant_id"].astype(str)
+    deployed = [
+        (compile_model(model), content_policies(inner[~who.isin(held)]))
+        for model, held in zip(models, record["fold_participants"])
+    ]
     score = reg.metric("realism_score")
     values = []
     for task in REALISM_TASKS:
         env = reg.task(task).make(backend="kinematic")
         sims = []
         for i in range(REALISM_SESSIONS):
-            res = run_session(env, DeployedTeacher(predictor, policy), seed=session_seed(seed, task, i), task_name=task)
+            predictor, policies = deployed[i % folds]
+            teacher = DeployedTeacher(predictor, policies[task])
+            res = run_session(env, teacher, seed=session_seed(seed, task, i), task_name=task)
             sims.append({"metrics": res.outcome, "trace": session_trace(res.rows)})
-        humans = human_sessions(reference[reference["task"] == task])
+        humans = human_sessions(inner[inner["task"] == task])
         value = score(sims, humans)
         if np.isfinite(value):
             values.append(value)
@@ -139,7 +146,7 @@ OBJECTIVES: dict[str, Objective] = {
         "realism",
         realism_objective,
         "maximize",
-        f"realism score of {REALISM_SESSIONS} kinematic sessions per task vs held-out inner participants",
+        f"realism score of {REALISM_SESSIONS} cross-fitted kinematic sessions per task vs the inner participants",
     ),
 }
 #: objectives named in the design whose implementation lands with another part of hirlbench
