@@ -20,15 +20,16 @@ class PeriodicCritic:
         return Feedback(+1 if good else -1)
 
 
+PERIODIC_CRITIC = TeacherSpec(
+    name="periodic_critic",
+    factory=PeriodicCritic,
+    family="scripted",
+    description="Example plugin: correct good/bad feedback on every k-th move.",
+    version=1,
+    params={"every": 4},
+)
+
+
 @hookimpl
 def register_teachers(register):
-    register(
-        TeacherSpec(
-            name="periodic_critic",
-            factory=PeriodicCritic,
-            family="scripted",
-            description="Example plugin: correct good/bad feedback on every k-th move.",
-            version=1,
-            params={"every": 4},
-        )
-    )
+    register(PERIODIC_CRITIC)
