@@ -199,3 +199,30 @@ def test_example_plugin_installs_lists_and_runs_in_a_session(tmp_path):
                          env={**os.environ, **env}, timeout=120)
     assert run.returncode == 0, run.stderr
     assert int(run.stdout.strip()) > 0
+
+
+def test_plugins_command_lists_each_plugin_with_what_it_registered_and_its_error(monkeypatch):
+    import json
+    import subprocess
+    import sys
+    import types
+
+    from hirlbench import cli_plugins, hookimpl
+    from hirlbench.plugins import build_registry, make_plugin_manager
+
+    broken = types.ModuleType("broken_plugin")
+
+    @hookimpl
+    def register_teachers(register):
+        raise RuntimeError("boom")
+
+    broken.register_teachers = register_teachers
+    pm, failures = make_plugin_manager(load_entry_points=False, extra=[("broken_plugin", broken)])
+    monkeypatch.setattr(cli_plugins, "registry", lambda: build_registry(pm, failures))
+    rows = {r["plugin"]: r for r in cli_plugins.plugin_rows()}
+    assert rows["hirlbench_panda"]["registered"]["tasks"] == ["reach", "reach_obstacle", "sequential"]
+    assert rows["hirlbench_panda"]["built_in"] and rows["hirlbench_panda"]["distribution"] == "hirlbench"
+    assert rows["broken_plugin"]["errors"][0]["stage"] == "register_teachers"
+    assert "boom" in rows["broken_plugin"]["errors"][0]["error"]
+    out = subprocess.run([sys.executable, "-m", "hirlbench.cli", "plugins", "--json"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and {r["plugin"] for r in json.loads(out.stdout)} >= {"hirlbench_teachers", "hirlbench_datasets"}
