@@ -12,7 +12,7 @@ evaluated without a teacher.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import pandas as pd
@@ -81,8 +81,15 @@ def run_session(
     participant_id: str = "",
     record_rows: bool = True,
     extra: dict[str, Any] | None = None,
+    on_row: Callable[[dict[str, Any]], None] | None = None,
 ) -> SessionResult:
-    """Run one teaching session of ``teacher`` on ``env`` and return its outcome (and rows)."""
+    """Run one teaching session of ``teacher`` on ``env`` and return its outcome (and rows).
+
+    ``on_row``, if given, is called with each schema v1 row (a dict keyed by column) as soon as
+    its step has run, so a caller can write rows while the session goes on.
+    """
+    if on_row is not None and not record_rows:
+        raise ValueError("on_row needs record_rows=True")
     config = config or SessionConfig()
     seeds = session_seeds(seed)
     env_seed = _seed_int(seeds["env"])
@@ -229,6 +236,8 @@ def run_session(
                         success if ended else False,
                     )
                 )
+                if on_row is not None:
+                    on_row(dict(zip(REQUIRED_COLUMNS, rows[-1])))
             cum_reward += float(reward)
             total_reward += float(reward)
             last_action = int(action)
