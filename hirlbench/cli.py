@@ -74,9 +74,9 @@ def list_cmd(
 
 def _register_commands() -> None:
     """Commands that live next to the code they drive register themselves here."""
-    from hirlbench import cli_bench, cli_dataset, cli_plugins, cli_predict
+    from hirlbench import cli_bench, cli_dataset, cli_plugins, cli_predict, cli_teach
 
-    for module in (cli_dataset, cli_predict, cli_bench, cli_plugins):
+    for module in (cli_dataset, cli_predict, cli_bench, cli_plugins, cli_teach):
         module.register(app, dataset_app)
 
 
