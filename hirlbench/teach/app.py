@@ -113,10 +113,8 @@ def create_app(study: Study, *, token: str | None = None, loopback: bool = True)
 
     async def study_info(request: Request) -> Response:
         cfg = study.config
-        tasks = []
-        for name in cfg.tasks:
-            spec = study.registry.task(name)
-            tasks.append({"name": name, "description": spec.description})
+        tasks = [{"name": name, "description": study.registry.task(name).description,
+                  "instructions": study.instructions(name)} for name in cfg.tasks]
         return JSONResponse({
             "tasks": tasks,
             "pace_s": cfg.pace_s,

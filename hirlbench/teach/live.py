@@ -258,7 +258,7 @@ class BrowserTeacher:
         if answer.kind == "takeover":
             live.mode = "takeover"
             self.takeovers += 1
-            live.note = "You are in control: move the arm with the keys, then hand back."
+            live.note = "Take-over started: each key press moves the hand one step."
             return _AGAIN
         if answer.kind == "handback":
             live.mode = "watch"

@@ -84,6 +84,7 @@ class Study:
         self.registry = registry
         self.recorder = Recorder(config.out, registry.names("tasks"))
         self.runs: dict[str, Run] = {}
+        self._instructions: dict[str, str] = {}
         self._lock = threading.Lock()
         self.started = time.time()
         self.recorder.log({"event": "study_started", "time": self.started, "config": config.as_dict()})
@@ -105,6 +106,24 @@ class Study:
             live = Live(run_id, pid, self.config.idle_pause_s, self.config.abandon_s)
             self.runs[run_id] = Run(live)
         return live
+
+    def instructions(self, task: str) -> str:
+        """What a participant is told about ``task``, from its geometry (targets, obstacle)."""
+        if task not in self._instructions:
+            env = self.registry.task(task).make(backend="kinematic" if "kinematic" in self.registry.task(task).backends else BACKEND)
+            try:
+                geo = env.geometry()
+            finally:
+                env.close()
+            n = len(geo.get("targets", [])) or 1
+            text = "Teach the robot to move its hand to the green target."
+            if n > 1:
+                text = (f"Teach the robot to visit {n} targets in turn: the one to reach now is green, the "
+                        "ones still to come are pale blue; when the hand reaches the green one, the next turns green.")
+            if geo.get("obstacle"):
+                text += " A brown box stands in the way: the arm cannot pass through it."
+            self._instructions[task] = text + " Each time the hand gets there, or after too many moves, the arm starts again from the same place."
+        return self._instructions[task]
 
     def run(self, run_id: str) -> Run:
         run = self.runs.get(run_id)

@@ -87,6 +87,8 @@ async function poll() {
   setTimeout(poll, POLL_MS);
 }
 
+function plural(n, word) { return `${n} ${word}${n === 1 ? "" : "s"}`; }
+
 function summaryTable(sessions) {
   if (!sessions.length) return "";
   const rows = sessions.map((s, i) => {
@@ -94,7 +96,7 @@ function summaryTable(sessions) {
     const outcome = s.outcome === "Done" ? `reached the target (attempt ${s.attempts})` :
       s.outcome === "Time" ? "time ran out" : (s.ended || "");
     return `<tr><td>${i + 1}. ${name}</td><td>${outcome}</td><td>${s.interventions ?? 0}</td>` +
-      `<td>${s.feedback ?? 0} (${s.feedback_positive ?? 0} good)</td><td>${s.demonstrations ?? 0} (${s.demo_steps ?? 0} moves)</td></tr>`;
+      `<td>${s.feedback ?? 0} (${s.feedback_positive ?? 0} good)</td><td>${s.demonstrations ?? 0} (${plural(s.demo_steps ?? 0, "move")})</td></tr>`;
   }).join("");
   return `<table class="summary"><thead><tr><th>task</th><th>outcome</th><th>interventions</th>` +
     `<th>judgements</th><th>demonstrations</th></tr></thead><tbody>${rows}</tbody></table>`;
@@ -106,7 +108,7 @@ async function render(st) {
     const i = st.sessions.length;
     const task = S.study.tasks[i];
     $("intro-title").textContent = `Task ${i + 1} of ${S.study.tasks.length}: ${task.name}`;
-    $("intro-text").textContent = task.description;
+    $("intro-text").textContent = task.instructions;
     $("last-summary").innerHTML = st.sessions.length ? `<h2>So far</h2>${summaryTable(st.sessions)}` : "";
     $("start-task").textContent = `Start task ${i + 1}`;
     return;
@@ -123,6 +125,7 @@ async function render(st) {
   if (st.version !== S.imageVersion) await loadImage(st.version);
   if (st.version !== S.shownVersion) { S.shownVersion = st.version; S.frameShownAt = performance.now(); }
   draw(f);
+  $("later-targets").hidden = !(f.geometry && f.geometry.targets.length > 1);
   const t = S.study.tasks[f.task_index];
   $("task-line").textContent = `Task ${f.task_index + 1} of ${f.n_tasks}: ${t ? t.name : f.task}`;
   const takeover = f.mode === "takeover";
@@ -145,7 +148,7 @@ async function render(st) {
   document.querySelectorAll(".moves button, #handback").forEach((b) => { b.disabled = !waiting; });
   const frac = Math.min(1, (performance.now() - S.frameShownAt) / (f.pace_s * 1000));
   $("pace-bar").style.width = takeover || !st.awaiting ? "0" : `${(1 - frac) * 100}%`;
-  if (st.note) $("note").textContent = st.note;
+  $("note").textContent = st.note || "";
 }
 
 async function loadImage(version) {
@@ -185,8 +188,11 @@ function draw(f) {
   const o = f.overlay;
   if (o) {
     o.targets.forEach((p, i) => {
-      ctx.strokeStyle = i === o.current_target ? "#0a0" : "rgba(40,90,220,0.7)"; ctx.lineWidth = 3;
+      const now = i === o.current_target;
+      ctx.strokeStyle = now ? "#0a0" : "rgba(120,150,200,0.8)"; ctx.lineWidth = now ? 3 : 2;
+      ctx.setLineDash(now ? [] : [4, 3]);
       ctx.beginPath(); ctx.arc(p[0], p[1], 10, 0, 2 * Math.PI); ctx.stroke();
+      ctx.setLineDash([]);
     });
     if (f.mode === "takeover") {
       o.moves.forEach((p, a) => arrow(ctx, o.ee, p, "#1565c0", 2, KEY_OF_ACTION[a]));
@@ -220,7 +226,7 @@ function drawPlan(f) {
   }
   g.targets.forEach((t, n) => {
     const [u, v] = cell(t[0], t[1]);
-    ctx.fillStyle = n === g.subgoal ? "#2e7d32" : "rgba(40,90,220,0.5)";
+    ctx.fillStyle = n === g.subgoal ? "#2e7d32" : "rgba(120,150,200,0.6)";
     ctx.beginPath(); ctx.arc(u + 0.5, v + 0.5, 0.35, 0, 2 * Math.PI); ctx.fill();
   });
   const [hu, hv] = cell(g.cell[0], g.cell[1]);
