@@ -275,3 +275,18 @@ def test_the_overlay_lands_on_the_rendered_target(task):
     tx, ty = o["targets"][o["current_target"]]
     assert abs(xs.mean() - tx) < 6 and abs(ys.mean() - ty) < 6, (xs.mean(), ys.mean(), tx, ty)
     assert o["moves"][4][1] < o["ee"][1] - 5 and o["moves"][5][1] > o["ee"][1] + 5  # up is up on screen
+
+
+def test_a_reloaded_tab_takes_its_session_back_once_the_old_page_is_quiet(tmp_path):
+    study = _study(tmp_path, idle_pause_s=0.3)
+    client = TestClient(create_app(study), base_url=LOCAL)
+    rid, old = _join(client)
+    assert client.post(f"/api/runs/{rid}/claim").status_code == 409  # the first page is alive
+    time.sleep(0.4)
+    r = client.post(f"/api/runs/{rid}/claim")
+    assert r.status_code == 200
+    new = {"X-Tab-Key": r.json()["tab_key"]}
+    assert client.get(f"/api/runs/{rid}/state", headers=new).status_code == 200
+    r = client.get(f"/api/runs/{rid}/state", headers=old)
+    assert r.status_code == 409 and "another tab" in r.json()["error"]
+    study.stop()
