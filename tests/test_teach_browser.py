@@ -177,6 +177,9 @@ def test_a_short_session_in_chromium_records_the_clicks_on_the_right_rows(tmp_pa
         sorted((e, s, v) for e, s, v, _ in feedback)
     for e, s, v, shown in feedback:  # the judged move is the one the page showed, and it ran
         assert int(at[(e, s)].action) == shown
+    delays = rows["reaction_delay_s"]
+    assert (delays[rows["label"] == "feedback"] > 0).all() and delays[rows["label"] != "feedback"].isna().all()
+    assert info["reaction_delay_s"]["n"] == 2
     demo_rows = rows[rows["label"] == "demonstration"]
     assert [(int(r.episode), int(r.step), int(r.action)) for r in demo_rows.itertuples()] == moves
     assert demo_rows["demo_id"].nunique() == 1  # one take-over = one demonstration

@@ -1,4 +1,4 @@
-"""The published leaderboard.html in a real browser: columns sort, no console errors, no network."""
+"""The newest published leaderboard.html in a real browser: columns sort, no console errors, no network."""
 
 from __future__ import annotations
 
@@ -10,7 +10,9 @@ from browser import launch
 
 from playwright.sync_api import sync_playwright
 
-PAGE = Path(__file__).resolve().parents[1] / "leaderboards" / "hirl-v1" / "leaderboard.html"
+FOLDER = Path(__file__).resolve().parents[1] / "leaderboards"
+#: the newest published leaderboard (as tests/test_leaderboard_published.py picks it)
+PAGE = max(FOLDER.glob("hirl-v*"), key=lambda p: int(p.name.split("-v")[1])) / "leaderboard.html"
 
 pytestmark = pytest.mark.browser
 

@@ -299,13 +299,14 @@ RowHook = Callable[[dict[str, Any]], None]
 
 
 def row_writer(teacher: BrowserTeacher, write: RowHook) -> RowHook:
-    """``on_row`` for :func:`run_session`: one demo id per take-over, response time, wall time."""
+    """``on_row`` for :func:`run_session`: one demo id per take-over, reaction delay, wall time."""
 
     def on_row(row: dict[str, Any]) -> None:
         row = dict(row)
         if row["label"] == "demonstration":
             row["demo_id"] = teacher.demo_id()
-        row["response_s"] = None if row["label"] == "none" or teacher.response_s is None else round(teacher.response_s, 3)
+        delay = teacher.response_s if row["label"] == "feedback" else None
+        row["reaction_delay_s"] = None if delay is None else max(round(delay, 3), 0.001)
         row["wall_time"] = round(time.time(), 3)
         write(row)
 

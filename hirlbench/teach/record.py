@@ -28,9 +28,10 @@ from hirlbench.data.validate import load_dataset
 
 DATA_FILE = "sessions.csv"
 LOG_FILE = "sessions.jsonl"
-#: extra columns (schema v1 keeps them as they are): wall-clock time of the move (Unix s) and how
-#: long the person took to answer the frame (s; empty when they did not answer)
-EXTRA_COLUMNS: tuple[str, ...] = ("wall_time", "response_s")
+#: extra columns (schema v1 keeps them as they are): on feedback rows, seconds from showing the
+#: judged move to the key press (the schema's optional ``reaction_delay_s``, empty elsewhere), and
+#: the wall-clock time of every move (Unix s)
+EXTRA_COLUMNS: tuple[str, ...] = ("reaction_delay_s", "wall_time")
 COLUMNS: tuple[str, ...] = (*REQUIRED_COLUMNS, *EXTRA_COLUMNS)
 
 
