@@ -70,6 +70,15 @@ def teach(
         fail("--token must be at least 16 characters")
     if not loopback and token is None:
         token = secrets.token_urlsafe(18)
+    if ":" in host:
+        fail(f"--host {host}: IPv6 addresses are not supported; use 127.0.0.1 or an IPv4 address")
+    try:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind((host, port))
+        sock.listen(128)  # connections wait in the backlog from the moment the URL is printed
+    except OSError as exc:
+        fail(f"cannot listen on {host}:{port}: {exc.strerror or exc}")
     config = StudyConfig(
         tasks=tasks, out=out, pace_s=pace, time_limit_s=time_limit, demo_budget=demo_budget,
         feedback_budget=feedback_budget, learner=learner, seed=seed, participant=participant,
@@ -78,14 +87,8 @@ def teach(
     try:
         study = Study(config, reg)
     except (StudyFolderError, UnknownNameError) as exc:
+        sock.close()
         fail(str(exc))
-    try:
-        sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM)
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        sock.bind((host, port))
-        sock.listen(128)  # connections wait in the backlog from the moment the URL is printed
-    except OSError as exc:
-        fail(f"cannot listen on {host}:{port}: {exc.strerror or exc}")
     serve(study, sock, host, token=token, loopback=loopback)
 
 
@@ -97,8 +100,7 @@ def serve(study, sock: socket.socket, host: str, *, token: Optional[str], loopba
 
     app = create_app(study, token=token, loopback=loopback)
     port = sock.getsockname()[1]
-    shown = f"[{host}]" if ":" in host else host
-    url = f"http://{shown}:{port}/" + (f"?token={token}" if token else "")
+    url = f"http://{host}:{port}/" + (f"?token={token}" if token else "")
     console.print(f"hirlbench teach: tasks {', '.join(study.config.tasks)}; recording to {study.recorder.path}",
                   highlight=False, soft_wrap=True)
     console.print(f"open {url}", highlight=False, soft_wrap=True)

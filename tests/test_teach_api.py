@@ -290,3 +290,27 @@ def test_a_reloaded_tab_takes_its_session_back_once_the_old_page_is_quiet(tmp_pa
     r = client.get(f"/api/runs/{rid}/state", headers=old)
     assert r.status_code == 409 and "another tab" in r.json()["error"]
     study.stop()
+
+
+def test_a_participant_whose_page_closed_before_any_task_can_join_again(tmp_path):
+    study = _study(tmp_path, idle_pause_s=0.3)
+    client = TestClient(create_app(study), base_url=LOCAL)
+    _join(client, "p9")
+    assert client.post("/api/runs", json={"participant_id": "p9", "consent": True}).status_code == 409
+    time.sleep(0.4)  # the first page is gone and never started a task
+    _join(client, "p9")
+    assert len(study.runs) == 1
+    study.stop()
+
+
+def test_a_port_in_use_is_one_sentence_and_creates_no_folder(tmp_path):
+    import socket
+
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen(1)
+        port = busy.getsockname()[1]
+        r = subprocess.run([*HIRLBENCH, "teach", "--port", str(port), "--out", str(tmp_path / "o")],
+                           capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and f"cannot listen on 127.0.0.1:{port}" in r.stderr, r.stderr
+    assert not (tmp_path / "o").exists()

@@ -146,7 +146,7 @@ class Live:
             "frame": self.frame,
             "note": self.note,
             "last_answer": self.last_answer,
-            "sessions": self.sessions,
+            "sessions": list(self.sessions),
             "stop_reason": self.stop_reason,
         }
 

@@ -98,8 +98,14 @@ class Study:
         if self.config.participant is not None and pid != self.config.participant:
             raise Refused(409, f"this study was started for participant {self.config.participant!r} only")
         with self._lock:
-            if any(r.live.participant_id == pid for r in self.runs.values()):
-                raise Refused(409, f"participant {pid!r} has already started; each participant runs the study once")
+            for rid, r in list(self.runs.items()):
+                if r.live.participant_id != pid:
+                    continue
+                with r.live.cond:
+                    abandoned = r.live.phase == "ready" and r.live.idle()
+                if not abandoned:
+                    raise Refused(409, f"participant {pid!r} has already started; each participant runs the study once")
+                del self.runs[rid]  # consented but never started a task, and the page is gone
             if pid in self.recorder.participants:
                 raise Refused(409, f"participant {pid!r} already has sessions in {self.config.out}; choose a new ID")
             run_id = secrets.token_urlsafe(12)
