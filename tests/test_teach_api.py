@@ -314,3 +314,21 @@ def test_a_port_in_use_is_one_sentence_and_creates_no_folder(tmp_path):
                            capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and f"cannot listen on 127.0.0.1:{port}" in r.stderr, r.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_a_session_whose_page_is_gone_pauses_then_ends_keeping_its_rows(tmp_path):
+    study = _study(tmp_path, idle_pause_s=0.4, abandon_s=2.0, pace_s=0.1, time_limit_s=600.0)
+    client = TestClient(create_app(study), base_url=LOCAL)
+    rid, key = _join(client)
+    client.post(f"/api/runs/{rid}/start", json={}, headers=key)
+    _wait(client, rid, key, lambda s: s["version"] >= 3)
+    live = study.run(rid).live
+    deadline = time.monotonic() + 30  # the page stops polling: no request from here on
+    while live.phase == "running" and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert live.phase == "stopped" and "closed" in live.stop_reason
+    rows = load_dataset(study.recorder.path)
+    # paused after ~0.4 s of silence (a few moves at 0.1 s pace), then no more moves
+    assert 3 <= len(rows) <= live.version <= 3 + 10
+    assert live.sessions[0]["ended"] == "stopped" and live.sessions[0]["valid"] is True
+    study.stop()
