@@ -185,7 +185,9 @@ def test_ks_components_by_hand_on_a_tiny_example():
     assert r["rate_ratio_demonstration"] == pytest.approx(1.0 / 2.5)
     assert r["rate_ratio_feedback"] == pytest.approx(1.0 / 1.5)
     assert r["ratio_time_to_completion"] == pytest.approx(150.0 / 200.0)
-    mean_ks = (2 / 3 + 1 / 3 + 1 + 1 + 0.5 + 0.5) / 6
+    # feedback gaps {30 s} vs {30 s}; positive shares {0, 1/2} vs {0, 1/2} (sessions with feedback)
+    assert r["ks_feedback_gap"] == 0.0 and r["ks_positive_share"] == 0.0
+    mean_ks = (2 / 3 + 1 / 3 + 1 + 1 + 0.5 + 0.5 + 0 + 0) / 8
     assert r["realism_score"] == pytest.approx(1 - mean_ks)
 
 
