@@ -1,0 +1,264 @@
+"""Exact numba traversal of fitted scikit-learn forests and trees (used by :mod:`hirlbench.compile`).
+
+:class:`ForestKernel` holds a compact copy of every tree's ``tree_`` arrays, all trees in one
+set of flat arrays: per node a float32 threshold, the right child (the left child of node ``i``
+is ``i + 1``: scikit-learn's depth-first order) and the feature, and per node the tree's class
+fractions (``tree_.value``). A leaf points right at itself with threshold ``-inf``, so a walk
+can take a fixed number of branch-free steps (the tree's depth) and several walks advance in
+lock-step: 8 rows through one tree in a batch, 8 trees for one row alone. Memory latency of
+the unpruned trees (about a million nodes per 100-tree forest) is what limits the walk; the
+lock-step keeps 8 loads in flight.
+
+The probabilities are scikit-learn's ``predict_proba`` bit for bit:
+
+- scikit-learn casts X to float32 and compares ``x <= threshold`` in float64; for a float32
+  ``x`` that is ``x <= t32`` with ``t32`` the threshold rounded *down* to float32, which is
+  what is stored;
+- a tree's probabilities are its leaf's ``tree_.value`` row (class fractions since
+  scikit-learn 1.4; asserted at build);
+- a forest adds the trees' rows in ``estimators_`` order into zeros and divides by the number
+  of trees, as ``ForestClassifier.predict_proba`` does with ``n_jobs=1``.
+
+Numba's cache goes to its own directory (:func:`cache_dir`), because LLVM's x86 cmov
+converter is switched off process-wide for these kernels (it turns the branch-free child
+selection back into a branch, ~3x slower) and numba's cache key does not include LLVM options.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+#: walks advanced in lock-step (rows of a batch, or trees for a single row)
+LANES = 8
+
+#: seconds spent compiling (or loading from numba's cache) on this process's first call
+FIRST_CALL_SECONDS: dict[str, float] = {}
+
+def cache_dir() -> Path:
+    """Where numba caches these kernels: ``$HIRLBENCH_KERNEL_CACHE`` or ``~/.cache/hirlbench/numba-kernels``."""
+    env = os.environ.get("HIRLBENCH_KERNEL_CACHE")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "hirlbench" / "numba-kernels"
+
+
+def _install_cache_locator() -> None:
+    """Send numba's cache for this file (and only this file) to :func:`cache_dir`."""
+    from numba.core import caching
+
+    this = os.path.abspath(__file__)
+
+    class _KernelCacheLocator(caching.UserProvidedCacheLocator):
+        def __init__(self, py_func, py_file):
+            super().__init__(py_func, py_file)
+            # one folder per checkout, so two checkouts do not evict each other's entries
+            self._cache_path = str(cache_dir() / self.get_suitable_cache_subpath(py_file))
+
+        @classmethod
+        def from_function(cls, py_func, py_file):
+            if os.path.abspath(py_file) != this:
+                return None
+            return caching._SourceFileBackedLocatorMixin.from_function.__func__(cls, py_func, py_file)
+
+    locators = caching.CacheImpl._locator_classes
+    if not any(k.__name__ == "_KernelCacheLocator" for k in locators):
+        locators.insert(0, _KernelCacheLocator)
+
+
+import llvmlite.binding as _llvm  # noqa: E402
+import numba  # noqa: E402
+
+# process-wide and before the first compile; numba's cache key ignores it (hence cache_dir())
+_llvm.set_option("", "-x86-cmov-converter=false")
+_install_cache_locator()
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def _keys(X, n_pad):
+    """:func:`float_keys` of float32(X), padded with copies of the last row; ``(keys, -1)`` or ``(_, bad row)``."""
+    n, nf = X.shape
+    xf = np.empty((n_pad, nf), np.float32)
+    for r in range(n_pad):
+        for f in range(nf):
+            v = np.float32(X[min(r, n - 1), f])
+            if math.isnan(v) or math.isinf(v):
+                return xf.view(np.int32), r
+            xf[r, f] = v + np.float32(0.0)  # -0.0 + 0.0 is +0.0: one key for zero
+    xs = xf.view(np.int32)
+    for r in range(n_pad):
+        for f in range(nf):
+            b = xs[r, f]
+            xs[r, f] = b ^ ((b >> 31) & 0x7FFFFFFF)
+    return xs, -1
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def _forest_proba(X, nodes, shift, mask, roots, val, out):
+    """``out[r] = mean over trees of val[leaf(tree, X[r])]`` (trees added in order); False if X is not finite."""
+    n = X.shape[0]
+    nc = out.shape[1]
+    n_trees = roots.shape[0]
+    n_pad = ((n + LANES - 1) // LANES) * LANES
+    xs, bad = _keys(X, n_pad)
+    if bad >= 0:
+        return bad
+    for r in range(n):
+        for c in range(nc):
+            out[r, c] = 0.0
+    node = np.empty(LANES, np.int64)
+    if n >= LANES:
+        # rows interleaved: LANES rows walk one tree in lock-step, trees in order
+        for b in range(0, n_pad, LANES):
+            for t in range(n_trees):
+                root = roots[t]
+                for j in range(LANES):
+                    node[j] = root
+                moved = True
+                while moved:
+                    moved = False
+                    for j in range(LANES):
+                        k = node[j]
+                        p = nodes[k, 1]
+                        nxt = (p >> shift) if xs[b + j, p & mask] > nodes[k, 0] else k + 1
+                        moved |= nxt != k
+                        node[j] = nxt
+                for j in range(min(LANES, n - b)):
+                    k = node[j]
+                    for c in range(nc):
+                        out[b + j, c] += val[k, c]
+    else:
+        # one row (or a few): LANES trees walk in lock-step, then add in tree order
+        for r in range(n):
+            for t0 in range(0, n_trees, LANES):
+                for j in range(LANES):
+                    node[j] = roots[min(t0 + j, n_trees - 1)]
+                moved = True
+                while moved:
+                    moved = False
+                    for j in range(LANES):
+                        k = node[j]
+                        p = nodes[k, 1]
+                        nxt = (p >> shift) if xs[r, p & mask] > nodes[k, 0] else k + 1
+                        moved |= nxt != k
+                        node[j] = nxt
+                for j in range(min(LANES, n_trees - t0)):
+                    k = node[j]
+                    for c in range(nc):
+                        out[r, c] += val[k, c]
+    for r in range(n):
+        for c in range(nc):
+            out[r, c] /= n_trees
+    return -1
+
+
+def _depth_first(tree: Any) -> tuple[np.ndarray, ...]:
+    """``(right, feature, threshold, value, is_leaf)`` with nodes in depth-first order (left child = i + 1)."""
+    t = tree.tree_
+    left, right = t.children_left, t.children_right
+    internal = left >= 0
+    order = np.arange(t.node_count)
+    if not np.all(left[internal] == order[internal] + 1):
+        # another builder's order (best-first with max_leaf_nodes): renumber depth-first
+        order, stack = [], [0]
+        while stack:
+            i = stack.pop()
+            order.append(i)
+            if left[i] >= 0:
+                stack.extend((right[i], left[i]))
+        order = np.asarray(order)
+    new = np.empty(t.node_count, np.int64)
+    new[order] = np.arange(t.node_count)
+    is_leaf = left[order] < 0
+    r = np.where(is_leaf, np.arange(t.node_count), new[np.where(is_leaf, 0, right[order])])
+    if not np.all(np.where(is_leaf, True, new[left[order].clip(0)] == np.arange(t.node_count) + 1)):
+        raise ValueError("a tree's nodes could not be put in depth-first order")
+    return r, t.feature[order], t.threshold[order], t.value[order], is_leaf
+
+
+def float_keys(x: np.ndarray) -> np.ndarray:
+    """int32 keys ordered as the float32 values ``x`` (+0.0 for -0.0): ``a <= b`` iff ``key(a) <= key(b)``."""
+    b = (np.asarray(x, dtype=np.float32) + np.float32(0.0)).view(np.int32)
+    return b ^ ((b >> 31) & np.int32(0x7FFFFFFF))
+
+
+def _round_down_f32(thr: np.ndarray) -> np.ndarray:
+    """The largest float32 <= each float64 threshold: ``x32 <= t`` iff ``x32 <= t32`` for float32 ``x32``."""
+    t32 = thr.astype(np.float32)
+    above = t32.astype(np.float64) > thr
+    t32[above] = np.nextafter(t32[above], np.float32(-np.inf))
+    return t32
+
+
+class ForestKernel:
+    """A compiled scikit-learn classification forest (or one tree): ``predict_proba`` bit for bit.
+
+    ``estimator``: a fitted ``DecisionTreeClassifier``/``ExtraTreeClassifier`` or a forest of
+    them (``RandomForestClassifier``, ``ExtraTreesClassifier``, imbalanced-learn's
+    ``BalancedRandomForestClassifier``) with one output. Raises ValueError for anything else.
+    """
+
+    def __init__(self, estimator: Any):
+        trees = list(getattr(estimator, "estimators_", [estimator]))
+        if not trees or not all(hasattr(t, "tree_") for t in trees):
+            raise ValueError(f"{type(estimator).__name__} is not a fitted tree or forest of trees")
+        if getattr(estimator, "n_outputs_", 1) != 1:
+            raise ValueError("only single-output forests have a kernel")
+        self.n_classes = int(np.atleast_1d(estimator.n_classes_)[0])
+        self.n_features = int(estimator.n_features_in_)
+        rights, feats, keys_all, vals, roots = [], [], [], [], []
+        offset = 0
+        for tree in trees:
+            right, feature, threshold, value, is_leaf = _depth_first(tree)
+            if value.shape[1] != 1 or value.shape[2] != self.n_classes:
+                raise ValueError("a tree's value array does not have one output of the forest's classes")
+            value = value[:, 0, :]
+            # predict_proba returns the leaf's value row unnormalised: it must hold class fractions
+            sums = value[is_leaf].sum(axis=1)
+            if not np.allclose(sums, 1.0, rtol=0, atol=1e-9):
+                raise ValueError("tree_.value does not hold class fractions (scikit-learn < 1.4?)")
+            keys = float_keys(_round_down_f32(threshold))
+            keys[is_leaf] = np.iinfo(np.int32).min  # every finite x is above it: a leaf points right at itself
+            keys_all.append(keys)
+            rights.append(right + offset)
+            feats.append(np.where(is_leaf, 0, feature))
+            vals.append(value)
+            roots.append(offset)
+            offset += len(right)
+        self.shift = max(1, int(self.n_features - 1).bit_length())
+        if offset >= 2 ** (31 - self.shift):
+            raise ValueError("forest too large for the kernel's packed 32-bit nodes")
+        self.nodes = np.empty((offset, 2), dtype=np.int32)  # [threshold key, right child << shift | feature]
+        self.nodes[:, 0] = np.concatenate(keys_all)
+        self.nodes[:, 1] = (np.concatenate(rights) << self.shift) | np.concatenate(feats)
+        self.val = np.ascontiguousarray(np.concatenate(vals), dtype=np.float64)
+        self.roots = np.asarray(roots, dtype=np.int64)
+        self.n_nodes = offset
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the compact arrays."""
+        return sum(a.nbytes for a in (self.nodes, self.val, self.roots))
+
+    def __call__(self, X: np.ndarray) -> np.ndarray:
+        X = np.ascontiguousarray(X, dtype=np.float64)
+        if X.ndim != 2 or X.shape[1] != self.n_features:
+            raise ValueError(f"X has shape {X.shape}, the forest expects {self.n_features} features")
+        out = np.empty((X.shape[0], self.n_classes))
+        if not len(X):
+            return out
+        fn = _forest_proba
+        first = "forest_proba" not in FIRST_CALL_SECONDS
+        started = time.perf_counter()
+        bad = fn(X, self.nodes, self.shift, (1 << self.shift) - 1, self.roots, self.val, out)
+        if first:
+            FIRST_CALL_SECONDS["forest_proba"] = time.perf_counter() - started
+        if bad >= 0:
+            raise ValueError(f"row {bad} of X contains NaN, infinity or a value too large for float32")
+        return out

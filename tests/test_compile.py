@@ -1,0 +1,166 @@
+"""Compiled decision models: forests in the exact kernel equal scikit-learn bit for bit; ONNX elsewhere."""
+
+from __future__ import annotations
+
+import inspect
+import os
+import pickle
+import subprocess
+import sys
+import warnings
+
+import numpy as np
+import pytest
+from sklearn.ensemble import ExtraTreesClassifier, RandomForestClassifier
+from sklearn.tree import DecisionTreeClassifier
+
+from hirlbench.compile import CompiledModel, CompileError, check_equal, compile_model
+from hirlbench.data.catalog import open_dataset
+from hirlbench.data.features import compute_features
+from hirlbench.evaluate import fit_teacher_model, label_codes
+from hirlbench.forest_kernel import ForestKernel
+from hirlbench.plugins import get_registry
+from hirlbench.registry import resolve
+
+REG = get_registry()
+#: every built-in learned teacher whose stages are scikit-learn / imbalanced-learn forests
+FOREST_TEACHERS = [s.name for s in REG.items("teachers") if s.family == "learned" and s.name.endswith("rf")]
+
+
+@pytest.fixture(scope="module")
+def bundled():
+    """The bundled dataset's feature rows and labels (every row a model is trained on in a run)."""
+    frame = open_dataset().frame
+    return frame, compute_features(frame), label_codes(frame)
+
+
+def _fit(name, frame, **params):
+    spec = REG.teacher(name)
+    accepted = inspect.signature(resolve(spec.factory)).parameters
+    small = {"n_estimators": 8} if "n_estimators" in accepted else {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return fit_teacher_model(spec, frame, params={**small, **params}, seed=0)
+
+
+def test_the_forest_teachers_are_all_found():
+    assert {"flat_rf", "layered_rf", "balanced_rf", "smote_flat_rf", "smote_layered_rf"} <= set(FOREST_TEACHERS)
+
+
+@pytest.mark.parametrize("name", FOREST_TEACHERS)
+def test_forest_teachers_decide_exactly_as_the_fitted_model_on_every_training_row(name, bundled):
+    frame, X, _ = bundled
+    model = _fit(name, frame)
+    compiled = compile_model(model, X_check=X)
+    assert compiled.exact and set(compiled.backends) <= {"kernel", "constant"} and "kernel" in compiled.backends
+    np.testing.assert_array_equal(compiled.predict_proba(X), model.predict_proba(X))  # bit for bit
+    labels = model.predict(X)
+    np.testing.assert_array_equal(compiled.decide_labels(X), labels)
+    np.testing.assert_array_equal(compiled.predict_labels(compiled.predict_proba(X), X), labels)
+    # one row at a time (the one-row path walks trees in lock-step instead of rows)
+    for i in np.random.default_rng(0).choice(len(X), 40, replace=False):
+        x = X[i : i + 1]
+        assert compiled.predict_proba(x).tobytes() == model.predict_proba(x).tobytes()
+        assert compiled.predict_label(compiled.predict_proba(x), x) == labels[i]
+    assert compiled.guarded_rows == 0  # no row was handed to the fitted model
+
+
+def test_the_staged_layered_rule_is_exact_too(bundled):
+    frame, X, _ = bundled
+    model = _fit("layered_rf", frame, decision="staged")
+    compiled = compile_model(model, X_check=X)
+    assert compiled.exact and compiled.staged
+    np.testing.assert_array_equal(compiled.decide_labels(X), model.predict(X))
+    assert compiled.guarded_rows == 0
+
+
+@pytest.mark.slow
+def test_the_default_layered_forest_decides_exactly_on_the_runs_training_rows(bundled):
+    """The main job's model (100 unpruned trees per stage) on every row it is fitted on."""
+    frame, X, _ = bundled
+    model = _fit("layered_rf", frame, n_estimators=100)
+    compiled = compile_model(model, X_check=X)
+    assert compiled.exact and compiled.guarded_rows == 0
+    np.testing.assert_array_equal(compiled.decide_labels(X), model.predict(X))
+
+
+def _threshold_rows(forest, n_features, rng):
+    """Rows sitting on, and one float32 step either side of, the forest's thresholds."""
+    thr = np.concatenate([t.tree_.threshold[t.tree_.children_left >= 0] for t in forest.estimators_])
+    t32 = thr.astype(np.float32)
+    near = np.concatenate([t32, np.nextafter(t32, np.float32(np.inf)), np.nextafter(t32, np.float32(-np.inf)), thr])
+    rows = rng.normal(size=(len(near), n_features))
+    rows[np.arange(len(near)), rng.integers(0, n_features, len(near))] = near
+    return rows
+
+
+@pytest.mark.parametrize(
+    "estimator",
+    [
+        RandomForestClassifier(n_estimators=7, random_state=0),
+        ExtraTreesClassifier(n_estimators=5, random_state=0),  # random float64 thresholds
+        RandomForestClassifier(n_estimators=3, max_leaf_nodes=40, random_state=0),  # best-first node order
+        RandomForestClassifier(n_estimators=4, class_weight="balanced", min_samples_leaf=3, random_state=0),
+        DecisionTreeClassifier(random_state=0),
+    ],
+    ids=["random_forest", "extra_trees", "best_first", "class_weight", "one_tree"],
+)
+def test_kernel_probabilities_equal_scikit_learns_on_and_beside_every_threshold(estimator):
+    rng = np.random.default_rng(1)
+    X = rng.normal(size=(400, 5)) * np.array([1, 10, 1e-3, 100, 1])
+    y = (X[:, 0] + rng.normal(size=400) > 0).astype(int) + (X[:, 1] > 5)
+    estimator.fit(X, y)
+    kernel = ForestKernel(estimator)
+    forest = estimator if hasattr(estimator, "estimators_") else type("F", (), {"estimators_": [estimator]})
+    rows = np.vstack([X, _threshold_rows(forest, 5, rng), -np.zeros((1, 5)), np.zeros((1, 5))])
+    for batch in (rows, rows[:3], rows[:1], rows[:9]):
+        assert kernel(batch).tobytes() == estimator.predict_proba(batch).tobytes()
+
+
+def test_a_row_with_nan_is_refused_like_the_fitted_model_refuses_it(bundled):
+    frame, X, _ = bundled
+    model = _fit("flat_rf", frame)
+    compiled = compile_model(model)
+    bad = X[:3].copy()
+    bad[1, 2] = np.nan
+    with pytest.raises(ValueError):
+        model.predict_proba(bad)
+    with pytest.raises(ValueError, match="row 1"):
+        compiled.predict_proba(bad)
+
+
+def test_models_without_a_kernel_keep_onnx_with_the_guard(bundled):
+    frame, X, _ = bundled
+    model = _fit("logistic", frame)
+    compiled = compile_model(model, X_check=X)
+    assert not compiled.exact and compiled.backends == ("onnx",)
+    np.testing.assert_array_equal(compiled.decide_labels(X), model.predict(X))
+
+
+def test_an_exact_model_that_differs_by_one_bit_is_refused(bundled):
+    frame, X, _ = bundled
+    model = _fit("flat_rf", frame)
+    compiled = CompiledModel(model)
+    compiled.stage.kernel.val = np.nextafter(compiled.stage.kernel.val, 2.0)  # every leaf one ulp off
+    with pytest.raises(CompileError, match="differs"):
+        check_equal(model, compiled, X[:200])
+
+
+def test_a_compiled_forest_survives_pickling_for_worker_processes(bundled):
+    frame, X, _ = bundled
+    compiled = compile_model(_fit("layered_rf", frame))
+    again = pickle.loads(pickle.dumps(compiled))
+    np.testing.assert_array_equal(again.predict_proba(X[:50]), compiled.predict_proba(X[:50]))
+
+
+@pytest.mark.slow
+def test_kernels_are_cached_in_their_own_directory(tmp_path):
+    code = (
+        "import numpy as np; from sklearn.tree import DecisionTreeClassifier;"
+        "from hirlbench.forest_kernel import ForestKernel;"
+        "X = np.random.default_rng(0).normal(size=(50, 3)); y = (X[:, 0] > 0).astype(int);"
+        "ForestKernel(DecisionTreeClassifier().fit(X, y))(X)"
+    )
+    env = {**os.environ, "HIRLBENCH_KERNEL_CACHE": str(tmp_path)}
+    subprocess.run([sys.executable, "-c", code], check=True, env=env)
+    assert list(tmp_path.rglob("*forest_proba*.nbi")) and list(tmp_path.rglob("*.nbc"))
