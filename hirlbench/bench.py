@@ -2,14 +2,23 @@
 
 (a) loop overhead: teaching-loop moves/s (pybullet backend, `none` teacher) vs raw panda-gym
     ``PandaReach-v3`` steps/s; (b) one-decision latency, scikit-learn vs compiled, per learned
-    teacher; (c) vectorised kinematic vs scalar pybullet session throughput; (d) sessions/s with
-    N workers vs 1 (pybullet backend).
+    teacher; (c) vectorised kinematic vs scalar pybullet session throughput, with the learned
+    ``layered_rf`` and with the scripted ``oracle``; (d) sessions/s with N workers vs 1 (pybullet
+    backend); (e) sessions per hour of ``layered_rf`` on the kinematic backend on all cores.
+
+Each ratio comes with ``limits``: where its time goes, measured (a profile of the measured
+work grouped by module, or the parts of a decision timed apart), so a short figure says what
+to speed up next.
 """
 
 from __future__ import annotations
 
+import cProfile
 import os
+import pstats
+import tempfile
 import time
+from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
@@ -91,9 +100,55 @@ def decision_latency(teachers=DEFAULT_DECISION_TEACHERS, dataset=None, seed: int
         # the deployed argmax decision (what a session calls), and the probabilities (`sample` mode)
         t_c = _best_of(lambda: [compiled.decide_labels(x) for x in one]) / len(one)
         t_p = _best_of(lambda: [compiled.predict_proba(x) for x in one]) / len(one)
-        out[name] = {"sklearn_us": t_sk * 1e6, "compiled_us": t_c * 1e6, "speedup": t_sk / t_c,
-                     "compiled_proba_us": t_p * 1e6, "speedup_proba": t_sk / t_p}
+        row = {"sklearn_us": t_sk * 1e6, "compiled_us": t_c * 1e6, "speedup": t_sk / t_c,
+               "compiled_proba_us": t_p * 1e6, "speedup_proba": t_sk / t_p,
+               "backends": list(compiled.backends), "exact": compiled.exact}
+        # the walk itself, apart from the Python around it (what limits the decision)
+        stages = [s for s in (getattr(compiled, "stage1", None), getattr(compiled, "stage", None)) if s is not None]
+        if stages:
+            t_w = _best_of(lambda: [stages[0](x) for x in one]) / len(one)
+            row["first_stage_us"] = t_w * 1e6
+        out[name] = row
     return out
+
+
+def _module_of(filename: str) -> str:
+    """A readable owner for a profiled function: ``hirlbench/x.py``, a plugin file, or a library name."""
+    parts = Path(filename).parts
+    for anchor in ("hirlbench", "plugins"):
+        if anchor in parts and "site-packages" not in parts:
+            i = len(parts) - 1 - parts[::-1].index(anchor)
+            return "/".join(parts[i:])
+    if "site-packages" in parts:
+        return parts[parts.index("site-packages") + 1].split(".")[0]
+    return "python" if filename.startswith(("<", "~")) or not filename else Path(filename).name
+
+
+def profile_shares(fn: Callable[[], Any], top: int = 4) -> list[dict[str, Any]]:
+    """Run ``fn`` under cProfile: the ``top`` modules by own time, with their share of all own time.
+
+    Compiled code (the numba forest kernel, ONNX Runtime, NumPy's C loops) counts towards the
+    module that calls it.
+    """
+    prof = cProfile.Profile()
+    prof.enable()
+    fn()
+    prof.disable()
+    stats = pstats.Stats(prof).stats  # (file, line, name) -> (cc, nc, tottime, cumtime, callers)
+    by: dict[str, float] = {}
+    for (filename, _, fname), (_, _, tottime, _, callers) in stats.items():
+        owner = _module_of(filename)
+        if filename == "~" and callers:  # a builtin / C function: charge its callers
+            caller = max(callers.items(), key=lambda kv: kv[1][2])[0]
+            owner = _module_of(caller[0])
+        by[owner] = by.get(owner, 0.0) + tottime
+    total = sum(by.values()) or 1.0
+    ranked = sorted(by.items(), key=lambda kv: -kv[1])[:top]
+    return [{"module": m, "share": round(t / total, 3)} for m, t in ranked]
+
+
+def _describe(shares: list[dict[str, Any]]) -> str:
+    return ", ".join(f"{d['module']} {d['share']:.0%}" for d in shares)
 
 
 def parallel_speedup(workers: int = 2, sessions: int = 60, teacher: str = "huang", task: str = "sequential") -> dict[str, float]:
@@ -117,6 +172,60 @@ def parallel_speedup(workers: int = 2, sessions: int = 60, teacher: str = "huang
     return {"workers": workers, "sessions": sessions, "one_worker_s": one, "n_workers_s": many, "speedup": one / many}
 
 
+_PLAN_FILES: dict[str, Any] = {}
+
+
+def _vector_chunk(plan_file: str, task: str, seeds: list, batch_size: int) -> tuple[int, float]:
+    """Worker side of :func:`sessions_per_hour`: (sessions, busy seconds); the plan is loaded once per process."""
+    import pickle
+
+    from hirlbench.vector_session import run_sessions_vectorised
+
+    if plan_file not in _PLAN_FILES:
+        with open(plan_file, "rb") as fh:
+            _PLAN_FILES[plan_file] = pickle.load(fh)
+    started = time.perf_counter()
+    res = run_sessions_vectorised(task, _PLAN_FILES[plan_file], seeds, batch_size=batch_size)
+    return len(res), time.perf_counter() - started
+
+
+def sessions_per_hour(
+    teacher: str = "layered_rf", task: str = "reach_obstacle", sessions: int = 4000,
+    workers: int | None = None, batch_size: int = 250,
+) -> dict[str, Any]:
+    """Steady-state sessions per hour of the vectorised kinematic loop on ``workers`` processes (default: all cores).
+
+    The teacher is fitted and compiled once (not timed) and loaded once per worker; the pool is
+    warmed with one chunk per worker before the timed ``sessions`` run in chunks of
+    ``batch_size``. ``busy_share`` is the workers' summed busy time over ``workers`` x wall time.
+    """
+    import pickle
+
+    from joblib import Parallel, delayed
+
+    from hirlbench.benchmark import session_seed
+    from hirlbench.vector_session import learned_plan
+
+    workers = workers or os.cpu_count() or 1
+    plan = learned_plan(teacher)
+    with tempfile.TemporaryDirectory() as tmp:
+        plan_file = os.path.join(tmp, "plan.pkl")
+        with open(plan_file, "wb") as fh:
+            pickle.dump(plan, fh, protocol=pickle.HIGHEST_PROTOCOL)
+        seeds = [session_seed(0, task, i) for i in range(sessions)]
+        chunks = [seeds[i : i + batch_size] for i in range(0, sessions, batch_size)]
+        with Parallel(n_jobs=workers) as pool:
+            pool(delayed(_vector_chunk)(plan_file, task, chunks[0][:50], batch_size) for _ in range(workers))
+            started = time.perf_counter()
+            done = pool(delayed(_vector_chunk)(plan_file, task, c, batch_size) for c in chunks)
+            wall = time.perf_counter() - started
+    busy = sum(b for _, b in done)
+    n = sum(k for k, _ in done)
+    return {"teacher": teacher, "task": task, "sessions": n, "workers": workers, "batch_size": batch_size,
+            "seconds": wall, "sessions_per_hour": n / wall * 3600, "per_worker_sessions_per_s": n / busy,
+            "busy_share": busy / (workers * wall)}
+
+
 def run_bench(quick: bool = False) -> dict[str, Any]:
     """All four measurements; ``quick`` uses fewer repetitions."""
     raw = raw_panda_steps_per_second(1000 if quick else 3000)
@@ -124,19 +233,96 @@ def run_bench(quick: bool = False) -> dict[str, Any]:
     latency = decision_latency(("layered_rf", "logistic") if quick else DEFAULT_DECISION_TEACHERS)
     from hirlbench.vector_session import measure_throughput
 
-    kin = measure_throughput("reach_obstacle", "layered_rf", 200 if quick else 1000)
+    from hirlbench.vector_session import learned_plan, run_sessions_vectorised
+
+    n_kin = 200 if quick else 1000
+    kin = measure_throughput("reach_obstacle", "layered_rf", n_kin)
+    kin_s = measure_throughput("reach_obstacle", "oracle", n_kin)
     par = parallel_speedup(workers=min(2, os.cpu_count() or 1), sessions=24 if quick else 60)
-    rf = [v["speedup"] for k, v in latency.items() if k.endswith("rf")]
+    sph = sessions_per_hour(sessions=1000 if quick else 4000)
+    rf = {k: v for k, v in latency.items() if k.endswith("rf")} or latency
+    worst = min(rf, key=lambda k: rf[k]["speedup"])
+
+    # what limits each ratio, measured
+    from hirlbench.session import run_session
+
+    def pybullet_loop():
+        from hirlbench.plugins import get_registry
+
+        env = get_registry().task("reach").make(backend="pybullet")
+        run_session(env, get_registry().teacher("none").build(), seed=0, record_rows=True)
+        env.close()
+
+    from hirlbench.benchmark import session_seed
+
+    seeds = [session_seed(0, "reach_obstacle", i) for i in range(250)]
+    plan = learned_plan("layered_rf")
+    w = latency[worst]
+    walk = w.get("first_stage_us")
+    limits = {
+        "loop_overhead": "teaching loop per move (pybullet, none teacher): " + _describe(profile_shares(pybullet_loop)),
+        "decision_speedup": (
+            f"worst forest {worst}: {w['compiled_us']:.1f} us per decision"
+            + (f", of which {walk:.1f} us is the first stage's kernel call (walk + its Python wrapper)" if walk else "")
+            + f"; backends {'/'.join(w['backends'])}; the unpruned forests' node loads (memory latency)"
+        ),
+        "kinematic_speedup": "vectorised layered_rf loop: " + _describe(profile_shares(lambda: run_sessions_vectorised("reach_obstacle", plan, seeds, batch_size=250))),
+        "kinematic_speedup_scripted": "vectorised oracle loop: " + _describe(profile_shares(lambda: run_sessions_vectorised("reach_obstacle", "oracle", seeds, batch_size=250))),
+        "parallel_speedup": (
+            f"{par['workers']} workers over {par['sessions']} pybullet sessions: {par['one_worker_s']:.2f} s -> "
+            f"{par['n_workers_s']:.2f} s; the ideal is {par['workers']}x: dispatch and pickling per chunk, and the "
+            f"machine's other load on the second core"
+        ),
+        "sessions_per_hour": (
+            f"{sph['workers']} workers x {sph['per_worker_sessions_per_s']:.0f} sessions/s each while busy, "
+            f"workers busy {sph['busy_share']:.0%} of the wall time; per worker the vectorised loop (see kinematic_speedup)"
+        ),
+    }
     return {
         "loop_overhead": loop / raw,
-        "decision_speedup": min(rf) if rf else min(v["speedup"] for v in latency.values()),
+        "decision_speedup": rf[worst]["speedup"],
         "kinematic_speedup": kin["speedup_vs_pybullet"],
+        "kinematic_speedup_scripted": kin_s["speedup_vs_pybullet"],
         "parallel_speedup": par["speedup"],
+        "sessions_per_hour": sph["sessions_per_hour"],
+        "limits": limits,
         "absolute": {
             "raw_panda_steps_per_s": raw,
             "loop_moves_per_s": loop,
             "decision_latency": latency,
+            "kernel_first_call": kernel_first_call(),
             "kinematic": kin,
+            "kinematic_scripted": kin_s,
             "parallel": par,
+            "sessions_per_hour": sph,
         },
     }
+
+
+_FIRST_CALL = """
+import time
+import numpy as np
+from sklearn.tree import DecisionTreeClassifier
+t = time.perf_counter()
+from hirlbench.forest_kernel import ForestKernel
+imported = time.perf_counter() - t
+X = np.random.default_rng(0).normal(size=(50, 6)); y = (X[:, 0] > 0).astype(int)
+k = ForestKernel(DecisionTreeClassifier().fit(X, y))
+t = time.perf_counter(); k(X[:1]); k(X); print(imported, time.perf_counter() - t)
+"""
+
+
+def kernel_first_call() -> dict[str, Any]:
+    """Seconds of a fresh process's first forest-kernel calls: numba compiling (empty cache), then loading its cache."""
+    import subprocess
+    import sys
+
+    out: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        env = {**os.environ, "HIRLBENCH_KERNEL_CACHE": tmp}
+        for name in ("compile_s", "cached_s"):
+            res = subprocess.run([sys.executable, "-c", _FIRST_CALL], env=env, capture_output=True, text=True, check=True)
+            imported, first = map(float, res.stdout.split())
+            out[name] = first
+            out["import_s"] = imported
+    return out

@@ -114,10 +114,11 @@ def _forest_proba(X, nodes, shift, mask, roots, val, out):
             out[r, c] = 0.0
     node = np.empty(LANES, np.int64)
     if n >= LANES:
-        # rows interleaved: LANES rows walk one tree in lock-step, trees in order
-        for b in range(0, n_pad, LANES):
-            for t in range(n_trees):
-                root = roots[t]
+        # rows interleaved: LANES rows walk one tree in lock-step; all rows through a tree before
+        # the next tree, so its nodes stay in cache (each row still adds the trees in order)
+        for t in range(n_trees):
+            root = roots[t]
+            for b in range(0, n_pad, LANES):
                 for j in range(LANES):
                     node[j] = root
                 moved = True
