@@ -161,7 +161,7 @@ def bench(
     as_json: bool = typer.Option(False, "--json", help="Print a JSON object."),
     quick: bool = typer.Option(False, "--quick", help="Fewer repetitions (a rough look in ~1 minute)."),
 ) -> None:
-    """Measure the speed ratios (loop overhead, decision, kinematic, parallel) and print them."""
+    """Measure the speed ratios (loop overhead, decision, kinematic, parallel, sessions/hour) and what limits each."""
     from hirlbench.bench import run_bench
 
     with progress(transient=True) as bar:
@@ -172,22 +172,29 @@ def bench(
         return
     from rich.table import Table
 
-    a = result["absolute"]
+    a, lim = result["absolute"], result["limits"]
     table = Table(title="hirlbench bench", title_justify="left")
-    for col in ("measure", "ratio", "target", "absolute"):
+    for col in ("measure", "ratio", "target", "absolute", "what limits it (measured)"):
         table.add_column(col)
     table.add_row("(a) loop moves/s vs raw panda-gym steps/s", f"{result['loop_overhead']:.2f}x", ">= 500 moves/s",
-                  f"{a['loop_moves_per_s']:.0f} vs {a['raw_panda_steps_per_s']:.0f}")
+                  f"{a['loop_moves_per_s']:.0f} vs {a['raw_panda_steps_per_s']:.0f}", lim["loop_overhead"])
     for name, v in a["decision_latency"].items():
-        table.add_row(f"(b) decision latency {name}", f"{v['speedup']:.0f}x", ">= 100x (forests)",
-                      f"{v['sklearn_us']:.0f} us -> {v['compiled_us']:.1f} us")
-    k = a["kinematic"]
-    table.add_row(f"(c) kinematic vs pybullet sessions/s ({k['teacher']}, {k['task']})",
-                  f"{result['kinematic_speedup']:.0f}x", ">= 50x",
-                  f"{k['vectorised']['sessions_per_s']:.0f} vs {k['pybullet']['sessions_per_s']:.1f}")
+        table.add_row(f"(b) decision latency {name}", f"{v['speedup']:.0f}x", ">= 400x (worst forest)",
+                      f"{v['sklearn_us']:.0f} us -> {v['compiled_us']:.1f} us ({'/'.join(v['backends'])})")
+    table.add_row("(b) decision_speedup", f"{result['decision_speedup']:.0f}x", ">= 400x", "", lim["decision_speedup"])
+    for key, k in (("kinematic_speedup", a["kinematic"]), ("kinematic_speedup_scripted", a["kinematic_scripted"])):
+        table.add_row(f"(c) kinematic vs pybullet sessions/s ({k['teacher']}, {k['task']})",
+                      f"{result[key]:.0f}x", ">= 60x" if key == "kinematic_speedup" else ">= 200x",
+                      f"{k['vectorised']['sessions_per_s']:.0f} vs {k['pybullet']['sessions_per_s']:.1f}", lim[key])
     p = a["parallel"]
-    table.add_row(f"(d) {p['workers']} workers vs 1 (pybullet)", f"{result['parallel_speedup']:.2f}x", ">= 1.7x",
-                  f"{p['one_worker_s']:.1f} s -> {p['n_workers_s']:.1f} s for {p['sessions']} sessions")
+    table.add_row(f"(d) {p['workers']} workers vs 1 (pybullet)", f"{result['parallel_speedup']:.2f}x", ">= 1.8x",
+                  f"{p['one_worker_s']:.1f} s -> {p['n_workers_s']:.1f} s for {p['sessions']} sessions", lim["parallel_speedup"])
+    h = a["sessions_per_hour"]
+    table.add_row(f"(e) sessions/hour ({h['teacher']}, {h['task']}, kinematic, {h['workers']} workers)",
+                  f"{result['sessions_per_hour']:,.0f}", ">= 1,000,000", f"{h['sessions']} sessions in {h['seconds']:.1f} s",
+                  lim["sessions_per_hour"])
+    f = a["kernel_first_call"]
+    table.add_row("forest kernel first call", "", "", f"compile {f['compile_s']:.1f} s, from cache {f['cached_s']:.2f} s", "")
     console.print(table)
 
 

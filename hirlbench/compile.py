@@ -193,6 +193,10 @@ class CompiledModel:
         self.exact = all(s is None or s.exact for s in stages)
         #: how each stage runs: "kernel", "onnx" or "constant"
         self.backends = tuple("constant" if s is None else s.backend for s in stages)
+        # both stages binary forests: decide_labels is one kernel call (no Python between the stages)
+        self._fused = self.kind == "layered" and self.backends == ("kernel", "kernel") and (
+            len(self.classes1) == len(self.classes2) == 2
+        )
 
     def _p1(self, X: np.ndarray) -> np.ndarray:
         return _spread(self.stage1(X) if self.stage1 else None, self.classes1, X.shape[0], 2)[:, 1]
@@ -251,6 +255,10 @@ class CompiledModel:
         X = np.asarray(X, dtype=np.float64)
         if self.kind == "flat":
             return self.predict_labels(self.predict_proba(X), X)
+        if self._fused:
+            from hirlbench.forest_kernel import layered_decide
+
+            return layered_decide(self.stage1.kernel, self.stage2.kernel, X, self.staged)
         p1 = self._p1(X)
         if self.exact and self.staged:
             return self._staged(p1, X)

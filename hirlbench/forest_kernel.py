@@ -99,16 +99,12 @@ def _keys(X, n_pad):
     return xs, -1
 
 
-@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
-def _forest_proba(X, nodes, shift, mask, roots, val, out):
-    """``out[r] = mean over trees of val[leaf(tree, X[r])]`` (trees added in order); False if X is not finite."""
-    n = X.shape[0]
+@numba.njit(nogil=True, boundscheck=False, error_model="numpy")
+def _walk_rows(xs, n, nodes, shift, mask, roots, val, out):
+    """``out[r] = sum over trees in order of val[leaf(tree, row r)] / n_trees`` for the first ``n`` key rows ``xs``."""
     nc = out.shape[1]
     n_trees = roots.shape[0]
-    n_pad = ((n + LANES - 1) // LANES) * LANES
-    xs, bad = _keys(X, n_pad)
-    if bad >= 0:
-        return bad
+    n_pad = xs.shape[0]
     for r in range(n):
         for c in range(nc):
             out[r, c] = 0.0
@@ -156,6 +152,56 @@ def _forest_proba(X, nodes, shift, mask, roots, val, out):
     for r in range(n):
         for c in range(nc):
             out[r, c] /= n_trees
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def _forest_proba(X, nodes, shift, mask, roots, val, out):
+    """scikit-learn's ``predict_proba(X)`` into ``out``; returns -1, or the first row that is not finite in float32."""
+    n = X.shape[0]
+    xs, bad = _keys(X, ((n + LANES - 1) // LANES) * LANES)
+    if bad >= 0:
+        return bad
+    _walk_rows(xs, n, nodes, shift, mask, roots, val, out)
+    return -1
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def _layered_decide(X, nodes1, shift1, mask1, roots1, val1, nodes2, shift2, mask2, roots2, val2, staged, labels):
+    """A layered model's labels into ``labels``, stage 2 walked only for rows stage 1 leaves open; -1 or a bad row.
+
+    With ``p1``/``p2`` the stages' class-1 probabilities: ``staged`` is ``p1 >= 0.5`` then
+    ``p2 >= 0.5``; otherwise the argmax (first maximum, as NumPy's) of
+    ``[1 - p1, p1 * p2, p1 * (1 - p2)]``, where ``1 - p1 >= p1`` means "none" whatever ``p2``.
+    """
+    n, nf = X.shape
+    xs, bad = _keys(X, ((n + LANES - 1) // LANES) * LANES)
+    if bad >= 0:
+        return bad
+    p1 = np.empty((n, val1.shape[1]))
+    _walk_rows(xs, n, nodes1, shift1, mask1, roots1, val1, p1)
+    rows = np.empty(n, np.int64)
+    m = 0
+    for r in range(n):
+        q = p1[r, 1]
+        labels[r] = 0
+        if (q >= 0.5) if staged else not (1.0 - q >= q):
+            rows[m] = r
+            m += 1
+    if m == 0:
+        return -1
+    m_pad = ((m + LANES - 1) // LANES) * LANES
+    xs2 = np.empty((m_pad, nf), np.int32)
+    for i in range(m_pad):
+        xs2[i] = xs[rows[min(i, m - 1)]]
+    p2 = np.empty((m, val2.shape[1]))
+    _walk_rows(xs2, m, nodes2, shift2, mask2, roots2, val2, p2)
+    for i in range(m):
+        q1, q2 = p1[rows[i], 1], p2[i, 1]
+        if staged:
+            labels[rows[i]] = 1 if q2 >= 0.5 else 2
+        else:
+            a, b, c = 1.0 - q1, q1 * q2, q1 * (1.0 - q2)
+            labels[rows[i]] = 0 if (a >= b and a >= c) else (1 if b >= c else 2)
     return -1
 
 
@@ -243,6 +289,11 @@ class ForestKernel:
         self.n_nodes = offset
 
     @property
+    def args(self) -> tuple:
+        """The compact arrays as the kernels take them: ``(nodes, shift, mask, roots, val)``."""
+        return self.nodes, self.shift, (1 << self.shift) - 1, self.roots, self.val
+
+    @property
     def nbytes(self) -> int:
         """Bytes of the compact arrays."""
         return sum(a.nbytes for a in (self.nodes, self.val, self.roots))
@@ -254,12 +305,32 @@ class ForestKernel:
         out = np.empty((X.shape[0], self.n_classes))
         if not len(X):
             return out
-        fn = _forest_proba
-        first = "forest_proba" not in FIRST_CALL_SECONDS
-        started = time.perf_counter()
-        bad = fn(X, self.nodes, self.shift, (1 << self.shift) - 1, self.roots, self.val, out)
-        if first:
-            FIRST_CALL_SECONDS["forest_proba"] = time.perf_counter() - started
-        if bad >= 0:
-            raise ValueError(f"row {bad} of X contains NaN, infinity or a value too large for float32")
+        _check(_timed(_forest_proba, X, *self.args, out))
         return out
+
+
+def layered_decide(stage1: ForestKernel, stage2: ForestKernel, X: np.ndarray, staged: bool) -> np.ndarray:
+    """Labels of a layered model whose two stages are binary forests (see :func:`_layered_decide`), in one call."""
+    X = np.ascontiguousarray(X, dtype=np.float64)
+    if X.ndim != 2 or X.shape[1] != stage1.n_features:
+        raise ValueError(f"X has shape {X.shape}, the forest expects {stage1.n_features} features")
+    labels = np.empty(X.shape[0], dtype=np.int64)
+    if len(X):
+        _check(_timed(_layered_decide, X, *stage1.args, *stage2.args, bool(staged), labels))
+    return labels
+
+
+def _timed(fn: Any, *args: Any) -> int:
+    """``fn(*args)``, recording the first call's seconds (numba compiles or loads its cache then)."""
+    name = fn.__name__
+    if name in FIRST_CALL_SECONDS:
+        return fn(*args)
+    started = time.perf_counter()
+    result = fn(*args)
+    FIRST_CALL_SECONDS[name] = time.perf_counter() - started
+    return result
+
+
+def _check(bad: int) -> None:
+    if bad >= 0:
+        raise ValueError(f"row {bad} of X contains NaN, infinity or a value too large for float32")

@@ -62,6 +62,7 @@ def test_forest_teachers_decide_exactly_as_the_fitted_model_on_every_training_ro
         x = X[i : i + 1]
         assert compiled.predict_proba(x).tobytes() == model.predict_proba(x).tobytes()
         assert compiled.predict_label(compiled.predict_proba(x), x) == labels[i]
+        assert compiled.decide_labels(x)[0] == labels[i]
     assert compiled.guarded_rows == 0  # no row was handed to the fitted model
 
 
@@ -70,7 +71,9 @@ def test_the_staged_layered_rule_is_exact_too(bundled):
     model = _fit("layered_rf", frame, decision="staged")
     compiled = compile_model(model, X_check=X)
     assert compiled.exact and compiled.staged
-    np.testing.assert_array_equal(compiled.decide_labels(X), model.predict(X))
+    labels = model.predict(X)
+    np.testing.assert_array_equal(compiled.decide_labels(X), labels)
+    np.testing.assert_array_equal([compiled.decide_labels(X[i : i + 1])[0] for i in range(300)], labels[:300])
     assert compiled.guarded_rows == 0
 
 
