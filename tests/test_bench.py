@@ -1,0 +1,30 @@
+"""`hirlbench bench` helpers: what they measure is real work (timings are printed, never asserted)."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from hirlbench.bench import _module_of, profile_shares, sessions_per_hour
+
+
+def test_profiled_time_is_charged_to_the_module_that_spends_it():
+    def busy():
+        end = time.perf_counter() + 0.05
+        while time.perf_counter() < end:
+            sum(range(1000))
+
+    shares = profile_shares(busy, top=3)
+    assert shares[0]["module"] == "test_bench.py"  # the spinning loop lives in this file
+    assert 0 < sum(d["share"] for d in shares) <= 1.0 + 1e-9
+    assert _module_of("/x/hirlbench/forest_kernel.py") == "hirlbench/forest_kernel.py"
+    assert _module_of("/v/lib/python3.11/site-packages/numpy/core/x.py") == "numpy"
+
+
+@pytest.mark.slow
+def test_sessions_per_hour_runs_every_session_on_the_workers():
+    res = sessions_per_hour(sessions=60, workers=2, batch_size=20)
+    assert res["sessions"] == 60 and res["workers"] == 2
+    assert res["sessions_per_hour"] == pytest.approx(60 / res["seconds"] * 3600)
+    assert 0 < res["busy_share"] <= 1.0
