@@ -151,25 +151,37 @@ def _describe(shares: list[dict[str, Any]]) -> str:
     return ", ".join(f"{d['module']} {d['share']:.0%}" for d in shares)
 
 
-def parallel_speedup(workers: int = 2, sessions: int = 60, teacher: str = "huang", task: str = "sequential") -> dict[str, float]:
-    """Sessions/s of the pybullet backend with ``workers`` loky processes vs one."""
-    from joblib import Parallel, delayed
-
+def _timed_chunk(task: str, teacher: str, indices) -> float:
+    """Busy seconds of one :func:`hirlbench.benchmark._bench_chunk` call (in whichever process runs it)."""
     from hirlbench.benchmark import _bench_chunk
+
+    started = time.perf_counter()
+    _bench_chunk(task, teacher, indices)
+    return time.perf_counter() - started
+
+
+def parallel_speedup(workers: int = 2, sessions: int = 60, teacher: str = "huang", task: str = "sequential") -> dict[str, float]:
+    """Sessions/s of the pybullet backend with ``workers`` loky processes vs one.
+
+    Also where the missing speed-up goes: ``busy_share`` is the workers' summed busy time over
+    ``workers`` x wall time (low: dispatch, pickling, idle workers); ``worker_slowdown`` is
+    their summed busy time over the one-process time (above 1: the same sessions ran slower in
+    the pool, i.e. the cores were not free).
+    """
+    from joblib import Parallel, delayed
 
     n_chunks = workers * 6  # several chunks per worker, so unequal sessions even out
     chunks = [list(range(i, sessions, n_chunks)) for i in range(n_chunks)]
-    # warm both sides alike: the pool's workers and this process each build their env first
-    Parallel(n_jobs=workers)(delayed(_bench_chunk)(task, teacher, [0]) for _ in range(workers))
-    _bench_chunk(task, teacher, [0])
-    t = time.perf_counter()
-    for c in chunks:
-        _bench_chunk(task, teacher, c)
-    one = time.perf_counter() - t
-    t = time.perf_counter()
-    Parallel(n_jobs=workers)(delayed(_bench_chunk)(task, teacher, c) for c in chunks)
-    many = time.perf_counter() - t
-    return {"workers": workers, "sessions": sessions, "one_worker_s": one, "n_workers_s": many, "speedup": one / many}
+    with Parallel(n_jobs=workers) as pool:
+        # warm both sides alike: the pool's workers and this process each build their env first
+        pool(delayed(_timed_chunk)(task, teacher, [0]) for _ in range(workers))
+        _timed_chunk(task, teacher, [0])
+        one = sum(_timed_chunk(task, teacher, c) for c in chunks)
+        t = time.perf_counter()
+        busy = sum(pool(delayed(_timed_chunk)(task, teacher, c) for c in chunks))
+        many = time.perf_counter() - t
+    return {"workers": workers, "sessions": sessions, "one_worker_s": one, "n_workers_s": many, "speedup": one / many,
+            "busy_share": busy / (workers * many), "worker_slowdown": busy / one}
 
 
 _PLAN_FILES: dict[str, Any] = {}
@@ -270,12 +282,16 @@ def run_bench(quick: bool = False) -> dict[str, Any]:
         "kinematic_speedup_scripted": "vectorised oracle loop: " + _describe(profile_shares(lambda: run_sessions_vectorised("reach_obstacle", "oracle", seeds, batch_size=250))),
         "parallel_speedup": (
             f"{par['workers']} workers over {par['sessions']} pybullet sessions: {par['one_worker_s']:.2f} s -> "
-            f"{par['n_workers_s']:.2f} s; the ideal is {par['workers']}x: dispatch and pickling per chunk, and the "
-            f"machine's other load on the second core"
+            f"{par['n_workers_s']:.2f} s; workers busy {par['busy_share']:.0%} of the wall time (the rest: dispatch, "
+            f"pickling, waiting for the last chunk), and the same sessions took {par['worker_slowdown']:.2f}x as long "
+            f"inside the pool as in one process (above 1: the cores were not free)"
         ),
         "sessions_per_hour": (
             f"{sph['workers']} workers x {sph['per_worker_sessions_per_s']:.0f} sessions/s each while busy, "
-            f"workers busy {sph['busy_share']:.0%} of the wall time; per worker the vectorised loop (see kinematic_speedup)"
+            f"workers busy {sph['busy_share']:.0%} of the wall time; one process alone ran "
+            f"{kin['vectorised']['sessions_per_s']:.0f} sessions/s (kinematic_speedup's measure), so the pool's cores "
+            f"gave {sph['per_worker_sessions_per_s'] / kin['vectorised']['sessions_per_s']:.0%} of that each; per worker "
+            f"the vectorised loop itself (see kinematic_speedup)"
         ),
     }
     return {
