@@ -165,6 +165,93 @@ def _forest_proba(X, nodes, shift, mask, roots, val, out):
     return -1
 
 
+#: stage 1 stops walking a row once even all remaining trees voting "intervene" would keep
+#: P(intervene) below this (far from 0.5 next to float rounding): "none" is then certain
+_NONE_CERTAIN = 0.499
+
+
+@numba.njit(nogil=True, boundscheck=False, error_model="numpy")
+def _walk_stage1(xs, n, nodes, shift, mask, roots, val, out, decided):
+    """:func:`_walk_rows` for a layered model's stage 1, leaving rows early where "none" is certain.
+
+    A tree adds at most 1 to a row's class-1 sum, so after ``t`` trees a sum below
+    ``_NONE_CERTAIN * n_trees - (n_trees - t)`` cannot reach P(intervene) 0.5: the row is marked
+    ``decided`` (its ``out`` is then incomplete) and walks no more trees. Checked every LANES
+    trees. The other rows' ``out`` is exactly :func:`_walk_rows`'s.
+    """
+    nc = out.shape[1]
+    n_trees = roots.shape[0]
+    bound = _NONE_CERTAIN * n_trees
+    for r in range(n):
+        decided[r] = False
+        for c in range(nc):
+            out[r, c] = 0.0
+    node = np.empty(LANES, np.int64)
+    rows = np.empty(LANES, np.int64)
+    if n >= LANES:
+        active = np.arange(n)
+        na = n
+        for t in range(n_trees):
+            root = roots[t]
+            for b in range(0, na, LANES):
+                for j in range(LANES):
+                    node[j] = root
+                    rows[j] = active[min(b + j, na - 1)]
+                moved = True
+                while moved:
+                    moved = False
+                    for j in range(LANES):
+                        k = node[j]
+                        p = nodes[k, 1]
+                        nxt = (p >> shift) if xs[rows[j], p & mask] > nodes[k, 0] else k + 1
+                        moved |= nxt != k
+                        node[j] = nxt
+                for j in range(min(LANES, na - b)):
+                    for c in range(nc):
+                        out[rows[j], c] += val[node[j], c]
+            left = n_trees - 1 - t
+            if left > 0 and t % LANES == LANES - 1:
+                m = 0
+                for i in range(na):
+                    r = active[i]
+                    if out[r, 1] + left < bound:
+                        decided[r] = True
+                    else:
+                        active[m] = r
+                        m += 1
+                na = m
+                if na == 0:
+                    break
+        for i in range(na):
+            for c in range(nc):
+                out[active[i], c] /= n_trees
+    else:
+        last = n_trees - 1
+        for r in range(n):
+            for t0 in range(0, n_trees, LANES):
+                for j in range(LANES):
+                    node[j] = roots[min(t0 + j, last)]
+                moved = True
+                while moved:
+                    moved = False
+                    for j in range(LANES):
+                        k = node[j]
+                        p = nodes[k, 1]
+                        nxt = (p >> shift) if xs[r, p & mask] > nodes[k, 0] else k + 1
+                        moved |= nxt != k
+                        node[j] = nxt
+                for j in range(min(LANES, n_trees - t0)):
+                    for c in range(nc):
+                        out[r, c] += val[node[j], c]
+                left = n_trees - min(t0 + LANES, n_trees)
+                if left > 0 and out[r, 1] + left < bound:
+                    decided[r] = True
+                    break
+            if not decided[r]:
+                for c in range(nc):
+                    out[r, c] /= n_trees
+
+
 @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
 def _layered_decide(X, nodes1, shift1, mask1, roots1, val1, nodes2, shift2, mask2, roots2, val2, staged, labels):
     """A layered model's labels into ``labels``, stage 2 walked only for rows stage 1 leaves open; -1 or a bad row.
@@ -178,12 +265,15 @@ def _layered_decide(X, nodes1, shift1, mask1, roots1, val1, nodes2, shift2, mask
     if bad >= 0:
         return bad
     p1 = np.empty((n, val1.shape[1]))
-    _walk_rows(xs, n, nodes1, shift1, mask1, roots1, val1, p1)
+    decided = np.empty(n, np.bool_)
+    _walk_stage1(xs, n, nodes1, shift1, mask1, roots1, val1, p1, decided)
     rows = np.empty(n, np.int64)
     m = 0
     for r in range(n):
-        q = p1[r, 1]
         labels[r] = 0
+        if decided[r]:
+            continue
+        q = p1[r, 1]
         if (q >= 0.5) if staged else not (1.0 - q >= q):
             rows[m] = r
             m += 1

@@ -167,3 +167,24 @@ def test_kernels_are_cached_in_their_own_directory(tmp_path):
     env = {**os.environ, "HIRLBENCH_KERNEL_CACHE": str(tmp_path)}
     subprocess.run([sys.executable, "-c", code], check=True, env=env)
     assert list(tmp_path.rglob("*forest_proba*.nbi")) and list(tmp_path.rglob("*.nbc"))
+
+
+@pytest.mark.parametrize("n_rows", [1, 3, 500])
+def test_stage1_stops_early_only_where_none_is_certain(bundled, n_rows):
+    from hirlbench.forest_kernel import LANES, _keys, _walk_stage1
+
+    frame, X, _ = bundled
+    model = _fit("layered_rf", frame, n_estimators=40)
+    compiled = compile_model(model)
+    rows = X[np.random.default_rng(2).choice(len(X), 500, replace=False)]
+    p1_ref = model.stage1_.predict_proba(rows)
+    decided = np.zeros(len(rows), bool)
+    out = np.empty_like(p1_ref)
+    for s in range(0, len(rows), n_rows):
+        chunk = rows[s : s + n_rows]
+        xs, bad = _keys(chunk, -(-len(chunk) // LANES) * LANES)
+        _walk_stage1(xs, len(chunk), *compiled.stage1.kernel.args, out[s : s + n_rows], decided[s : s + n_rows])
+    assert 0.2 < decided.mean() < 1.0  # it does stop early, and not everywhere
+    assert (p1_ref[decided, 1] < 0.5).all()  # only where the fitted model says "none"
+    np.testing.assert_array_equal(out[~decided], p1_ref[~decided])  # the rest bit for bit
+    np.testing.assert_array_equal(compiled.decide_labels(rows), model.predict(rows))
