@@ -1,13 +1,16 @@
 """Exact numba traversal of fitted scikit-learn forests and trees (used by :mod:`hirlbench.compile`).
 
 :class:`ForestKernel` holds a compact copy of every tree's ``tree_`` arrays, all trees in one
-set of flat arrays: per node a float32 threshold, the right child (the left child of node ``i``
-is ``i + 1``: scikit-learn's depth-first order) and the feature, and per node the tree's class
-fractions (``tree_.value``). A leaf points right at itself with threshold ``-inf``, so a walk
-can take a fixed number of branch-free steps (the tree's depth) and several walks advance in
-lock-step: 8 rows through one tree in a batch, 8 trees for one row alone. Memory latency of
-the unpruned trees (about a million nodes per 100-tree forest) is what limits the walk; the
-lock-step keeps 8 loads in flight.
+array of 8-byte nodes: an int32 key of the threshold (:func:`float_keys`, order-preserving) and
+the right child packed with the feature index; the left child of node ``i`` is ``i + 1``
+(scikit-learn's depth-first order, asserted; trees grown best-first are renumbered). The
+leaves' ``tree_.value`` rows (class fractions) sit in a float64 array beside it. A leaf points
+right at itself below every key, so a walk step is branch-free and 8 walks advance in
+lock-step until all 8 stand on leaves: 8 rows through one tree in a batch (every row through a
+tree before the next tree, which stays in cache), 8 trees for a single row. Memory latency of
+the unpruned trees (about a million nodes per 100-tree forest) is what limits the walk.
+:func:`layered_decide` answers a layered model's labels in one call: stage 1 stops early for a
+row once "none" is certain, stage 2 runs only on the rows stage 1 leaves open.
 
 The probabilities are scikit-learn's ``predict_proba`` bit for bit:
 
@@ -21,7 +24,8 @@ The probabilities are scikit-learn's ``predict_proba`` bit for bit:
 
 Numba's cache goes to its own directory (:func:`cache_dir`), because LLVM's x86 cmov
 converter is switched off process-wide for these kernels (it turns the branch-free child
-selection back into a branch, ~3x slower) and numba's cache key does not include LLVM options.
+selection back into a branch, about 3x slower in a batch) and numba's cache key does not
+include LLVM options.
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ LANES = 8
 
 #: seconds spent compiling (or loading from numba's cache) on this process's first call
 FIRST_CALL_SECONDS: dict[str, float] = {}
+
 
 def cache_dir() -> Path:
     """Where numba caches these kernels: ``$HIRLBENCH_KERNEL_CACHE`` or ``~/.cache/hirlbench/numba-kernels``."""
