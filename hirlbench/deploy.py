@@ -100,7 +100,16 @@ class ContentPolicy:
         return [int(a) for a in rng.choice(6, size=n, p=np.asarray(self.demo_action_share))], "random"
 
     def _similar_state(self, state: str) -> str | None:
-        """The recorded demonstration start state nearest to ``state`` (same target), if keys are cells."""
+        """The recorded demonstration start state nearest to ``state`` (same target), if keys are cells.
+
+        Memoised per policy: the answer depends only on the key and the recorded starts.
+        """
+        memo = self.__dict__.setdefault("_similar_memo", {})
+        if state not in memo:
+            memo[state] = self._nearest_start(state)
+        return memo[state]
+
+    def _nearest_start(self, state: str) -> str | None:
         here = _parse_state(state)
         if here is None:
             return None
