@@ -1,5 +1,6 @@
 """hirlbench: a benchmark for realistic simulated teachers in human-interactive robot learning."""
 
+from hirlbench.errors import HirlbenchError, ParamsError, PluginError
 from hirlbench.hookspecs import hookimpl
 from hirlbench.registry import DatasetSpec, MetricSpec, TaskSpec, TeacherSpec
 from hirlbench.teaching import (
@@ -21,9 +22,12 @@ __all__ = [
     "Demonstration",
     "FEEDBACK",
     "Feedback",
+    "HirlbenchError",
     "LABELS",
     "MetricSpec",
     "NONE",
+    "ParamsError",
+    "PluginError",
     "SessionContext",
     "StepContext",
     "TaskSpec",

@@ -10,7 +10,8 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from hirlbench.registry import KINDS, UnknownNameError
+from hirlbench.errors import HirlbenchError
+from hirlbench.registry import KINDS
 
 app = typer.Typer(
     help="hirlbench: a benchmark for realistic simulated teachers in human-interactive robot learning.",
@@ -21,7 +22,7 @@ app = typer.Typer(
 dataset_app = typer.Typer(help="Inspect, validate and generate teaching datasets.", no_args_is_help=True)
 app.add_typer(dataset_app, name="dataset")
 
-from hirlbench.ui import UserError, console, err_console, fail, registry  # noqa: E402
+from hirlbench.ui import console, err_console, fail, registry  # noqa: E402
 
 
 def _describe(kind: str, spec) -> dict:
@@ -84,10 +85,10 @@ _register_commands()
 
 
 def main() -> None:
-    """Console-script entry point: user mistakes become one sentence and exit code 2."""
+    """Console-script entry point: every :class:`HirlbenchError` becomes one sentence and exit code 2."""
     try:
         app()
-    except (UserError, UnknownNameError) as exc:
+    except HirlbenchError as exc:
         err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
         sys.exit(2)
     except KeyboardInterrupt:

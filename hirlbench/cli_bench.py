@@ -8,6 +8,7 @@ from typing import List, Optional
 
 import typer
 
+from hirlbench.guard import DEFAULT_DECISION_TIME_LIMIT_S
 from hirlbench.ui import console, err_console, fail, progress, registry
 
 
@@ -36,7 +37,7 @@ def run(
     exclude: List[str] = typer.Option([], "--exclude", help="With --all: leave this teacher out (repeatable)."),
     tasks: str = typer.Option("reach,reach_obstacle,sequential", "--tasks", help="Comma-separated tasks."),
     sessions: int = typer.Option(30, "--sessions", min=1, help="Sessions per teacher and task."),
-    seed: int = typer.Option(0, "--seed", help="Root seed (same seed, same numbers, whatever --jobs)."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Root seed (same seed, same numbers, whatever --jobs)."),
     dataset: Optional[str] = typer.Option(None, "--dataset", help="Dataset name or file (default: the bundled hirl-synth-v2)."),
     decision: str = typer.Option("argmax", "--decision", help="Learned teachers: argmax (the paper's), sample, or argmax,sample for both."),
     params_file: Optional[Path] = typer.Option(None, "--params", help="Teacher parameters (a `hirlbench tune` result)."),
@@ -44,15 +45,22 @@ def run(
     jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="Worker processes."),
     executor: str = typer.Option("loky", "--executor", help="loky (this machine) or dask."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Dask scheduler address (with --executor dask)."),
-    out: Path = typer.Option(Path("hirlbench-results"), "--out", help="Output folder."),
-    resume: bool = typer.Option(False, "--resume", help="Keep finished records and run only what is missing."),
+    out: Path = typer.Option(Path("hirlbench-results"), "--out", help="Output folder (hirlbench's own: a folder with other files is refused without --force)."),
+    resume: bool = typer.Option(False, "--resume", help="Keep finished records and run only what is missing (same seed and dataset only)."),
     no_compile: bool = typer.Option(False, "--no-compile", help="Deploy the fitted scikit-learn model itself (slow; same numbers)."),
     folds: int = typer.Option(5, "--folds", min=2, help="Cross-fitting folds over participants: each fold's model meets only the fold's held-out people."),
     fit_rows: str = typer.Option("decision", "--fit-rows", help="Fit deployed models on decision points (default) or on all rows (the paper's)."),
+    force: bool = typer.Option(False, "--force", help="Write into --out even if it holds files hirlbench did not write."),
+    decision_time_limit: float = typer.Option(DEFAULT_DECISION_TIME_LIMIT_S, "--decision-time-limit", min=0.001,
+                                              help="Seconds one teacher decision may take before that teacher's session fails."),
 ) -> None:
-    """The main job: fit, deploy, score; records, leaderboard and figures in --out."""
+    """The main job: fit, deploy, score; records, leaderboard and figures in --out.
+
+    Exit code 0: every session ran; 1: some teacher's plugin failed (its sessions hold error
+    records, the others ran and the leaderboard marks it failed); 2: a mistake in the request,
+    reported before anything was written.
+    """
     from hirlbench.benchmark import RunConfig, run_benchmark
-    from hirlbench.deploy import DECISION_MODES
 
     reg = registry()
     for name in exclude:
@@ -64,43 +72,40 @@ def run(
     for name in names:
         reg.teacher(name)
     task_list = [t.strip() for t in tasks.split(",") if t.strip()]
-    for t in task_list:
-        spec = reg.task(t)
-        if backend not in spec.backends:
-            fail(f"task {t!r} has no backend {backend!r}; it has: {', '.join(spec.backends)}")
     modes = [m.strip() for m in decision.split(",") if m.strip()]
-    if not modes or any(m not in DECISION_MODES for m in modes):
-        fail(f"--decision must be argmax, sample or argmax,sample; got {decision!r}")
-    decision = ",".join(dict.fromkeys(modes))
-    if executor not in ("loky", "dask"):
-        fail(f"--executor must be loky or dask, got {executor!r}")
-    if fit_rows not in ("decision", "all"):
-        fail(f"--fit-rows must be decision or all, got {fit_rows!r}")
+    decision = ",".join(dict.fromkeys(modes)) or decision
     config = RunConfig(
         teachers=names, tasks=task_list, sessions=sessions, seed=seed, dataset=dataset,
         decision=decision, params=_load_params(params_file, names), backend=backend, jobs=jobs,
         executor=executor, scheduler=scheduler, out=out, resume=resume, compiled=not no_compile,
-        folds=folds, fit_rows=fit_rows,
+        folds=folds, fit_rows=fit_rows, force=force, decision_time_limit_s=decision_time_limit,
     )
-    from hirlbench.data.errors import DatasetError
-    from hirlbench.evaluate import EvaluationError
-
     with progress() as bar:
-        task_id = bar.add_task("fitting teachers", total=None)
+        task_id = bar.add_task("checking inputs, fitting teachers", total=None)
 
         def start(total: int) -> None:
             bar.update(task_id, description="teaching sessions", total=total, completed=0)
 
-        try:
-            summary = run_benchmark(config, on_start=start, on_done=lambda n: bar.advance(task_id, n))
-        except (DatasetError, EvaluationError) as exc:
-            fail(str(exc))
+        def finish() -> None:  # under the folder's lock: the leaderboard is part of the run's output
+            bar.stop()
+            _report(out, seed)
+
+        summary = run_benchmark(config, on_start=start, on_done=lambda n: bar.advance(task_id, n), on_finish=finish)
+    for note in summary["notes"]:
+        err_console.print(f"note: {note}", highlight=False)
     err_console.print(
         f"{summary['sessions_run']} sessions run, {summary['sessions_skipped']} already done, "
         f"{summary['seconds']} s; records: {summary['records']}",
         highlight=False,
     )
-    _report(out, seed)
+    if summary["failures"]:
+        for f in summary["failures"]:
+            err_console.print(
+                f"[bold red]failed:[/] teacher {f['teacher']!r} of plugin {f['plugin']!r} in {f['sessions']} "
+                f"session(s): {f['reason']}",
+                highlight=False, soft_wrap=True,
+            )
+        raise typer.Exit(1)
 
 
 def _report(out: Path, seed: int) -> None:
@@ -141,7 +146,7 @@ def _print_table_one(records: list[dict]) -> None:
 def leaderboard(
     records_dir: Path = typer.Argument(Path("hirlbench-results"), help="A run folder with records.jsonl."),
     out: Optional[Path] = typer.Option(None, "--out", help="Where to write the leaderboard (default: the run folder)."),
-    seed: int = typer.Option(0, "--seed", help="Bootstrap seed."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Bootstrap seed."),
 ) -> None:
     """Rebuild leaderboard.md/csv/json/html and the figures from the records alone."""
     from hirlbench.leaderboard import build_leaderboard, load_records, print_tables
@@ -152,9 +157,14 @@ def leaderboard(
         fail(str(exc))
     if not records:
         fail(f"no records in {str(records_dir)!r}; run `hirlbench run` first")
-    result = build_leaderboard(records, out or records_dir, seed=seed)
+    from hirlbench.outdir import FolderLock, check_output_folder, claim
+
+    target = check_output_folder(out or records_dir, what="--out" if out else "run folder")
+    with FolderLock(target):
+        claim(target)
+        result = build_leaderboard(records, target, seed=seed)
     print_tables(result["rows"], console)
-    console.print(f"leaderboard and figures written to {out or records_dir}/", highlight=False)
+    console.print(f"leaderboard and figures written to {target}/", highlight=False)
 
 
 def bench(

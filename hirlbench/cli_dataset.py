@@ -80,13 +80,23 @@ def _fmt(v) -> str:
 
 
 def validate(path: str = typer.Argument(..., help="A dataset file (Parquet or CSV) or folder.")) -> None:
-    """Check a dataset file against schema v1: exit 0 and a one-line summary, or the error."""
-    ds = _open(path)
-    frame = ds.frame
+    """Check a dataset file against schema v1: exit 0 and a one-line summary, or the error.
+
+    The file is read in blocks of whole sessions (bounded memory, with a progress bar).
+    """
+    from hirlbench.data.catalog import resolve_dataset
+    from hirlbench.data.stream import validate_file
+    from hirlbench.ui import registry
+
+    _name, file = resolve_dataset(path)
+    known = registry().names("tasks")
+    with progress(transient=True) as bar:
+        job = bar.add_task(f"validating {file.name}", total=None)
+        summary = validate_file(file, known, on_progress=lambda done, total: bar.update(job, completed=done, total=total))
     console.print(
-        f"ok: {ds.path} is valid schema v1: {len(frame):,} rows, "
-        f"{frame['participant_id'].nunique()} participants, {frame['session_id'].nunique()} sessions, "
-        f"tasks {', '.join(sorted(frame['task'].unique()))}",
+        f"ok: {file} is valid schema v1: {summary['rows']:,} rows, "
+        f"{summary['participants']} participants, {summary['sessions']} sessions, "
+        f"tasks {', '.join(summary['tasks'])}",
         highlight=False,
         soft_wrap=True,
     )
@@ -95,7 +105,7 @@ def validate(path: str = typer.Argument(..., help="A dataset file (Parquet or CS
 def generate(
     out: Path = typer.Option(..., "--out", help="Output folder (created; existing files are replaced atomically)."),
     participants: int = typer.Option(30, "--participants", min=1, help="Number of persona participants."),
-    seed: int = typer.Option(0, "--seed", help="Root seed; the same seed gives a byte-identical data file."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Root seed; the same seed gives a byte-identical data file."),
     tasks: Optional[str] = typer.Option(None, "--tasks", help="Comma-separated task names (default: reach,reach_obstacle,sequential)."),
     backend: str = typer.Option("pybullet", "--backend", help="pybullet or kinematic."),
     jobs: int = typer.Option(1, "--jobs", min=1, help="Worker processes (results do not depend on it)."),
@@ -106,6 +116,9 @@ def generate(
     from hirlbench.data.generate import DEFAULT_TASKS, generate as run_generator
     from hirlbench.ui import registry
 
+    from hirlbench.outdir import check_output_folder
+
+    check_output_folder(out, force=True)  # a file, an unwritable place: one sentence before any work
     reg = registry()
     task_list = tuple(t.strip() for t in tasks.split(",")) if tasks else DEFAULT_TASKS
     for t in task_list:

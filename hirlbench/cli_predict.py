@@ -119,7 +119,7 @@ def register(app, dataset_app) -> None:
         all_learned: bool = typer.Option(False, "--all", help="Every registered learned teacher."),
         protocol: list[str] = typer.Option(["grouped"], "--protocol", help=PROTOCOL_HELP + " (repeatable); grouped is the leaderboard's headline."),
         dataset: Optional[str] = typer.Option(None, "--dataset", help="A registered dataset name or a file/folder path (default: the bundled dataset)."),
-        seed: int = typer.Option(0, "--seed", help="Seed of the split and of the models."),
+        seed: int = typer.Option(0, "--seed", min=0, help="Seed of the split and of the models."),
         folds: int = typer.Option(5, "--folds", min=2, help="Cross-fitting folds over participants (grouped, decision)."),
         params: list[Path] = typer.Option([], "--params", help="JSON params file: `hirlbench tune` output or a plain mapping (repeatable)."),
         as_json: bool = typer.Option(False, "--json", help="Print the records as a JSON list."),
@@ -168,7 +168,7 @@ def register(app, dataset_app) -> None:
         protocol: str = typer.Option("grouped", "--protocol", help="paper, grouped or decision: whose training rows are tuned on."),
         storage: Optional[str] = typer.Option(None, "--storage", help="Optuna storage: an RDB URL (sqlite:///...) or a journal file path (default OUT/optuna-journal.log)."),
         out: Path = typer.Option(Path("hirlbench-results") / "tune", "--out", help="Folder for best-params-<teacher>.json and the default journal."),
-        seed: int = typer.Option(0, "--seed", help="Seed of the sampler, the splits and the models."),
+        seed: int = typer.Option(0, "--seed", min=0, help="Seed of the sampler, the splits and the models."),
         dataset: Optional[str] = typer.Option(None, "--dataset", help="A registered dataset name or a file/folder path (default: the bundled dataset)."),
         as_json: bool = typer.Option(False, "--json", help="Print the best-params record as JSON."),
     ) -> None:

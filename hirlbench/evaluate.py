@@ -27,6 +27,8 @@ import numpy as np
 import pandas as pd
 
 from hirlbench.data.catalog import Dataset
+from hirlbench.errors import HirlbenchError
+from hirlbench.params import blame_params, check_built, check_params
 from hirlbench.data.structure import decision_points  # noqa: F401  (re-exported)
 from hirlbench.data.features import FEATURES, compute_features
 from hirlbench.registry import TeacherSpec, resolve
@@ -39,7 +41,7 @@ DEFAULT_FOLDS = 5
 FIT_ROWS: tuple[str, ...] = ("decision", "all")
 
 
-class EvaluationError(ValueError):
+class EvaluationError(HirlbenchError, ValueError):
     """A user-facing problem with an evaluation request (protocol, params, data); one sentence."""
 
 
@@ -172,12 +174,15 @@ def resolve_params(spec: TeacherSpec, params: Mapping[str, Any] | None = None, s
             )
         if "random_state" in accepted or takes_any:
             resolved.setdefault("random_state", seed)
+    check_params(spec, params)  # types and finiteness against the declared defaults
     return resolved
 
 
 def build_model(spec: TeacherSpec, params: Mapping[str, Any] | None = None, seed: int = 0) -> Any:
     """An unfitted decision model of ``spec`` with :func:`resolve_params`."""
-    return resolve(spec.factory)(**resolve_params(spec, params, seed))
+    resolved = resolve_params(spec, params, seed)
+    with blame_params(spec, params or {}):
+        return resolve(spec.factory)(**resolved)
 
 
 def fit_teacher_model(
@@ -185,7 +190,9 @@ def fit_teacher_model(
 ) -> Any:
     """``spec``'s decision model fitted on every row of ``frame`` (features via ``compute_features``)."""
     model = build_model(spec, params, seed)
-    model.fit(compute_features(frame), label_codes(frame))
+    check_built(spec, model, params or {})
+    with blame_params(spec, params or {}):
+        model.fit(compute_features(frame), label_codes(frame))
     return model
 
 
@@ -285,9 +292,12 @@ def fit_and_score(
     for train, test in splits:
         if len(train) == 0 or len(test) == 0:
             raise EvaluationError(f"the {protocol} split of dataset {data.name!r} left no rows on one side")
-        model = resolve(spec.factory)(**resolved)
+        with blame_params(spec, params or {}):
+            model = resolve(spec.factory)(**resolved)
+        check_built(spec, model, params or {})
         start = time.perf_counter()
-        model.fit(X[train], y[train])
+        with blame_params(spec, params or {}):
+            model.fit(X[train], y[train])
         fit_seconds += time.perf_counter() - start
         y_pred = np.asarray(model.predict(X[test])).astype(int)
         models.append(model)

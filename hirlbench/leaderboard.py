@@ -107,8 +107,8 @@ def group_sessions(records: Sequence[dict]) -> list[Group]:
         )
         if key not in groups:
             groups[key] = Group(
-                teacher=str(key[0]), teacher_version=key[1], family=str(teacher.get("family") or ""),
-                decision=key[2], task=str(key[3]), task_version=key[4], backend=key[5],
+                teacher=str(key[0] or UNKNOWN_TEACHER), teacher_version=key[1], family=str(teacher.get("family") or ""),
+                decision=key[2], task=str(key[3] or "unknown task"), task_version=key[4], backend=key[5],
                 dataset=str(ds.get("name") or (key[6][:12] if key[6] else "unknown dataset")),
                 dataset_sha256=key[6],
             )
@@ -199,6 +199,33 @@ def _tests(sim: Sequence[dict], human: Sequence[dict], fns: dict) -> dict:
             res = mann_whitney(x, y)
         out[column] = _num(res["p_value"])
     return out
+
+
+def failed_rows(records: Sequence[dict]) -> list[dict]:
+    """One row per (teacher, decision, task, plugin) whose sessions failed: ``status: failed`` and the reason."""
+    out: dict[tuple, dict] = {}
+    for rec in _by_key(r for r in records if r.get("kind") == "error"):
+        teacher, task, err = rec.get("teacher") or {}, rec.get("task") or {}, rec.get("error") or {}
+        key = (str(teacher.get("name")), str(teacher.get("decision") or ""), str(task.get("name")), str(err.get("plugin")))
+        row = out.setdefault(key, {
+            "status": "failed", "teacher": key[0], "teacher_version": teacher.get("version"),
+            "decision": key[1] or None, "task": key[2], "backend": rec.get("backend"),
+            "plugin": key[3], "reason": err.get("reason"), "n_failed_sessions": 0,
+        })
+        row["n_failed_sessions"] += 1
+    return list(out.values())
+
+
+def render_failed_markdown(failed: Sequence[dict]) -> str:
+    """A Markdown section listing the failed teachers ('' when none failed)."""
+    if not failed:
+        return ""
+    lines = ["", "## Failed teachers", "", "| teacher | task | plugin | failed sessions | reason |", "|:---|:---|:---|---:|:---|"]
+    for f in failed:
+        version = f" v{f['teacher_version']}" if f.get("teacher_version") is not None else ""
+        reason = str(f.get("reason") or "").replace("|", "\\|")
+        lines.append(f"| `{f['teacher']}`{version} | {f['task']} | {f['plugin']} | {f['n_failed_sessions']} | {reason} |")
+    return "\n".join(lines) + "\n"
 
 
 def _identity(ref: Group, teacher: Group | None, n_sessions: int) -> dict:
@@ -373,11 +400,20 @@ DISPLAY: tuple[tuple[str, str, str, int], ...] = (
 DASH = "—"
 
 
+UNKNOWN_TEACHER = "unknown teacher"
+
+
+def _version(row: dict) -> str:
+    """`` v2`` for a recorded teacher version, '' when the record has none."""
+    version = row.get("teacher_version")
+    return f" v{version}" if version is not None else ""
+
+
 def format_cell(row: dict, column: str, how: str, digits: int) -> str:
     """One table cell as text: ``0.83 [0.70, 0.93]`` for intervals, ``<0.001`` for small p, — if undefined."""
     value = row.get(column)
     if how == "teacher":
-        name = HUMAN if row.get("family") == HUMAN else f"{value} v{row.get('teacher_version')}"
+        name = HUMAN if row.get("family") == HUMAN else f"{value}{_version(row)}"
         return f"{name} ({row['reference']})" if row.get("reference") else name
     if value is None or value == "":
         return DASH
@@ -435,7 +471,7 @@ def render_markdown(rows: Sequence[dict]) -> str:
             if row.get("family") == HUMAN:
                 cells[1] = "**human** (ceiling)"
             else:
-                cells[1] = f"`{row['teacher']}` v{row['teacher_version']}"
+                cells[1] = f"`{row['teacher']}`{_version(row)}"
                 if row.get("reference"):
                     cells[1] += f" ({row['reference']})"
             out.append("| " + " | ".join(cells) + " |")
@@ -760,9 +796,10 @@ def build_leaderboard(
         "fig4": out / "fig4.png",
         "fig5": out / "fig5.png",
     }
-    atomic_write_text(paths["md"], render_markdown(rows))
+    failed = failed_rows(records)
+    atomic_write_text(paths["md"], render_markdown(rows) + render_failed_markdown(failed))
     atomic_write_text(paths["csv"], render_csv(rows))
-    atomic_write_text(paths["json"], render_json(rows))
+    atomic_write_text(paths["json"], render_json(rows + failed) if failed else render_json(rows))
     atomic_write_text(paths["html"], render_html(rows))
     scope = _figure_scope(groups)
     series = select_series(scope, figure_teachers)

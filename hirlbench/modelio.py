@@ -1,11 +1,12 @@
 """Safe persistence of fitted decision models (skops, never pickle).
 
-``save_model`` writes a skops file atomically. ``load_model`` first lists the file's types that
-skops does not trust by default and loads only when every one of them is a class from an
-allow-listed package (hirlbench, its built-in teachers, scikit-learn, imbalanced-learn,
-xgboost) or is named in ``trusted``; anything else — a function, a class from another
-package — raises :class:`UntrustedModelError` without executing the file's content.
-XGBoost models round-trip through skops as their own serialised booster bytes.
+``save_model`` writes a skops file atomically. ``load_model`` lists the file's types that skops
+does not trust by default and loads only when every one of them is in :data:`ALLOWED_TYPES` —
+an explicit list of estimator, sampler and tree classes named by their *defining* module — or
+is named in ``trusted``. A name is accepted only if it is exactly where its class is defined
+(``cls.__module__ + "." + cls.__qualname__``), so a class re-exported by a trusted module
+(``sklearn.datasets._covtype.GzipFile``) or any function is refused without executing the
+file's content. XGBoost models round-trip through skops as their own serialised booster bytes.
 """
 
 from __future__ import annotations
@@ -16,11 +17,39 @@ import tempfile
 from pathlib import Path
 from typing import Any, Iterable
 
-#: top-level packages whose classes a model file may contain
-TRUSTED_PACKAGES: tuple[str, ...] = ("hirlbench", "hirlbench_teachers", "sklearn", "imblearn", "xgboost")
+from hirlbench.errors import HirlbenchError
+
+#: the classes (beyond skops' own trusted ones) a model file may hold, by defining module
+ALLOWED_TYPES: frozenset[str] = frozenset({
+    # hirlbench's built-in learned teachers
+    "hirlbench_teachers.models.FallbackSampler",
+    "hirlbench_teachers.models.FlatClassifier",
+    "hirlbench_teachers.models.LayeredClassifier",
+    # imbalanced-learn samplers, ensembles and its pipeline
+    "imblearn.pipeline.Pipeline",
+    "imblearn.combine._smote_enn.SMOTEENN",
+    "imblearn.combine._smote_tomek.SMOTETomek",
+    "imblearn.ensemble._forest.BalancedRandomForestClassifier",
+    "imblearn.over_sampling._adasyn.ADASYN",
+    "imblearn.over_sampling._random_over_sampler.RandomOverSampler",
+    "imblearn.over_sampling._smote.base.SMOTE",
+    "imblearn.over_sampling._smote.filter.BorderlineSMOTE",
+    "imblearn.over_sampling._smote.filter.SVMSMOTE",
+    "imblearn.under_sampling._prototype_selection._edited_nearest_neighbours.EditedNearestNeighbours",
+    "imblearn.under_sampling._prototype_selection._random_under_sampler.RandomUnderSampler",
+    "imblearn.under_sampling._prototype_selection._tomek_links.TomekLinks",
+    # scikit-learn internals of fitted trees and neighbour searches
+    "sklearn.tree._tree.Tree",
+    "sklearn.neighbors._kd_tree.KDTree",
+    "sklearn.neighbors._ball_tree.BallTree",
+    "sklearn.metrics._dist_metrics.EuclideanDistance64",
+    # xgboost
+    "xgboost.core.Booster",
+    "xgboost.sklearn.XGBClassifier",
+})
 
 
-class UntrustedModelError(Exception):
+class UntrustedModelError(HirlbenchError):
     """A model file holds types outside the allow-list; it was not loaded."""
 
 
@@ -41,17 +70,18 @@ def save_model(model: Any, path: str | Path) -> Path:
     return path
 
 
-def _is_allowed_class(type_name: str) -> bool:
-    module_name, _, attr = type_name.rpartition(".")
-    if module_name.split(".")[0] not in TRUSTED_PACKAGES:
+def _is_allowed_class(type_name: str, trusted: frozenset[str] | set[str] = frozenset()) -> bool:
+    """Whether ``type_name`` is allow-listed and names a class exactly where it is defined."""
+    if type_name not in ALLOWED_TYPES and type_name not in trusted:
         return False
+    module_name, _, attr = type_name.rpartition(".")
     try:
         obj = importlib.import_module(module_name)
         for part in attr.split("."):
             obj = getattr(obj, part)
     except (ImportError, AttributeError):
         return False
-    return isinstance(obj, type)
+    return isinstance(obj, type) and f"{obj.__module__}.{obj.__qualname__}" == type_name
 
 
 def untrusted_types(path: str | Path, trusted: Iterable[str] = ()) -> list[str]:
@@ -62,7 +92,7 @@ def untrusted_types(path: str | Path, trusted: Iterable[str] = ()) -> list[str]:
 def _refused(data: bytes, trusted: set[str]) -> list[str]:
     import skops.io as sio
 
-    return [t for t in sio.get_untrusted_types(data=data) if t not in trusted and not _is_allowed_class(t)]
+    return [t for t in sio.get_untrusted_types(data=data) if not _is_allowed_class(t, trusted)]
 
 
 def load_model(path: str | Path, trusted: Iterable[str] = ()) -> Any:

@@ -8,19 +8,18 @@ import re
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable, Literal, Mapping
 
+from hirlbench.errors import HirlbenchError
+
 _NAME_RE = re.compile(r"^[a-z][a-z0-9_]*$")
 _DATASET_NAME_RE = re.compile(r"^[a-z][a-z0-9_.\-]*$")
 
 
-class RegistryError(Exception):
+class RegistryError(HirlbenchError):
     """A registration problem (bad spec, duplicate name)."""
 
 
-class UnknownNameError(LookupError):
+class UnknownNameError(HirlbenchError, LookupError):
     """No item of that kind has that name; the message suggests the closest names."""
-
-    def __str__(self) -> str:  # LookupError would quote the message
-        return str(self.args[0])
 
 
 def resolve(target: Any) -> Any:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import re
 import subprocess
 import tempfile
 from functools import lru_cache
@@ -22,6 +23,8 @@ from typing import Any, Iterable, Iterator
 
 import numpy as np
 import pandas as pd
+
+from hirlbench.errors import HirlbenchError, RecordConflictError
 
 RECORD_SCHEMA_VERSION = 1
 RECORDS_FILE = "records.jsonl"
@@ -135,6 +138,13 @@ def _num(v: Any) -> float | None:
     return float(v)
 
 
+_PART_NAME = re.compile(r"^[0-9a-f]{40}\.json$")
+
+
+class RecordFileError(HirlbenchError, ValueError):
+    """A records file or part that is not a hirlbench record."""
+
+
 class RecordStore:
     """The records of one run folder.
 
@@ -155,22 +165,43 @@ class RecordStore:
         return self.parts / (hashlib.sha1(key.encode("utf-8")).hexdigest() + ".json")
 
     def read(self) -> list[dict[str, Any]]:
-        """All records, sorted by key (an unreadable record is an error naming its file)."""
+        """All records, sorted by key (an unreadable record is an error naming its file).
+
+        A key held by two different records is a :class:`RecordConflictError` (nothing is
+        dropped silently), except that a part replaces an ``error`` record of its key (a
+        failed session run again).
+        """
         by_key: dict[str, dict] = {}
+        where: dict[str, str] = {}
+
+        def put(rec: dict, source: str) -> None:
+            key = rec["key"]
+            old = by_key.get(key)
+            if old is not None and old != rec and old.get("kind") != "error":
+                raise RecordConflictError(
+                    f"two different records have the key {key!r} ({where[key]} and {source}); "
+                    "nothing was merged — keep the run folders apart or remove one of them"
+                )
+            by_key[key], where[key] = rec, source
+
         if self.path.exists():
             with self.path.open(encoding="utf-8") as fh:
                 for i, line in enumerate(fh, start=1):
                     if line.strip():
-                        rec = _loads(line, f"{self.path}: line {i}")
-                        by_key[rec["key"]] = rec
-        if self.parts.is_dir():
-            for part in sorted(self.parts.glob("*.json")):
-                rec = _loads(part.read_text(encoding="utf-8"), str(part))
-                by_key[rec["key"]] = rec
+                        put(_loads(line, f"{self.path}: line {i}"), f"{self.path}: line {i}")
+        for part in self._part_files():
+            put(_loads(part.read_text(encoding="utf-8"), str(part)), str(part))
         return [by_key[k] for k in sorted(by_key)]
 
+    def _part_files(self) -> list[Path]:
+        """The parts this store wrote (``<sha1>.json``; other files in ``parts/`` are left alone)."""
+        if not self.parts.is_dir():
+            return []
+        return sorted(p for p in self.parts.glob("*.json") if _PART_NAME.match(p.name))
+
     def keys(self) -> set[str]:
-        return {r["key"] for r in self.read()}
+        """Keys of the finished records (``error`` records are not finished: a resume runs them again)."""
+        return {r["key"] for r in self.read() if r.get("kind") != "error"}
 
     def add(self, record: dict[str, Any]) -> None:
         """Write one finished record (must have a unique ``key``) atomically."""
@@ -180,9 +211,9 @@ class RecordStore:
         """Merge every record into ``records.jsonl`` atomically and remove the parts."""
         records = self.read()
         atomic_write_text(self.path, "".join(dumps(r) + "\n" for r in records))
-        if self.parts.is_dir():
-            for part in self.parts.glob("*.json"):
-                part.unlink()
+        for part in self._part_files():
+            part.unlink()
+        if self.parts.is_dir() and not any(self.parts.iterdir()):
             self.parts.rmdir()
         return self.path
 
@@ -190,9 +221,8 @@ class RecordStore:
         """Start the run folder's records afresh (a run without --resume)."""
         if self.path.exists():
             self.path.unlink()
-        if self.parts.is_dir():
-            for part in self.parts.glob("*.json"):
-                part.unlink()
+        for part in self._part_files():
+            part.unlink()
 
 
 def dumps(record: dict[str, Any]) -> str:
@@ -204,9 +234,9 @@ def _loads(text: str, where: str) -> dict[str, Any]:
     try:
         rec = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise ValueError(f"{where} is not a JSON record ({exc.msg})") from None
+        raise RecordFileError(f"{where} is not a JSON record ({exc.msg})") from None
     if not isinstance(rec, dict) or "key" not in rec:
-        raise ValueError(f"{where} is not a hirlbench record (no 'key')")
+        raise RecordFileError(f"{where} is not a hirlbench record (no 'key')")
     return rec
 
 

@@ -19,6 +19,7 @@ import pandas as pd
 
 from hirlbench.data.features import FEATURES, compute_features
 from hirlbench.data.schema import REQUIRED_COLUMNS
+from hirlbench.guard import validate_decision
 from hirlbench.learner import AdviseQLearner, LearnerParams
 from hirlbench.teaching import Demonstration, Feedback, SessionContext, StepContext
 
@@ -175,6 +176,7 @@ def run_session(
                         cum_reward=cum_reward,
                     )
                 )
+                decision = validate_decision(decision)  # the one rule, shared with the vectorised loop
                 label = "none"
                 action = learner_action
                 if isinstance(decision, Demonstration):
@@ -194,11 +196,6 @@ def run_session(
                         feedback_value = decision.value
                     else:
                         ignored["feedback"] += 1
-                elif decision is not None:
-                    raise TypeError(
-                        f"teacher {type(teacher).__name__}.decide returned {decision!r}; "
-                        "expected None, Feedback or Demonstration"
-                    )
             _, reward, terminated, truncated, _info = env.step(action)
             s2 = env.state_key
             learner.observe(s, action, float(reward), s2, bool(terminated))

@@ -176,11 +176,59 @@ def open_storage(storage: str | None, out_dir: Path) -> tuple[Any, str]:
     import optuna
     from optuna.storages.journal import JournalFileBackend
 
+    check_storage(storage, out_dir)
     if storage and "://" in storage:
         return storage, storage
     path = Path(storage) if storage else out_dir / JOURNAL_NAME
     path.parent.mkdir(parents=True, exist_ok=True)
     return optuna.storages.JournalStorage(JournalFileBackend(str(path))), str(path)
+
+
+def check_storage(storage: str | None, out_dir: Path) -> None:
+    """Refuse, before anything is written, a storage that cannot work or is not Optuna's.
+
+    An RDB URL must be one SQLAlchemy understands with its driver installed; a journal file that
+    already exists must be an Optuna journal (an unrelated file is never appended to).
+    """
+    from hirlbench.outdir import check_output_folder
+
+    if storage and "://" in storage:
+        try:
+            import sqlalchemy
+
+            sqlalchemy.create_engine(storage)  # imports the driver; does not connect
+        except ModuleNotFoundError as exc:
+            raise TuneError(
+                f"--storage {storage!r} needs the database driver {exc.name!r}, which is not installed "
+                "(install it, or leave out --storage for a journal file)"
+            ) from None
+        except Exception as exc:  # sqlalchemy.exc.ArgumentError, NoSuchModuleError ...
+            raise TuneError(f"--storage {storage!r} is not a database URL SQLAlchemy can use ({type(exc).__name__}: {exc})") from None
+        return
+    if storage is None:
+        check_output_folder(out_dir, force=True, what="--out")
+        path = out_dir / JOURNAL_NAME
+    else:
+        path = Path(storage)
+        check_output_folder(path.parent if str(path.parent) else Path("."), force=True, what="the --storage folder")
+    if path.exists():
+        if not path.is_file():
+            raise TuneError(f"--storage {str(path)!r} is not a file")
+        if path.stat().st_size and not _is_journal(path):
+            raise TuneError(
+                f"--storage {str(path)!r} is not an Optuna journal (its first line is not a journal entry); "
+                "it was left untouched — choose another file"
+            )
+
+
+def _is_journal(path: Path) -> bool:
+    try:
+        with path.open("rb") as fh:
+            first = fh.readline(1 << 20)
+        entry = json.loads(first)
+    except (OSError, ValueError):
+        return False
+    return isinstance(entry, dict) and "op_code" in entry
 
 
 def sampler_settings(seed: int) -> dict[str, Any]:

@@ -7,6 +7,8 @@ import os
 import sys
 
 import typer
+
+from hirlbench.errors import HirlbenchError
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
@@ -20,7 +22,7 @@ console = _console()
 err_console = _console(stderr=True)
 
 
-class UserError(Exception):
+class UserError(HirlbenchError):
     """A mistake by the user (bad option, bad file): printed as one sentence, exit code 2."""
 
 

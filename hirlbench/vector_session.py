@@ -46,6 +46,7 @@ import pandas as pd
 
 from hirlbench.data.features import FEATURES, compute_features
 from hirlbench.data.schema import REQUIRED_COLUMNS
+from hirlbench.guard import validate_decision
 from hirlbench.learner import N_ACTIONS, LearnerParams, advise_probabilities, shaped_policy
 from hirlbench.session import SessionConfig, session_seeds
 from hirlbench.teaching import DEMONSTRATION, FEEDBACK, LABELS, Demonstration, Feedback, SessionContext, StepContext
@@ -589,6 +590,7 @@ def _run_batch(task, kind, teacher, ks, seeds, ids, config: SessionConfig, recor
                     decision = teachers[i].decide(ctx)
                 else:
                     decision = answer(lab, ctx, plan.policy, teacher_rngs[i], sources[i])
+                decision = validate_decision(decision)  # the one rule, shared with the scalar loop
                 if decision is None:
                     continue
                 j = kk[w]
@@ -614,11 +616,6 @@ def _run_batch(task, kind, teacher, ks, seeds, ids, config: SessionConfig, recor
                         fbval[j] = decision.value
                     else:
                         ign_fb[i] += 1
-                else:
-                    who = type(teachers[i]).__name__ if lab is None else "content policy"
-                    raise TypeError(
-                        f"teacher {who}.decide returned {decision!r}; expected None, Feedback or Demonstration"
-                    )
 
         rew, term, trunc, _kind, _reached = env.step_index(act, action)
         s2 = env.cell[act] + env.subgoal[act] * n_cells

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from hirlbench.errors import HirlbenchError
 
-class DatasetError(Exception):
+
+class DatasetError(HirlbenchError):
     """A dataset file that cannot be read as a table or breaks schema v1.
 
     ``str(error)`` is one readable sentence naming the file and, where it applies, the column

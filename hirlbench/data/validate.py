@@ -72,6 +72,25 @@ def validate(
     _check_rules(_coerce(df, ctx), ctx, known_tasks)
 
 
+def validate_block(
+    df: pd.DataFrame,
+    source: str,
+    known_tasks: Iterable[str] | None,
+    *,
+    numbering: RowNumbering,
+    offset: int,
+    span: str,
+) -> pd.DataFrame:
+    """:func:`validate` on a block of whole sessions starting at file row ``offset``; returns it typed.
+
+    Messages number rows as in the whole file and describe the block's rows as ``span``.
+    """
+    ctx = _Context(source, len(df), numbering, offset, span)
+    typed = _coerce(df, ctx)
+    _check_rules(typed, ctx, known_tasks)
+    return typed
+
+
 def coerce(df: pd.DataFrame, source: str, *, numbering: RowNumbering | None = None) -> pd.DataFrame:
     """The schema columns of ``df`` converted to their kinds (a new frame; extra columns kept).
 
@@ -90,8 +109,11 @@ class _Context:
     source: str
     rows: int
     numbering: RowNumbering
+    offset: int = 0  #: rows of the file before this block (validation in blocks: hirlbench.data.stream)
+    span: str = ""  #: how the block's rows are named in messages, e.g. "rows read so far"
 
     def row(self, position: int) -> str:
+        position += self.offset
         return f"line {position + 2}" if self.numbering == "csv" else f"row {position}"
 
     @property
@@ -115,9 +137,10 @@ class _Context:
         if more > 0:
             shown += f"; and {more} more"
         verb = "breaks" if len(positions) == 1 else "break"
+        rows = f"{self.rows} rows" if not self.span else f"{self.rows:,} {self.span}"
         raise DatasetError(
             f"Invalid dataset {self.source}: column '{column}' {rule}, but {len(positions)} of "
-            f"{self.rows} rows {verb} this rule — {shown} ({self.convention}){note}."
+            f"{rows} {verb} this rule — {shown} ({self.convention}){note}."
         )
 
     def fail_file(self, what: str) -> NoReturn:
@@ -401,6 +424,7 @@ def _check_order(d: pd.DataFrame, ctx: _Context) -> None:
             lambda i: f"step {steps[i]} after step {_show(prev[i])} in session {_show(sessions[i])}, "
             f"episode {episodes[i]}",
         )
+    _check_gaps(d, ctx, sessions, episodes, steps, prev_episode, prev_step)
     last_of_episode = ~d.duplicated([SESSION, "episode"], keep="last")
     bad = d["episode_success"] & ~last_of_episode
     if bad.any():
@@ -410,6 +434,36 @@ def _check_order(d: pd.DataFrame, ctx: _Context) -> None:
             _where(bad),
             lambda i: f"true at step {steps[i]} of session {_show(sessions[i])}, episode {episodes[i]}, "
             "which has later rows",
+        )
+
+
+def _check_gaps(d, ctx: _Context, sessions, episodes, steps, prev_episode: pd.Series, prev_step: pd.Series) -> None:
+    """No episode and no step is missing: episodes count 1, 2, 3 ... and steps 1, 2, 3 ... without gaps.
+
+    A gap (episode 1 then 7) would inflate the attempts derived from the rows; a missing step
+    would shorten an episode's time.
+    """
+    first_row = prev_episode.isna().to_numpy()
+    pe = prev_episode.to_numpy(dtype=float, na_value=np.nan)
+    bad = (first_row & (episodes != 1)) | (~first_row & (episodes > pe + 1))
+    if bad.any():
+        ctx.fail(
+            "episode",
+            "must count 1, 2, 3 ... within a session_id without gaps",
+            np.flatnonzero(bad),
+            lambda i: (f"session {_show(sessions[i])} starts at episode {episodes[i]}" if first_row[i]
+                       else f"episode {episodes[i]} after episode {int(pe[i])} in session {_show(sessions[i])}"),
+        )
+    first_step = prev_step.isna().to_numpy()
+    ps = prev_step.to_numpy(dtype=float, na_value=np.nan)
+    bad = (first_step & (steps != 1)) | (~first_step & (steps > ps + 1))
+    if bad.any():
+        ctx.fail(
+            "step",
+            "must count 1, 2, 3 ... within each (session_id, episode) without missing steps",
+            np.flatnonzero(bad),
+            lambda i: (f"episode {episodes[i]} of session {_show(sessions[i])} starts at step {steps[i]}" if first_step[i]
+                       else f"step {steps[i]} after step {int(ps[i])} in session {_show(sessions[i])}, episode {episodes[i]}"),
         )
 
 
