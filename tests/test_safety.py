@@ -179,7 +179,7 @@ EXPECTED = {
     "unknown task": "did you mean 'reach'",
     "unknown teacher": "did you mean 'oracle'",
     "bad decision mode": "--decision must be",
-    "one-participant dataset": "at least 2 participants",
+    "one-participant dataset": "need at least 5 participants, the dataset has 1",
     "resume with another seed": "were made with --seed 0, not 7",
     "resume with another dataset": "were made on another dataset",
 }
