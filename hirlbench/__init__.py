@@ -2,7 +2,7 @@
 
 from hirlbench.errors import HirlbenchError, ParamsError, PluginError
 from hirlbench.hookspecs import hookimpl
-from hirlbench.registry import DatasetSpec, MetricSpec, TaskSpec, TeacherSpec
+from hirlbench.registry import DatasetSpec, LearnerSpec, MetricSpec, TaskSpec, TeacherSpec
 from hirlbench.teaching import (
     DEMONSTRATION,
     FEEDBACK,
@@ -24,6 +24,7 @@ __all__ = [
     "Feedback",
     "HirlbenchError",
     "LABELS",
+    "LearnerSpec",
     "MetricSpec",
     "NONE",
     "ParamsError",

@@ -19,7 +19,7 @@ import pstats
 import tempfile
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -191,7 +191,7 @@ def _vector_chunk(plan_file: str, task: str, seeds: list, batch_size: int) -> tu
     """Worker side of :func:`sessions_per_hour`: (sessions, busy seconds); the plan is loaded once per process."""
     import pickle
 
-    from hirlbench.vector_session import run_sessions_vectorised
+    from hirlbench.session import run_sessions as run_sessions_vectorised
 
     if plan_file not in _PLAN_FILES:
         with open(plan_file, "rb") as fh:
@@ -216,7 +216,6 @@ def sessions_per_hour(
     from joblib import Parallel, delayed
 
     from hirlbench.benchmark import session_seed
-    from hirlbench.vector_session import learned_plan
 
     workers = workers or os.cpu_count() or 1
     plan = learned_plan(teacher)
@@ -243,9 +242,8 @@ def run_bench(quick: bool = False) -> dict[str, Any]:
     raw = raw_panda_steps_per_second(1000 if quick else 3000)
     loop = loop_moves_per_second(sessions=2 if quick else 4)
     latency = decision_latency(("layered_rf", "logistic") if quick else DEFAULT_DECISION_TEACHERS)
-    from hirlbench.vector_session import measure_throughput
 
-    from hirlbench.vector_session import learned_plan, run_sessions_vectorised
+    from hirlbench.session import run_sessions as run_sessions_vectorised
 
     n_kin = 200 if quick else 1000
     kin = measure_throughput("reach_obstacle", "layered_rf", n_kin)
@@ -342,3 +340,186 @@ def kernel_first_call() -> dict[str, Any]:
             out[name] = first
             out["import_s"] = imported
     return out
+
+
+# --- session throughput: batched kinematic vs one session at a time ---------------------------
+
+_LEARNED_CACHE: dict[tuple[str, str], tuple[Any, float]] = {}
+
+
+def learned_plan(name: str = "layered_rf", decision: str = "argmax", dataset: str | None = None):
+    """Registry teacher ``name`` fitted on a dataset's frame (default: the bundled one), compiled, with its content policy."""
+    key = (name, str(dataset))
+    if key not in _LEARNED_CACHE:
+        from hirlbench.compile import compile_model
+        from hirlbench.data.catalog import open_dataset
+        from hirlbench.data.features import compute_features
+        from hirlbench.deploy import ContentPolicy, LearnedPlan
+        from hirlbench.evaluate import fit_teacher_model
+        from hirlbench.plugins import get_registry
+
+        started = time.perf_counter()
+        frame = open_dataset(dataset).frame
+        model = fit_teacher_model(get_registry().teacher(name), frame, seed=0)
+        compiled = compile_model(model, X_check=compute_features(frame))
+        policy = ContentPolicy.from_frame(frame)
+        _LEARNED_CACHE[key] = (LearnedPlan(compiled, policy), time.perf_counter() - started)
+    plan, _ = _LEARNED_CACHE[key]
+    return type(plan)(plan.predictor, plan.policy, decision)
+
+
+def _is_learned(teacher: Any) -> bool:
+    if isinstance(teacher, str):
+        from hirlbench.plugins import get_registry
+
+        return get_registry().teacher(teacher).family == "learned"
+    return getattr(teacher, "predictor", None) is not None
+
+
+def measure_throughput(
+    task: str = "reach",
+    teacher: Any = "none",
+    n_sessions: int = 1000,
+    *,
+    backends: Sequence[str] = ("vectorised", "kinematic", "pybullet"),
+    scalar_sessions: dict[str, int] | None = None,
+    config: Any = None,
+    seed: int = 0,
+    batch_size: int | None = 1000,
+) -> dict[str, Any]:
+    """Sessions per second (one process) of ``teacher`` on ``task``: batched kinematic vs one session at a time.
+
+    ``teacher``: a registry name (learned ones are fitted on the bundled dataset and compiled,
+    see :func:`learned_plan`; fitting is not timed) or a :class:`LearnedPlan`. The vectorised
+    run (``"vectorised"``: the task's batch env) runs ``n_sessions``; one session at a time on one
+    env (``"kinematic"``, ``"pybullet"``) runs the first ``scalar_sessions[backend]`` of the same seeds (default: up to 100 and 20),
+    env construction not timed. Seeds are ``hirlbench run``'s (``benchmark.session_seed``).
+    Returns per backend sessions, seconds, sessions/s, steps/s and mean steps, plus the
+    speed-ups of the vectorised loop.
+    """
+    from hirlbench.benchmark import session_seed
+    from hirlbench.deploy import DeployedTeacher
+    from hirlbench.plugins import get_registry
+    from hirlbench.session import SessionConfig, run_session, run_sessions
+
+    config = config or SessionConfig()
+    learned = _is_learned(teacher)
+    name = teacher if isinstance(teacher, str) else type(teacher).__name__
+    plan = (learned_plan(teacher) if isinstance(teacher, str) else teacher) if learned else None
+    seeds = [session_seed(seed, task, i) for i in range(n_sessions)]
+    limits = {"kinematic": min(n_sessions, 100), "pybullet": min(n_sessions, 20), **(scalar_sessions or {})}
+    out: dict[str, Any] = {
+        "task": task,
+        "teacher": name,
+        "n_sessions": n_sessions,
+        "time_limit_s": config.time_limit_s,
+        "batch_size": batch_size,
+    }
+    if learned and isinstance(teacher, str):
+        out["fit_seconds"] = round(_LEARNED_CACHE[(teacher, "None")][1], 3)
+    for backend in backends:
+        if backend == "vectorised":
+            started = time.perf_counter()
+            res = run_sessions(task, plan if learned else teacher, seeds, config, batch_size=batch_size)
+            secs = time.perf_counter() - started
+            steps = sum(r["outcome"]["steps"] for r in res)
+            k = len(res)
+        else:
+            k = limits[backend]
+            env = get_registry().task(task).make(backend=backend)
+            spec = None if learned else get_registry().teacher(teacher) if isinstance(teacher, str) else None
+            steps = 0
+            started = time.perf_counter()
+            for ss in seeds[:k]:
+                if learned:
+                    t = DeployedTeacher(plan.predictor, plan.policy, plan.decision)
+                elif spec is not None:
+                    t = spec.build()
+                else:
+                    t = teacher()
+                steps += run_session(env, t, ss, config, task_name=task, record_rows=False).outcome["steps"]
+            secs = time.perf_counter() - started
+            env.close()
+        out[backend] = {
+            "sessions": k,
+            "seconds": round(secs, 4),
+            "sessions_per_s": round(k / secs, 2) if secs > 0 else float("inf"),
+            "steps_per_s": round(steps / secs, 1) if secs > 0 else float("inf"),
+            "mean_steps": round(steps / k, 2) if k else None,
+        }
+    if "vectorised" in out:
+        for backend in ("pybullet", "kinematic"):
+            if backend in out:
+                out[f"speedup_vs_{backend}"] = round(out["vectorised"]["sessions_per_s"] / out[backend]["sessions_per_s"], 1)
+    return out
+
+
+def measure_scaling(
+    task: str = "reach",
+    teacher: Any = "none",
+    sizes: Sequence[int] = (250, 500, 1000),
+    time_limits: Sequence[float] = (150.0, 300.0, 600.0),
+    seed: int = 0,
+    repeats: int = 3,
+) -> dict[str, Any]:
+    """Wall time (best of ``repeats``) of the vectorised loop against sessions and session time limit.
+
+    Runs ``sizes`` sessions at the task's own time limit, and ``max(sizes)`` sessions at each of
+    ``time_limits``; reports seconds, session-steps and microseconds per session-step.
+    """
+    from hirlbench.benchmark import session_seed
+    from hirlbench.session import SessionConfig, run_sessions
+
+    plan = learned_plan(teacher) if _is_learned(teacher) and isinstance(teacher, str) else teacher
+    runs = [(n, None) for n in sizes] + [(max(sizes), float(t)) for t in time_limits]
+    rows = []
+    for n, limit in dict.fromkeys(runs):
+        seeds = [session_seed(seed, task, i) for i in range(n)]
+        config = SessionConfig(time_limit_s=limit)
+        best = float("inf")
+        for _ in range(max(repeats, 1)):
+            started = time.perf_counter()
+            res = run_sessions(task, plan, seeds, config)
+            best = min(best, time.perf_counter() - started)
+        steps = sum(r["outcome"]["steps"] for r in res)
+        rows.append({
+            "sessions": n, "time_limit_s": limit, "seconds": round(best, 4), "session_steps": steps,
+            "us_per_session_step": round(best / steps * 1e6, 3) if steps else None,
+        })
+    name = teacher if isinstance(teacher, str) else type(teacher).__name__
+    return {"task": task, "teacher": name, "repeats": repeats, "runs": rows}
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m hirlbench.bench [--task reach] [--teacher none ...] [--sessions 1000] [--scaling]``
+
+    Prints one JSON line per teacher (:func:`measure_throughput`), and with ``--scaling`` one
+    more (:func:`measure_scaling`).
+    """
+    import argparse
+    import json
+
+    parser = argparse.ArgumentParser(description="Throughput of batched kinematic sessions vs one session at a time")
+    parser.add_argument("--task", default="reach")
+    parser.add_argument("--teacher", nargs="+", default=["none", "oracle", "layered_rf"])
+    parser.add_argument("--sessions", type=int, default=1000)
+    parser.add_argument("--kinematic-sessions", type=int, default=100)
+    parser.add_argument("--pybullet-sessions", type=int, default=20)
+    parser.add_argument("--batch-size", type=int, default=1000, help="sessions per lock-step batch")
+    parser.add_argument("--vectorised-only", action="store_true", help="skip the scalar loops")
+    parser.add_argument("--scaling", action="store_true", help="also time 250/500/1000 sessions and 150/300/600 s limits")
+    args = parser.parse_args(argv)
+    for t in args.teacher:
+        r = measure_throughput(
+            args.task, t, args.sessions,
+            backends=("vectorised",) if args.vectorised_only else ("vectorised", "kinematic", "pybullet"),
+            scalar_sessions={"kinematic": args.kinematic_sessions, "pybullet": args.pybullet_sessions},
+            batch_size=args.batch_size,
+        )
+        print(json.dumps(r))
+        if args.scaling:
+            print(json.dumps(measure_scaling(args.task, t)))
+
+
+if __name__ == "__main__":
+    main()

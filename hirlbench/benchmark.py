@@ -29,8 +29,7 @@ from hirlbench.errors import HirlbenchError, PluginError, SchedulerError
 from hirlbench.guard import DEFAULT_DECISION_TIME_LIMIT_S, GuardedPredictor, guarded_factory
 from hirlbench.outdir import FolderLock, check_output_folder, claim
 from hirlbench.params import blame_params, check_params
-from hirlbench.results import RecordStore, human_sessions, provenance, session_trace
-from hirlbench.session import run_session
+from hirlbench.results import RecordStore, human_sessions, provenance
 
 DEFAULT_TASKS: tuple[str, ...] = ("reach", "reach_obstacle", "sequential")
 DEFAULT_SESSIONS = 30
@@ -83,6 +82,8 @@ class RunConfig:
     compiled: bool = True  #: False: deploy the fitted scikit-learn model itself (slow reference)
     folds: int = 5  #: cross-fitting folds over participants
     fit_rows: str = "decision"  #: deployed models are fitted on "decision" points (default) or "all" rows
+    learners: Sequence[str] = ("advise",)  #: every teacher teaches every one of these learners
+    learner_params: dict[str, dict] = field(default_factory=dict)  #: learner -> params overrides
     force: bool = False  #: write into a folder that holds files hirlbench did not write
     decision_time_limit_s: float | None = DEFAULT_DECISION_TIME_LIMIT_S  #: per ``decide`` call; None: none
 
@@ -102,6 +103,40 @@ def params_digest(params: dict[str, Any]) -> str:
     import json
 
     return hashlib.sha1(json.dumps(params, sort_keys=True, default=str).encode()).hexdigest()[:8]
+
+
+@dataclass
+class LearnerPlan:
+    """One learner as the run deploys it."""
+
+    name: str
+    version: int
+    family: str
+    plugin: str
+    params: dict[str, Any]  #: the overrides passed to the factory
+    resolved: dict[str, Any]  #: the params the built learner reports (recorded)
+
+    def identity(self) -> dict[str, Any]:
+        return {"name": self.name, "version": self.version, "family": self.family, "plugin": self.plugin,
+                "params": self.resolved}
+
+    def tag(self) -> str:
+        """The learner's part of a session key: name, version and params digest."""
+        return f"{self.name}@{self.version}#{params_digest(self.resolved)}"
+
+
+def plan_learners(config: Any) -> list[LearnerPlan]:
+    """Resolve the run's learner names (unknown ones raise with 'did you mean')."""
+    from hirlbench.plugins import get_registry
+    from hirlbench.session import SessionConfig
+
+    plans = []
+    for name in dict.fromkeys(getattr(config, "learners", ("advise",))):
+        spec = get_registry().learner(name)
+        params = dict(getattr(config, "learner_params", {}).get(name, {}))
+        resolved = SessionConfig(learner=spec, learner_params=params).resolved_learner_params()
+        plans.append(LearnerPlan(spec.name, spec.version, spec.family, spec.plugin, params, resolved))
+    return plans
 
 
 def run_tag(seed: int, dataset_sha256: str) -> str:
@@ -126,9 +161,10 @@ def session_key(plan: TeacherPlan, task: str, task_version: int, backend: str, i
     )
 
 
-def _key_of(ctx: dict[str, Any], plan: TeacherPlan, task: str, index: int) -> str:
+def _key_of(ctx: dict[str, Any], plan: TeacherPlan, task: str, index: int, learner: LearnerPlan | None = None) -> str:
+    setup = ctx["setup"] if learner is None else f"{learner.tag()}#{ctx['setup']}"
     return session_key(plan, task, ctx["task_versions"][task], ctx["backend"], index, ctx["folds"], seed=ctx["seed"],
-                       dataset_sha256=ctx["dataset"].get("sha256", ""), setup=ctx["setup"])
+                       dataset_sha256=ctx["dataset"].get("sha256", ""), setup=setup)
 
 
 _ENV_CACHE: dict[tuple[str, str], Any] = {}
@@ -145,17 +181,25 @@ def _env(task: str, backend: str):
     return env
 
 
-def run_chunk(plan: TeacherPlan, task: str, indices: Sequence[int], ctx: dict[str, Any]) -> list[dict]:
-    """Run sessions ``indices`` of ``plan`` on ``task`` in this process; returns their records.
+def run_chunk(plan: TeacherPlan, task: str, indices: Sequence[int], ctx: dict[str, Any],
+              learner: LearnerPlan | None = None) -> list[dict]:
+    """Run sessions ``indices`` of ``plan`` teaching ``learner`` on ``task`` in this process; their records.
 
-    On the kinematic backend the sessions advance together (``run_sessions_vectorised``:
-    identical numbers to the scalar loop, many times faster); on pybullet one by one.
+    Where the task declares the backend batched (``TaskSpec.batch_backends``) the sessions
+    advance together over one array env; elsewhere one after the other on this process's env.
+    Either way through the one engine (:func:`hirlbench.session.run_sessions`).
     """
-    from hirlbench.session import SessionConfig
+    from dataclasses import replace
+
+    from hirlbench.plugins import get_registry
+    from hirlbench.session import SessionConfig, run_sessions
 
     watch_parent(ctx.get("parent_pid"))
-    env = _env(task, ctx["backend"])
-    config: SessionConfig = ctx["session_config"]
+    learner = learner or plan_learners(None)[0]
+    backend = ctx["backend"]
+    spec = get_registry().task(task)
+    env = _env(task, backend)
+    config: SessionConfig = replace(ctx["session_config"], learner=learner.name, learner_params=learner.params)
     seeds = [session_seed(ctx["seed"], task, i) for i in indices]
     ids = [f"{plan.name}-{task}-{i:04d}" for i in indices]
     fold = indices[0] % ctx["folds"] if len(indices) else 0
@@ -165,48 +209,50 @@ def run_chunk(plan: TeacherPlan, task: str, indices: Sequence[int], ctx: dict[st
     done: list[Any] = []
     if plan.failure is not None:
         done = [PluginError(plan.plugin, plan.name, plan.failure)] * len(indices)
-    elif ctx["backend"] == "kinematic":
-        from hirlbench.vector_session import run_sessions_vectorised
-
+    elif spec.batched(backend):
         try:
-            results = run_sessions_vectorised(task, _teacher_source(plan, ctx), seeds, config, session_ids=ids, extra=extra)
+            results = run_sessions(spec, _teacher_source(plan, ctx), seeds, config, session_ids=ids, extra=extra)
         except PluginError as exc:  # a lock-step batch fails as a whole
             done = [exc] * len(indices)
         else:
             each = (time.perf_counter() - started) / max(len(indices), 1)
-            done = [(r["outcome"], r["trace"], r.get("content_sources", {}), each) for r in results]
+            done = [(r, each) for r in results]
     else:
         for ss, sid in zip(seeds, ids):
             t0 = time.perf_counter()
             try:
-                teacher = _teacher(plan, extra["content_policy"], ctx)
-                result = run_session(env, teacher, seed=ss, config=config, task_name=task, session_id=sid, extra=extra)
+                (r,) = run_sessions(env, _teacher_source(plan, ctx), [ss], config, task_name=task, session_ids=[sid],
+                                    extra=extra)
             except PluginError as exc:
                 done.append(exc)
                 continue
-            sources = dict(getattr(teacher, "sources", {}) or {})
-            done.append((result.outcome, session_trace(result.rows), sources, time.perf_counter() - t0))
-    geometry = env.geometry()
+            done.append((r, time.perf_counter() - t0))
+    return _records(plan, task, indices, seeds, done, ctx, learner, env.geometry())
+
+
+def _records(plan, task, indices, seeds, done, ctx, learner: LearnerPlan, geometry) -> list[dict]:
+    session_config = {**ctx["session_config"].as_dict(), "learner": learner.resolved}
     out = []
     for i, ss, res in zip(indices, seeds, done):
         base = {
             **provenance(),
-            "key": _key_of(ctx, plan, task, i),
+            "key": _key_of(ctx, plan, task, i, learner),
             "fold": {"index": i % ctx["folds"], "folds": ctx["folds"]},
             "run": {"seed": ctx["seed"], "dataset": ctx["dataset"]},
             "teacher": plan.identity(),
+            "learner": learner.identity(),
             "task": {"name": task, "version": ctx["task_versions"][task], "geometry": geometry},
             "backend": ctx["backend"],
-            "session_config": config.as_dict(),
+            "session_config": session_config,
             "seeds": {"root": ctx["seed"], "session_index": i, "spawn_key": list(ss.spawn_key)},
         }
         if isinstance(res, PluginError):
             out.append({**base, "kind": "error",
                         "error": {"plugin": res.plugin, res.kind: res.item, "reason": res.reason, "message": str(res)}})
             continue
-        outcome, trace, sources, wall = res
-        out.append({**base, "kind": "session", "wall_time_s": round(wall, 4), "metrics": outcome,
-                    "content_sources": dict(sorted(sources.items())), "trace": trace})
+        r, wall = res
+        out.append({**base, "kind": "session", "wall_time_s": round(wall, 4), "metrics": r["outcome"],
+                    "content_sources": dict(sorted(r["content_sources"].items())), "trace": r["trace"]})
     return out
 
 
@@ -221,7 +267,7 @@ def _teacher(plan: TeacherPlan, policy: Any, ctx: dict[str, Any]) -> Any:
 
 
 def _teacher_source(plan: TeacherPlan, ctx: dict[str, Any]) -> Any:
-    """What ``run_sessions_vectorised`` deploys: the learned plan, or a factory of guarded teachers."""
+    """What the engine deploys: the learned plan, or a factory of guarded teachers."""
     if plan.family == "learned":
         return plan
     from hirlbench.plugins import get_registry
@@ -498,19 +544,26 @@ def run_benchmark(config: RunConfig, on_start: Callable[[int], None] | None = No
             "time_limit_s": config.decision_time_limit_s,
             "parent_pid": os.getpid(),
         }
-        size = KINEMATIC_CHUNK if config.backend == "kinematic" else CHUNK
+        size = KINEMATIC_CHUNK if all(reg.task(t).batched(config.backend) for t in tasks) else CHUNK
+        learners = plan_learners(config)
         total = 0
-        for plan in plans:
-            for task in tasks:
-                for fold in _folds_of(plan, config.folds):
-                    prefix = _key_of(ctx, plan, task, fold)[:-len(f"{fold:04d}")]
-                    finished = sum(1 for k in done if k.startswith(prefix) and _index_below(k, prefix, config.sessions))
-                    total += len(range(fold, config.sessions, config.folds)) - finished
+        for learner in learners:
+            for plan in plans:
+                for task in tasks:
+                    for fold in _folds_of(plan, config.folds):
+                        prefix = _key_of(ctx, plan, task, fold, learner)[:-len(f"{fold:04d}")]
+                        finished = sum(1 for k in done if k.startswith(prefix) and _index_below(k, prefix, config.sessions))
+                        total += len(range(fold, config.sessions, config.folds)) - finished
         if on_start:
             on_start(total)
         n_done = 0
         failures: dict[tuple[str, str], dict[str, Any]] = {}
-        work = session_jobs(plans, tasks, config.sessions, size, done, lambda p, t, i: _key_of(ctx, p, t, i), config.folds)
+        work = (
+            (*job, learner)
+            for learner in learners
+            for job in session_jobs(plans, tasks, config.sessions, size, done,
+                                    lambda p, t, i, lr=learner: _key_of(ctx, p, t, i, lr), config.folds)
+        )
         n_workers = min(jobs, max(1, -(-total // size)))
         for records in _execute(work, ctx, config, n_workers):
             for rec in records:
@@ -530,7 +583,7 @@ def run_benchmark(config: RunConfig, on_start: Callable[[int], None] | None = No
     return {
         "records": str(path),
         "sessions_run": n_done,
-        "sessions_skipped": config.sessions * len({(p.name, p.decision) for p in plans}) * len(tasks) - n_done,
+        "sessions_skipped": config.sessions * len({(p.name, p.decision) for p in plans}) * len(config.learners) * len(tasks) - n_done,
         "failures": sorted(failures.values(), key=lambda f: (f["teacher"], f["plugin"])),
         "notes": notes,
         "seconds": round(time.perf_counter() - started, 2),
@@ -585,10 +638,10 @@ def _execute(jobs, ctx, config: RunConfig, n_workers: int):
     from joblib import Parallel, delayed
 
     if n_workers == 1 and config.executor == "loky":
-        for plan, task, idx in jobs:
-            yield run_chunk(plan, task, idx, ctx)
+        for plan, task, idx, learner in jobs:
+            yield run_chunk(plan, task, idx, ctx, learner)
         return
-    calls = (delayed(run_chunk)(plan, task, list(idx), ctx) for plan, task, idx in jobs)
+    calls = (delayed(run_chunk)(plan, task, list(idx), ctx, learner) for plan, task, idx, learner in jobs)
     if config.executor == "dask":
         import joblib
         from dask.distributed import Client

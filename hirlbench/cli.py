@@ -33,11 +33,14 @@ def _describe(kind: str, spec) -> dict:
         "version": spec.version,
         "description": spec.description,
     }
-    if kind == "teachers":
+    if kind in ("teachers", "learners"):
         row["family"] = spec.family
         row["params"] = dict(spec.params)
+    if kind == "learners":
+        row["batched"] = spec.batch_factory is not None
     elif kind == "tasks":
         row["backends"] = list(spec.backends)
+        row["batch_backends"] = list(spec.batch_backends)
         row["gym_id"] = spec.gym_id
     elif kind == "metrics":
         row["metric_kind"] = spec.kind
@@ -50,7 +53,7 @@ def _describe(kind: str, spec) -> dict:
 
 @app.command("list")
 def list_cmd(
-    kind: Optional[str] = typer.Argument(None, help="teachers, tasks, metrics or datasets (default: all)"),
+    kind: Optional[str] = typer.Argument(None, help="teachers, learners, tasks, metrics or datasets (default: all)"),
     as_json: bool = typer.Option(False, "--json", help="Print a JSON list of objects."),
 ) -> None:
     """List the registered teachers, tasks, metrics and datasets, with the plugin of each."""

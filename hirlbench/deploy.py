@@ -144,6 +144,64 @@ def _majority(net: pd.Series) -> dict:
     return {k: int(np.sign(v)) for k, v in net.items()}
 
 
+@dataclass
+class LearnedPlan:
+    """A learned teacher's parts, shared by all its sessions: a predictor, a content policy, a decision mode.
+
+    ``predictor``: ``predict_proba(X) -> (m, 3)`` and ``predict_labels(proba, X)`` /
+    ``predict_label(proba, x)`` (a :class:`hirlbench.compile.CompiledModel`).
+    """
+
+    predictor: Any
+    policy: "ContentPolicy"
+    decision: str = "argmax"
+
+
+_HASH = np.array([0x9E3779B97F4A7C15, 0xC2B2AE3D27D4EB4F, 0x165667B19E3779F9,
+                  0xD6E8FEB86659FD93, 0xFF51AFD7ED558CCD, 0xC4CEB9FE1A85EC53], dtype=np.uint64)
+
+
+def predict_unique(predictor: Any, X: np.ndarray) -> np.ndarray:
+    """``predictor.predict_proba(X)`` in one call on the distinct rows of ``X`` only.
+
+    Sessions in lock-step often share a feature row (same step, budgets, cell); a row's
+    probabilities do not depend on the other rows of the call, so predicting each distinct row
+    once and spreading the answers back gives exactly ``predict_proba(X)``. Rows are grouped by a
+    hash of their bytes and the grouping is verified (no collision can merge different rows).
+    """
+    if len(X) < 8 or X.shape[1] != len(_HASH):
+        return predictor.predict_proba(X)
+    with np.errstate(over="ignore"):
+        h = (np.ascontiguousarray(X).view(np.uint64) * _HASH).sum(axis=1)
+    _, first, inverse = np.unique(h, return_index=True, return_inverse=True)
+    if len(first) > 0.9 * len(X) or not np.array_equal(X[first][inverse], X):
+        return predictor.predict_proba(X)
+    return np.asarray(predictor.predict_proba(X[first]))[inverse]
+
+
+def decide_labels(predictor: Any, decision: str, X: np.ndarray, rngs: Any) -> np.ndarray:
+    """The decided labels of feature rows ``X`` (one session each).
+
+    ``argmax``: the fitted model's rule (for layered models the staged rule, stage 2 only where
+    it matters); ``sample``: drawn from the predicted probabilities with one uniform per row from
+    that row's session stream ``rngs[w]`` (the draw ``Generator.choice(3, p=p)`` makes).
+    """
+    if decision == "argmax":
+        decide = getattr(predictor, "decide_labels", None)
+        if decide is not None:
+            return np.asarray(decide(X))
+        proba = predict_unique(predictor, X)
+        batch_labels = getattr(predictor, "predict_labels", None)
+        if batch_labels is not None:
+            return np.asarray(batch_labels(proba, X))
+        return np.array([predictor.predict_label(proba[w : w + 1], X[w : w + 1]) for w in range(len(X))])
+    from hirlbench.batch_rng import inverse_cdf
+
+    proba = predict_unique(predictor, X)
+    p = proba / proba.sum(axis=1, keepdims=True)
+    return inverse_cdf(p, np.array([rng.random() for rng in rngs]))
+
+
 class DeployedTeacher:
     """A fitted decision model deployed with the content policy.
 
@@ -167,18 +225,21 @@ class DeployedTeacher:
         self.sources = Counter()
 
     def decide(self, ctx: StepContext):
-        x = ctx.features.reshape(1, -1)
-        if self.decision == "argmax":
-            decide = getattr(self.predictor, "decide_labels", None)
-            if decide is not None:  # a layered model's stage 2 runs only when stage 1 needs it
-                label = int(decide(x)[0])
-            else:
-                label = self.predictor.predict_label(self.predictor.predict_proba(x), x)
-        else:
-            proba = self.predictor.predict_proba(x)
-            p = proba[0] / proba[0].sum()
-            label = int(self.rng.choice(3, p=p))
+        label = int(decide_labels(self.predictor, self.decision, ctx.features.reshape(1, -1), [self.rng])[0])
         return answer(label, ctx, self.policy, self.rng, self.sources)
+
+    @staticmethod
+    def decide_batch(teachers: "list[DeployedTeacher]", batch: Any) -> dict[int, Any]:
+        """:meth:`decide` for many sessions of one deployed model: one model call for all of them."""
+        first = teachers[0]
+        labels = decide_labels(first.predictor, first.decision, batch.features, [t.rng for t in teachers])
+        demo_left, fb_left = batch.demo_budget_left, batch.feedback_budget_left
+        ask = np.flatnonzero(((labels == DEMONSTRATION) & (demo_left > 0)) | ((labels == FEEDBACK) & (fb_left > 0)))
+        out = {}
+        for w in ask.tolist():  # the content policy only where the decision asks for it
+            t = teachers[w]
+            out[w] = answer(int(labels[w]), batch.context(w), t.policy, t.rng, t.sources)
+        return out
 
 
 def answer(label: int, ctx: StepContext, policy: ContentPolicy, rng: np.random.Generator, sources: Counter) -> Any:
@@ -215,3 +276,16 @@ class HumanRateTeacher:
     def decide(self, ctx: StepContext):
         label = int(self.rng.choice(3, p=self.p))
         return answer(label, ctx, self.policy, self.rng, self.sources)
+
+    @staticmethod
+    def decide_batch(teachers: "list[HumanRateTeacher]", batch: Any) -> dict[int, Any]:
+        """:meth:`decide` for many sessions: the label draws as one inverse-CDF step."""
+        from hirlbench.batch_rng import inverse_cdf
+
+        p = np.stack([t.p for t in teachers])
+        labels = inverse_cdf(p, np.array([t.rng.random() for t in teachers]))
+        out = {}
+        for w in np.flatnonzero(labels != 0).tolist():
+            t = teachers[w]
+            out[w] = answer(int(labels[w]), batch.context(w), t.policy, t.rng, t.sources)
+        return out

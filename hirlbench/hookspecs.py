@@ -1,4 +1,4 @@
-"""pluggy hook specifications: the four ways a plugin adds to hirlbench."""
+"""pluggy hook specifications: the five ways a plugin adds to hirlbench."""
 
 from __future__ import annotations
 
@@ -26,3 +26,8 @@ def register_metrics(register):
 @hookspec
 def register_datasets(register):
     "Register datasets: call register(DatasetSpec(...)) once per dataset."
+
+
+@hookspec
+def register_learners(register):
+    "Register learners: call register(LearnerSpec(...)) once per learner."

@@ -1,123 +1,165 @@
-"""Tabular Q-learning with Boltzmann exploration and Advise policy shaping (Griffith et al. 2013).
+"""The learner contract, the one view of a learner that teachers see, and the engine's learner adapter.
 
-Feedback on (s, a) adds +1/-1 to ``delta[s, a]``. With feedback consistency C::
+A learner is a plugin (``register_learners``, :class:`~hirlbench.registry.LearnerSpec`); its
+factory is called ``factory(rng=..., **params)`` once per session and returns an object with
+(``docs/learners.md``):
 
-    P_F(a|s) = C**delta / (C**delta + (1 - C)**delta)
-    pi(a|s)  ∝ softmax(Q[s] / tau)[a] * P_F(a|s)
+- ``act(s) -> int``: the action to take in state key ``s`` (drawn from ``rng``);
+- ``action_probabilities(s) -> (6,) array``: the acting policy;
+- ``greedy_action(s) -> int``: the action of the post-session evaluation (ties from ``rng``;
+  the engine swaps ``rng`` for the evaluation stream while it evaluates);
+- ``observe(s, a, r, s2, done)``: every executed transition, demonstrated ones included;
+- ``receive_feedback(s, a, value)``: the teacher's +1 / -1 on the action just executed;
+- ``rng`` (a ``numpy.random.Generator``) and ``params`` (recorded; teachers read ``params.gamma``
+  where it exists);
+- optionally ``receive_demonstration(s, a)``: told, after ``observe``, that ``a`` in ``s`` was
+  the teacher's move; and ``q_values(s)`` / ``feedback_delta(s)``, which teachers may read.
 
-Demonstrated steps reach the learner through :meth:`AdviseQLearner.observe` like any other
-transition.
+The engine advances many sessions at once over integer state numbers; :class:`ScalarLearners`
+runs n scalar learners that way (one call each per step), so a learner that implements only the
+scalar contract runs on every backend. A batched implementation (``LearnerSpec.batch_factory``)
+is an optional speed-up with the same interface as :class:`ScalarLearners`.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, is_dataclass
+from typing import Any, Mapping, Protocol, Sequence
 
 import numpy as np
 
 N_ACTIONS = 6
+GREEDY_TIE = 1e-12  #: probabilities within this of the maximum are tied
 
 
-@dataclass(frozen=True)
-class LearnerParams:
-    """Learner hyper-parameters; recorded in every result.
+class Learner(Protocol):
+    """One session's learner (the scalar contract)."""
 
-    alpha: learning rate. gamma: discount. tau: Boltzmann temperature. consistency: Advise's C,
-    the assumed probability that a feedback signal is right (0.5 < C < 1).
-    q_init: initial Q-value; the default ``None`` means -1/(1-gamma), the value of never reaching
-    the goal under -1 per step, so unexplored moves look neither better nor worse than explored
-    ones and a demonstrated path to the goal stands out as soon as it is seen.
+    rng: np.random.Generator
+    params: Any
+
+    def act(self, state: str) -> int: ...
+
+    def action_probabilities(self, state: str) -> np.ndarray: ...
+
+    def greedy_action(self, state: str) -> int: ...
+
+    def observe(self, s: str, a: int, r: float, s2: str, done: bool) -> None: ...
+
+    def receive_feedback(self, s: str, a: int, value: int) -> None: ...
+
+
+def params_dict(params: Any) -> dict[str, Any]:
+    """A learner's ``params`` as a plain dict for records (``as_dict()``, a dataclass or a mapping)."""
+    if hasattr(params, "as_dict"):
+        return dict(params.as_dict())
+    if is_dataclass(params) and not isinstance(params, type):
+        return asdict(params)
+    if isinstance(params, Mapping):
+        return dict(params)
+    return {} if params is None else {"value": params}
+
+
+class LearnerView:
+    """What a teacher sees of one session's learner, the same on every backend (read only).
+
+    ``action_probabilities(s)``, ``greedy_action(s)``, ``params``, and ``q_values(s)`` /
+    ``feedback_delta(s)`` where the learner has them (an AttributeError naming the learner
+    otherwise). ``greedy_action`` breaks ties from the view's own stream, so a teacher that asks
+    does not move the learner's random stream.
     """
 
-    alpha: float = 0.5
-    gamma: float = 0.9
-    tau: float = 0.2
-    consistency: float = 0.8
-    q_init: float | None = None
+    __slots__ = ("_src", "_rng", "_name", "params")
 
-    def __post_init__(self) -> None:
-        if not 0 < self.alpha <= 1:
-            raise ValueError(f"alpha must be in (0, 1], got {self.alpha}")
-        if not 0 <= self.gamma < 1:
-            raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
-        if self.tau <= 0:
-            raise ValueError(f"tau must be > 0, got {self.tau}")
-        if not 0.5 < self.consistency < 1:
-            raise ValueError(f"consistency C must be in (0.5, 1), got {self.consistency}")
+    def __init__(self, source: Any, params: Any, rng: np.random.Generator, name: str = "learner"):
+        self._src, self._rng, self._name, self.params = source, rng, name, params
 
-    @property
-    def initial_q(self) -> float:
-        return -1.0 / (1.0 - self.gamma) if self.q_init is None else float(self.q_init)
-
-    def as_dict(self) -> dict:
-        return {**asdict(self), "q_init": self.initial_q}
-
-
-def advise_probabilities(delta: np.ndarray, consistency: float) -> np.ndarray:
-    """Advise's P_F(a|s) = C**delta / (C**delta + (1-C)**delta), elementwise, overflow-safe."""
-    c = consistency
-    # divide through by C**delta: 1 / (1 + ((1-C)/C)**delta)
-    return 1.0 / (1.0 + np.power((1.0 - c) / c, np.asarray(delta, dtype=float)))
-
-
-def shaped_policy(q: np.ndarray, delta: np.ndarray, tau: float, consistency: float) -> np.ndarray:
-    """pi(a|s) ∝ softmax(Q[s]/tau)[a] * P_F(a|s), normalised over actions."""
-    z = (q - q.max()) / tau
-    boltz = np.exp(z)
-    boltz /= boltz.sum()
-    p = boltz * advise_probabilities(delta, consistency)
-    return p / p.sum()
-
-
-class AdviseQLearner:
-    """The learning robot: tabular Q-learning + Advise, states keyed by the task's ``state_key``."""
-
-    def __init__(self, params: LearnerParams | None = None, rng: np.random.Generator | None = None):
-        self.params = params or LearnerParams()
-        self.rng = rng if rng is not None else np.random.default_rng()
-        self._q: dict[str, np.ndarray] = {}
-        self._delta: dict[str, np.ndarray] = {}
+    def _need(self, attr: str):
+        fn = getattr(self._src, attr, None)
+        if fn is None:
+            raise AttributeError(f"learner {self._name!r} does not expose {attr}(state)")
+        return fn
 
     def q_values(self, state: str) -> np.ndarray:
-        """Q[s] (a view; unseen states start at ``params.initial_q``)."""
-        q = self._q.get(state)
-        if q is None:
-            q = self._q[state] = np.full(N_ACTIONS, self.params.initial_q)
-        return q
+        return self._need("q_values")(state)
 
     def feedback_delta(self, state: str) -> np.ndarray:
-        """delta[s]: net feedback (good minus bad) per action."""
-        d = self._delta.get(state)
-        return d if d is not None else np.zeros(N_ACTIONS)
+        return self._need("feedback_delta")(state)
 
     def action_probabilities(self, state: str) -> np.ndarray:
-        """The shaped acting policy pi(.|s)."""
-        return shaped_policy(
-            self.q_values(state), self.feedback_delta(state), self.params.tau, self.params.consistency
-        )
-
-    def act(self, state: str) -> int:
-        """Sample an action from the shaped policy."""
-        p = self.action_probabilities(state)
-        return int(self.rng.choice(N_ACTIONS, p=p))
+        return self._src.action_probabilities(state)
 
     def greedy_action(self, state: str) -> int:
-        """argmax of the shaped policy, ties broken at random."""
-        p = self.action_probabilities(state)
-        best = np.flatnonzero(p >= p.max() - 1e-12)
-        return int(best[0] if len(best) == 1 else self.rng.choice(best))
+        p = np.asarray(self.action_probabilities(state), dtype=float)
+        best = np.flatnonzero(p >= p.max() - GREEDY_TIE)
+        return int(best[0] if len(best) == 1 else self._rng.choice(best))
 
-    def observe(self, s: str, a: int, r: float, s2: str, done: bool) -> None:
-        """One Q-learning update from the transition (s, a, r, s2)."""
-        q = self.q_values(s)
-        target = r if done else r + self.params.gamma * float(self.q_values(s2).max())
-        q[a] += self.params.alpha * (target - q[a])
 
-    def receive_feedback(self, s: str, a: int, value: int) -> None:
-        """Add +1 (good) or -1 (bad) to delta[s, a]."""
-        if value not in (1, -1):
-            raise ValueError(f"feedback value must be +1 or -1, got {value!r}")
-        d = self._delta.get(s)
-        if d is None:
-            d = self._delta[s] = np.zeros(N_ACTIONS)
-        d[a] += value
+class BatchLearner(Protocol):
+    """n sessions' learners over integer states (``idx``: session positions; ``s``: state numbers)."""
+
+    def act(self, idx: np.ndarray, s: np.ndarray) -> np.ndarray: ...
+
+    def observe(self, idx, s, a, r, s2, done) -> None: ...
+
+    def receive_feedback(self, idx, s, a, values) -> None: ...
+
+    def receive_demonstration(self, idx, s, a) -> None: ...
+
+    def begin_evaluation(self, rngs: Sequence[np.random.Generator]) -> None: ...
+
+    def greedy(self, idx: np.ndarray, s: np.ndarray) -> np.ndarray: ...
+
+    def end_evaluation(self) -> None: ...
+
+    def source(self, i: int) -> Any: ...
+
+    def params_of(self, i: int) -> Any: ...
+
+
+class ScalarLearners:
+    """n scalar learners driven as one batch: one call per session per step, state numbers -> keys."""
+
+    def __init__(self, learners: Sequence[Any], keys: Sequence[str]):
+        self.learners = list(learners)
+        self.keys = keys  # the env's list of state keys by number (it may grow)
+        self._demo = [getattr(lr, "receive_demonstration", None) for lr in self.learners]
+        self._saved: list[Any] = []
+
+    def act(self, idx: np.ndarray, s: np.ndarray) -> np.ndarray:
+        keys, lrs = self.keys, self.learners
+        return np.array([lrs[i].act(keys[k]) for i, k in zip(idx.tolist(), s.tolist())], dtype=np.int64)
+
+    def observe(self, idx, s, a, r, s2, done) -> None:
+        keys, lrs = self.keys, self.learners
+        for i, k, ai, ri, k2, d in zip(idx.tolist(), s.tolist(), a.tolist(), r.tolist(), s2.tolist(), done.tolist()):
+            lrs[i].observe(keys[k], ai, ri, keys[k2], d)
+
+    def receive_feedback(self, idx, s, a, values) -> None:
+        for i, k, ai, v in zip(idx.tolist(), s.tolist(), a.tolist(), values.tolist()):
+            self.learners[i].receive_feedback(self.keys[k], int(ai), int(v))
+
+    def receive_demonstration(self, idx, s, a) -> None:
+        for i, k, ai in zip(idx.tolist(), s.tolist(), a.tolist()):
+            if self._demo[i] is not None:
+                self._demo[i](self.keys[k], int(ai))
+
+    def begin_evaluation(self, rngs: Sequence[np.random.Generator]) -> None:
+        """Greedy evaluation breaks ties from each session's evaluation stream, not its learning one."""
+        self._saved = [lr.rng for lr in self.learners]
+        for lr, rng in zip(self.learners, rngs):
+            lr.rng = rng
+
+    def greedy(self, idx: np.ndarray, s: np.ndarray) -> np.ndarray:
+        keys, lrs = self.keys, self.learners
+        return np.array([lrs[i].greedy_action(keys[k]) for i, k in zip(idx.tolist(), s.tolist())], dtype=np.int64)
+
+    def end_evaluation(self) -> None:
+        for lr, rng in zip(self.learners, self._saved):
+            lr.rng = rng
+
+    def source(self, i: int) -> Any:
+        return self.learners[i]
+
+    def params_of(self, i: int) -> Any:
+        return self.learners[i].params

@@ -25,6 +25,7 @@ ENTRY_POINT_GROUP = "hirlbench"
 DEFAULT_PLUGINS: tuple[str, ...] = (
     "hirlbench_panda",
     "hirlbench_teachers",
+    "hirlbench_learners",
     "hirlbench_metrics",
     "hirlbench_datasets",
 )

@@ -93,8 +93,10 @@ class TaskSpec:
     backends: the backends the factory accepts; the first is the default.
     gym_id: the id it is registered under with gymnasium, if any.
     batch_factory: optional callable or lazy ``"module:attr"``; ``batch_factory(n=n, **params)``
-        returns n copies of the kinematic MDP advanced together (see docs/kinematic-backend.md),
-        which ``--backend kinematic`` runs use to advance many sessions with one array operation.
+        returns n copies of the task's MDP advanced together as arrays (see docs/engine.md).
+    batch_backends: the backends whose sessions ``batch_factory`` reproduces exactly; runs on
+        these backends advance many sessions with one array operation per step, runs on the
+        others one session at a time through the same engine.
     """
 
     name: str
@@ -105,6 +107,7 @@ class TaskSpec:
     gym_id: str | None = None
     params: Mapping[str, Any] = field(default_factory=dict)
     batch_factory: Callable[..., Any] | str | None = None
+    batch_backends: tuple[str, ...] = ()
     plugin: str = ""
 
     def __post_init__(self) -> None:
@@ -112,6 +115,15 @@ class TaskSpec:
         _check_version("task", self.name, self.version)
         if not self.backends:
             raise RegistryError(f"task {self.name!r}: needs at least one backend")
+        if self.batch_backends and self.batch_factory is None:
+            raise RegistryError(f"task {self.name!r}: batch_backends need a batch_factory")
+        unknown = set(self.batch_backends) - set(self.backends)
+        if unknown:
+            raise RegistryError(f"task {self.name!r}: batch_backends {sorted(unknown)} are not among its backends")
+
+    def batched(self, backend: str) -> bool:
+        """Whether sessions on ``backend`` advance in lock-step over ``batch_factory``'s arrays."""
+        return backend in self.batch_backends
 
     def make(self, backend: str | None = None, **overrides: Any) -> Any:
         """Build the task's environment on ``backend`` (default: the first listed)."""
@@ -125,8 +137,58 @@ class TaskSpec:
     def make_batch(self, n: int) -> Any:
         """``n`` copies of the task's kinematic MDP advanced together (needs ``batch_factory``)."""
         if self.batch_factory is None:
-            raise UnknownNameError(f"task {self.name!r} has no batched kinematic backend (no batch_factory)")
+            raise UnknownNameError(f"task {self.name!r} has no batched backend (no batch_factory)")
         return resolve(self.batch_factory)(n=n, **dict(self.params))
+
+
+@dataclass(frozen=True)
+class LearnerSpec:
+    """A learner (the learning robot) that plugins register; the contract is in ``docs/learners.md``.
+
+    name: snake_case, unique across all plugins.
+    factory: callable or lazy ``"module:attr"``; ``factory(rng=..., **params)`` returns one
+        session's learner: ``act``, ``action_probabilities``, ``greedy_action``,
+        ``observe(s, a, r, s2, done)``, ``receive_feedback(s, a, value)``, an ``rng`` attribute
+        and ``params``; optionally ``receive_demonstration(s, a)``.
+    family: snake_case name of the technique (e.g. ``policy_shaping``, ``reward_shaping``).
+    description: one line for ``hirlbench list``.
+    version: bump whenever behaviour changes; results of different versions are never ranked together.
+    params: default keyword arguments passed to ``factory`` (recorded in every result).
+    batch_factory: optional callable or lazy string; ``batch_factory(n=, state_index=, rngs=, **params)``
+        returns n learners as one batched object over the state numbers of ``state_index``
+        (state key -> number) (an optional speed-up that
+        must give the scalar learner's numbers; see ``docs/learners.md``).
+    plugin: filled in by the registry: the plugin that registered it.
+    """
+
+    name: str
+    factory: Callable[..., Any] | str
+    family: str
+    description: str
+    version: int = 1
+    params: Mapping[str, Any] = field(default_factory=dict)
+    batch_factory: Callable[..., Any] | str | None = None
+    plugin: str = ""
+
+    def __post_init__(self) -> None:
+        _check_name("learner", self.name)
+        _check_version("learner", self.name, self.version)
+        if not isinstance(self.family, str) or not _NAME_RE.match(self.family):
+            raise RegistryError(f"learner {self.name!r}: family must be a snake_case name, got {self.family!r}")
+
+    def resolved_params(self, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        """The default params updated by ``overrides``."""
+        return {**dict(self.params), **dict(overrides or {})}
+
+    def build(self, rng: Any, **overrides: Any) -> Any:
+        """One session's learner: ``factory(rng=rng, **params)``."""
+        return resolve(self.factory)(rng=rng, **self.resolved_params(overrides))
+
+    def build_batch(self, n: int, state_index: Mapping[str, int], rngs: Any, **overrides: Any) -> Any | None:
+        """The batched implementation for ``n`` sessions, or None when the learner has none."""
+        if self.batch_factory is None:
+            return None
+        return resolve(self.batch_factory)(n=n, state_index=state_index, rngs=rngs, **self.resolved_params(overrides))
 
 
 @dataclass(frozen=True)
@@ -179,14 +241,15 @@ class DatasetSpec:
         _check_version("dataset", self.name, self.version)
 
 
-KINDS: tuple[str, ...] = ("teachers", "tasks", "metrics", "datasets")
+KINDS: tuple[str, ...] = ("teachers", "learners", "tasks", "metrics", "datasets")
 _SPEC_TYPES: dict[str, type] = {
     "teachers": TeacherSpec,
+    "learners": LearnerSpec,
     "tasks": TaskSpec,
     "metrics": MetricSpec,
     "datasets": DatasetSpec,
 }
-_SINGULAR = {"teachers": "teacher", "tasks": "task", "metrics": "metric", "datasets": "dataset"}
+_SINGULAR = {"teachers": "teacher", "learners": "learner", "tasks": "task", "metrics": "metric", "datasets": "dataset"}
 
 
 @dataclass
@@ -239,6 +302,9 @@ class Registry:
 
     def teacher(self, name: str) -> TeacherSpec:
         return self.get("teachers", name)
+
+    def learner(self, name: str) -> LearnerSpec:
+        return self.get("learners", name)
 
     def task(self, name: str) -> TaskSpec:
         return self.get("tasks", name)

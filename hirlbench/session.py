@@ -1,8 +1,12 @@
-"""The teaching loop: one session = one teacher, one learner, one task, a sequence of episodes.
+"""Teaching sessions: one teacher, one learner, one task, a sequence of episodes.
 
-At each step the learner picks its action from its shaped policy; the teacher (unless it is
-playing a demonstration) then decides from the current features: ``None`` lets the learner's
-action run; :class:`~hirlbench.teaching.Feedback` lets it run and judges it;
+:func:`run_sessions` runs one session per seed through the one engine (:mod:`hirlbench.engine`):
+on a batch env (a task's ``batch_factory``) all of them in lock-step, on any single env one at a
+time through :class:`SingleEnvBatch`. :func:`run_session` is the one-session form.
+
+At each step the learner picks its action; the teacher (unless it is playing a demonstration)
+then decides from the current features: ``None`` lets the learner's action run;
+:class:`~hirlbench.teaching.Feedback` lets it run and judges it;
 :class:`~hirlbench.teaching.Demonstration` replaces it with the teacher's moves, one per step.
 The session is *Done* at the first episode whose goal is reached by a learner-chosen action and
 *Time* when the session's time limit is reached first. Afterwards the learner's greedy policy is
@@ -12,38 +16,57 @@ evaluated without a teacher.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 import pandas as pd
 
-from hirlbench.data.features import FEATURES, compute_features
-from hirlbench.data.schema import REQUIRED_COLUMNS
-from hirlbench.guard import validate_decision
-from hirlbench.learner import AdviseQLearner, LearnerParams
-from hirlbench.teaching import Demonstration, Feedback, SessionContext, StepContext
+from hirlbench.engine import Engine, run_engine
+from hirlbench.learner import LearnerView, ScalarLearners, params_dict
+from hirlbench.teaching import SessionContext
 
 DEFAULT_DEMO_BUDGET = 150
 DEFAULT_FEEDBACK_BUDGET = 75
 DEFAULT_EVAL_EPISODES = 3
+DEFAULT_LEARNER = "advise"
+#: sessions per lock-step batch by default (memory of a batched learner: batch x states x 6 x 8 bytes per table)
+DEFAULT_BATCH_SIZE = 1000
 
 
 @dataclass(frozen=True)
 class SessionConfig:
-    """Per-session settings (recorded in every result)."""
+    """Per-session settings (recorded in every result).
+
+    ``learner``: a registered learner's name (default ``advise``) or a
+    :class:`~hirlbench.registry.LearnerSpec`; ``learner_params`` override its defaults.
+    """
 
     demo_budget: int = DEFAULT_DEMO_BUDGET
     feedback_budget: int = DEFAULT_FEEDBACK_BUDGET
     eval_episodes: int = DEFAULT_EVAL_EPISODES
-    learner: LearnerParams = field(default_factory=LearnerParams)
+    learner: Any = DEFAULT_LEARNER
+    learner_params: Mapping[str, Any] = field(default_factory=dict)
     time_limit_s: float | None = None  #: None: the task's own session time limit
+
+    def learner_spec(self):
+        """The learner's :class:`~hirlbench.registry.LearnerSpec`."""
+        if isinstance(self.learner, str):
+            from hirlbench.plugins import get_registry
+
+            return get_registry().learner(self.learner)
+        return self.learner
+
+    def resolved_learner_params(self) -> dict[str, Any]:
+        """The learner's params as it reports them (``params`` of a learner built with them)."""
+        spec = self.learner_spec()
+        return params_dict(spec.build(rng=np.random.default_rng(0), **dict(self.learner_params)).params)
 
     def as_dict(self) -> dict[str, Any]:
         return {
             "demo_budget": self.demo_budget,
             "feedback_budget": self.feedback_budget,
             "eval_episodes": self.eval_episodes,
-            "learner": self.learner.as_dict(),
+            "learner": self.resolved_learner_params(),
             "time_limit_s": self.time_limit_s,
         }
 
@@ -54,21 +77,219 @@ class SessionResult:
 
     outcome: dict[str, Any]
     rows: pd.DataFrame | None
+    trace: dict[str, Any] | None = None
+    content_sources: dict[str, int] | None = None
 
 
 def session_seeds(seed: int | np.random.SeedSequence) -> dict[str, np.random.SeedSequence]:
-    """Independent seed streams of one session (env, learner, teacher, evaluation)."""
+    """Independent seed streams of one session (env, learner, teacher, evaluation, learner view)."""
     if isinstance(seed, np.random.SeedSequence):  # a copy: spawning must not use the caller's up
         ss = np.random.SeedSequence(seed.entropy, spawn_key=seed.spawn_key, pool_size=seed.pool_size,
                                     n_children_spawned=seed.n_children_spawned)
     else:
         ss = np.random.SeedSequence(seed)
-    env_ss, learner_ss, teacher_ss, eval_ss = ss.spawn(4)
-    return {"env": env_ss, "learner": learner_ss, "teacher": teacher_ss, "eval": eval_ss}
+    env_ss, learner_ss, teacher_ss, eval_ss, view_ss = ss.spawn(5)
+    return {"env": env_ss, "learner": learner_ss, "teacher": teacher_ss, "eval": eval_ss, "view": view_ss}
 
 
 def _seed_int(ss: np.random.SeedSequence) -> int:
     return int(ss.generate_state(1, dtype=np.uint32)[0])
+
+
+class SingleEnvBatch:
+    """One gymnasium task env seen as a batch of one (the engine's interface; n = 1).
+
+    Episode ``e`` starts with ``env.reset(seed=env_seed + e)``, evaluation episode ``k`` with
+    ``env.reset(seed=env_seed - 1 - k)``; state keys are numbered as they are first seen.
+    """
+
+    n = 1
+
+    def __init__(self, env: Any, env_seed: int, task_name: str | None = None):
+        self.env, self.env_seed = env, int(env_seed)
+        self.task_name = task_name or getattr(env, "task_name", "task")
+        self.seconds_per_step = float(env.seconds_per_step)
+        self.max_episode_steps = int(env.max_episode_steps)
+        self.session_time_limit = float(env.session_time_limit)
+        self.state_keys: list[str] = []
+        self._ids: dict[str, int] = {}
+
+    def _id(self, key: str) -> int:
+        i = self._ids.get(key)
+        if i is None:
+            i = self._ids[key] = len(self.state_keys)
+            self.state_keys.append(key)
+        return i
+
+    def state_ids(self, idx: np.ndarray) -> np.ndarray:
+        key = self.env.state_key
+        i = self._ids.get(key)
+        return np.array([self._id(key) if i is None else i])
+
+    def distance_to_goal(self, idx: np.ndarray) -> np.ndarray:
+        return np.array([float(self.env.distance_to_goal())])
+
+    def reset_index(self, idx: np.ndarray, seed_offsets: np.ndarray) -> None:
+        if len(idx):
+            self.env.reset(seed=self.env_seed + int(seed_offsets[0]))
+
+    def step_index(self, idx: np.ndarray, actions: np.ndarray):
+        _, reward, terminated, truncated, _info = self.env.step(int(actions[0]))
+        return np.array([float(reward)]), np.array([bool(terminated)]), np.array([bool(truncated)])
+
+    def optimal_path_length(self) -> int:
+        return self.env.optimal_path_length()
+
+    def view(self, i: int) -> Any:
+        return self.env
+
+
+def _fresh(seed: int | np.random.SeedSequence) -> int | np.random.SeedSequence:
+    """A copy of a SeedSequence (spawning children mutates it; the caller's stays untouched)."""
+    if isinstance(seed, np.random.SeedSequence):
+        return np.random.SeedSequence(
+            seed.entropy, spawn_key=seed.spawn_key, pool_size=seed.pool_size, n_children_spawned=seed.n_children_spawned
+        )
+    return seed
+
+
+def _learners(spec, params: Mapping[str, Any], env: Any, streams: list[dict]) -> Any:
+    """The batched implementation where the learner has one and the env has a fixed state set, else scalar ones."""
+    rngs = [np.random.default_rng(ss["learner"]) for ss in streams]
+    index = getattr(env, "state_index_of", None)
+    if index is not None and spec.batch_factory is not None:
+        return spec.build_batch(len(streams), index, rngs, **dict(params))
+    return ScalarLearners([spec.build(rng=r, **dict(params)) for r in rngs], env.state_keys)
+
+
+def resolve_teachers(teachers: Any, n: int, extra: Mapping[str, Any]) -> Callable[[int], Any]:
+    """``k -> teacher of session k`` from a teacher name, spec, run plan, learned plan, list or factory."""
+    from hirlbench.deploy import DeployedTeacher
+
+    t = teachers
+    if isinstance(t, str):
+        from hirlbench.plugins import get_registry
+
+        t = get_registry().teacher(t)
+    if getattr(t, "predictor", None) is not None:  # a learned plan or a deployed teacher
+        policy = getattr(t, "policy", None) or extra.get("content_policy")
+        if policy is None:
+            raise ValueError("a learned teacher needs a content policy (LearnedPlan.policy or extra['content_policy'])")
+        return lambda k: DeployedTeacher(t.predictor, policy, getattr(t, "decision", "argmax"))
+    if getattr(t, "family", None) == "learned":
+        raise ValueError(f"teacher {t.name!r} is learned: fit and compile it first and pass a LearnedPlan")
+    if getattr(t, "family", None) == "scripted" and hasattr(t, "name") and hasattr(t, "params") and not hasattr(t, "build"):
+        from hirlbench.plugins import get_registry  # a run's TeacherPlan
+
+        spec, params = get_registry().teacher(t.name), dict(t.params)
+        return lambda k: spec.build(**params)
+    if hasattr(t, "build") and getattr(t, "family", None) is not None:  # a TeacherSpec
+        return lambda k: t.build()
+    if isinstance(t, (list, tuple)):
+        if len(t) != n:
+            raise ValueError(f"got {len(t)} teachers for {n} sessions: pass one per session, or a factory")
+        return lambda k: t[k]
+    if hasattr(t, "decide"):
+        if n == 1:
+            return lambda k: t
+        raise ValueError("one teacher object cannot serve many sessions: pass one per session, or a factory")
+    if callable(t):
+        return lambda k: t()
+    raise TypeError(f"cannot run {t!r} as a teacher: expected a LearnedPlan, teachers, a factory or a teacher name")
+
+
+def _engine(env, teacher_of, ks, streams, config: SessionConfig, ids, participant_id, extra, record_rows,
+            on_row=None) -> Engine:
+    """Build the learners, views and reset teachers of one batch."""
+    spec = config.learner_spec()
+    n = env.n
+    learner = _learners(spec, config.learner_params, env, streams)
+    views = [env.view(i) for i in range(n)]
+    lviews = [LearnerView(learner.source(i), learner.params_of(i), np.random.default_rng(ss["view"]), spec.name)
+              for i, ss in enumerate(streams)]
+    sps = float(env.seconds_per_step)
+    time_limit = config.time_limit_s if config.time_limit_s is not None else env.session_time_limit
+    teachers = []
+    for i, k in enumerate(ks):
+        t = teacher_of(k)
+        t.reset(SessionContext(
+            task_name=env.task_name, env=views[i], learner=lviews[i], demo_budget=config.demo_budget,
+            feedback_budget=config.feedback_budget, seconds_per_step=sps,
+            rng=np.random.default_rng(streams[i]["teacher"]), session_id=ids[i], participant_id=participant_id,
+            extra=dict(extra),
+        ))
+        teachers.append(t)
+    return Engine(
+        env=env, learner=learner, env_views=views, teachers=teachers, learner_views=lviews,
+        eval_rngs=[np.random.default_rng(ss["eval"]) for ss in streams], ids=list(ids), participant_id=participant_id,
+        demo_budget=int(config.demo_budget), feedback_budget=int(config.feedback_budget),
+        eval_episodes=int(config.eval_episodes), max_steps=int(round(time_limit / sps)), record_rows=record_rows,
+        on_row=on_row,
+    )
+
+
+def run_sessions(
+    env: Any,
+    teachers: Any,
+    seeds: Sequence[int | np.random.SeedSequence],
+    config: SessionConfig | None = None,
+    *,
+    task_name: str | None = None,
+    record_rows: bool = False,
+    session_ids: Sequence[str] | None = None,
+    participant_id: str = "",
+    extra: Mapping[str, Any] | None = None,
+    batch_size: int | None = DEFAULT_BATCH_SIZE,
+    on_row: Callable[[dict[str, Any]], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Run one session per seed of ``teachers`` on ``env``; one result dict per seed, in order.
+
+    ``env``: a task name or :class:`~hirlbench.registry.TaskSpec` (batched when the task has a
+    ``batch_factory``), a callable ``n -> batch env``, or one task env (sessions one after the
+    other on it). ``teachers``: a registry name, a ``TeacherSpec``, a run's ``TeacherPlan``, a
+    learned plan (``predictor`` + ``policy``), a factory called once per session, or a list of one
+    teacher per session. Each result has ``outcome``, ``trace``, ``content_sources``,
+    ``session_id`` and ``rows`` (schema v1 when ``record_rows``). Results do not depend on
+    ``batch_size`` or on how sessions are grouped. ``on_row``, if given (needs ``record_rows``), is
+    called with each schema v1 row (a dict keyed by column) as soon as its step has run.
+    """
+    if on_row is not None and not record_rows:
+        raise ValueError("on_row needs record_rows=True")
+    config = config or SessionConfig()
+    extra = dict(extra or {})
+    seeds = list(seeds)
+    n = len(seeds)
+    ids = list(session_ids) if session_ids is not None else [f"session-{k}" for k in range(n)]
+    if len(ids) != n:
+        raise ValueError(f"got {len(ids)} session ids for {n} seeds")
+    teacher_of = resolve_teachers(teachers, n, extra)
+    make_batch = _batch_maker(env)
+    size = n if (make_batch is None or not batch_size) else int(batch_size)
+    out: list[dict[str, Any]] = []
+    for start in range(0, n, max(size, 1) if make_batch is not None else 1):
+        stop = min(start + (size if make_batch is not None else 1), n)
+        streams = [session_seeds(_fresh(s)) for s in seeds[start:stop]]
+        if make_batch is not None:
+            batch_env = make_batch(stop - start)
+        else:
+            batch_env = SingleEnvBatch(env, _seed_int(streams[0]["env"]), task_name)
+        eng = _engine(batch_env, teacher_of, range(start, stop), streams, config, ids[start:stop],
+                      participant_id, extra, record_rows, on_row)
+        out.extend(run_engine(eng))
+    return out
+
+
+def _batch_maker(env: Any) -> Callable[[int], Any] | None:
+    """``n -> batch env`` for a task name / spec / callable; None for a single env."""
+    if isinstance(env, str):
+        from hirlbench.plugins import get_registry
+
+        env = get_registry().task(env)
+    if hasattr(env, "make_batch"):
+        return env.make_batch
+    if callable(env) and not hasattr(env, "step"):
+        return env
+    return None
 
 
 def run_session(
@@ -89,217 +310,7 @@ def run_session(
     ``on_row``, if given, is called with each schema v1 row (a dict keyed by column) as soon as
     its step has run, so a caller can write rows while the session goes on.
     """
-    if on_row is not None and not record_rows:
-        raise ValueError("on_row needs record_rows=True")
-    config = config or SessionConfig()
-    seeds = session_seeds(seed)
-    env_seed = _seed_int(seeds["env"])
-    learner = AdviseQLearner(config.learner, rng=np.random.default_rng(seeds["learner"]))
-    sps = float(env.seconds_per_step)
-    time_limit = config.time_limit_s if config.time_limit_s is not None else env.session_time_limit
-    max_session_steps = int(round(time_limit / sps))
-    task_name = task_name or getattr(env, "task_name", "task")
-
-    ctx = SessionContext(
-        task_name=task_name,
-        env=env,
-        learner=learner,
-        demo_budget=config.demo_budget,
-        feedback_budget=config.feedback_budget,
-        seconds_per_step=sps,
-        rng=np.random.default_rng(seeds["teacher"]),
-        session_id=session_id,
-        participant_id=participant_id,
-        extra=dict(extra or {}),
-    )
-    teacher.reset(ctx)
-
-    rows: list[tuple] = []
-    cum_demo = cum_fb = 0
-    session_step = 0
-    episode = 0
-    done = False
-    total_reward = 0.0
-    n_demos = 0
-    ignored = {"demonstration": 0, "feedback": 0}
-    n_feedback_pos = 0
-    attempts = None
-    time_to_completion = None
-
-    while session_step < max_session_steps and not done:
-        episode += 1
-        env.reset(seed=env_seed + episode)
-        step = 0
-        cum_reward = 0.0
-        last_action = -1
-        demo_queue: list[int] = []
-        demo_id = ""
-        while session_step < max_session_steps:
-            step += 1
-            session_step += 1
-            s = env.state_key
-            dist = float(env.distance_to_goal())
-            t_episode = (step - 1) * sps
-            t_session = (session_step - 1) * sps
-            feedback_value = 0
-            if demo_queue:
-                action = demo_queue.pop(0)
-                label = "demonstration"
-            else:
-                learner_action = learner.act(s)
-                fvals = {
-                    "cum_demo_steps": cum_demo,
-                    "demo_budget": config.demo_budget,
-                    "cum_feedback": cum_fb,
-                    "feedback_budget": config.feedback_budget,
-                    "t_episode": t_episode,
-                    "t_session": t_session,
-                    "distance_to_goal": dist,
-                    "cum_reward": cum_reward,
-                }
-                feats = compute_features(fvals)[0]
-                decision = teacher.decide(
-                    StepContext(
-                        features=feats,
-                        feature_values=dict(zip(FEATURES, feats.tolist())),
-                        state_key=s,
-                        learner_action=learner_action,
-                        last_action=last_action,
-                        episode=episode,
-                        step=step,
-                        session_step=session_step,
-                        demo_budget_left=config.demo_budget - cum_demo,
-                        feedback_budget_left=config.feedback_budget - cum_fb,
-                        learner=learner,
-                        env=env,
-                        distance_to_goal=dist,
-                        cum_reward=cum_reward,
-                    )
-                )
-                decision = validate_decision(decision)  # the one rule, shared with the vectorised loop
-                label = "none"
-                action = learner_action
-                if isinstance(decision, Demonstration):
-                    left = config.demo_budget - cum_demo
-                    if left > 0:
-                        n_demos += 1
-                        demo_id = f"{session_id}-d{n_demos}"
-                        acts = list(decision.actions[:left])
-                        action = acts[0]
-                        demo_queue = acts[1:]
-                        label = "demonstration"
-                    else:
-                        ignored["demonstration"] += 1
-                elif isinstance(decision, Feedback):
-                    if config.feedback_budget - cum_fb > 0:
-                        label = "feedback"
-                        feedback_value = decision.value
-                    else:
-                        ignored["feedback"] += 1
-            _, reward, terminated, truncated, _info = env.step(action)
-            s2 = env.state_key
-            learner.observe(s, action, float(reward), s2, bool(terminated))
-            cum_fb_before, cum_demo_before = cum_fb, cum_demo  # rows record counts before the step
-            if label == "feedback":
-                learner.receive_feedback(s, action, feedback_value)
-                cum_fb += 1
-                n_feedback_pos += feedback_value > 0
-            elif label == "demonstration":
-                cum_demo += 1
-            ended = bool(terminated or truncated or session_step >= max_session_steps)
-            success = bool(terminated)
-            if record_rows:
-                rows.append(
-                    (
-                        participant_id,
-                        session_id,
-                        task_name,
-                        episode,
-                        step,
-                        t_episode,
-                        t_session,
-                        s,
-                        int(action),
-                        float(reward),
-                        cum_reward,
-                        dist,
-                        label,
-                        feedback_value if label == "feedback" else None,
-                        demo_id if label == "demonstration" else None,
-                        cum_demo_before,
-                        cum_fb_before,
-                        config.demo_budget,
-                        config.feedback_budget,
-                        success if ended else False,
-                    )
-                )
-                if on_row is not None:
-                    on_row(dict(zip(REQUIRED_COLUMNS, rows[-1])))
-            cum_reward += float(reward)
-            total_reward += float(reward)
-            last_action = int(action)
-            if terminated:
-                if label != "demonstration":
-                    done = True
-                    attempts = episode
-                    time_to_completion = session_step * sps
-                break
-            if truncated:
-                break
-
-    greedy = greedy_evaluation(env, learner, config.eval_episodes, seeds["eval"], env_seed)
-    outcome = {
-        "outcome": "Done" if done else "Time",
-        "success": done,
-        "attempts": attempts,
-        "time_to_completion": time_to_completion,
-        "episodes": episode,
-        "steps": session_step,
-        "session_time": session_step * sps,
-        "total_reward": total_reward,
-        "demo_steps": cum_demo,
-        "demonstrations": n_demos,
-        "feedback": cum_fb,
-        "feedback_positive": n_feedback_pos,
-        "ignored_over_budget": ignored,
-        **greedy,
-    }
-    frame = None
-    if record_rows:
-        frame = pd.DataFrame.from_records(rows, columns=list(REQUIRED_COLUMNS))
-        frame["feedback_value"] = frame["feedback_value"].astype("Int64")
-        frame["demo_id"] = frame["demo_id"].astype("string")
-    return SessionResult(outcome=outcome, rows=frame)
-
-
-def greedy_evaluation(
-    env: Any,
-    learner: AdviseQLearner,
-    episodes: int,
-    seed: np.random.SeedSequence,
-    env_seed: int,
-) -> dict[str, Any]:
-    """Run the learner's greedy policy without a teacher: success rate and path-length ratio."""
-    rng = np.random.default_rng(seed)
-    saved_rng = learner.rng
-    learner.rng = rng  # ties broken from the evaluation stream, not the learning one
-    successes = 0
-    ratios: list[float] = []
-    try:
-        for k in range(episodes):
-            env.reset(seed=env_seed - 1 - k)
-            optimal = env.optimal_path_length()
-            for n in range(1, env.max_episode_steps + 1):
-                _, _, terminated, truncated, _ = env.step(learner.greedy_action(env.state_key))
-                if terminated:
-                    successes += 1
-                    ratios.append(n / optimal)
-                    break
-                if truncated:
-                    break
-    finally:
-        learner.rng = saved_rng
-    return {
-        "greedy_success": successes / episodes if episodes else float("nan"),
-        "greedy_path_ratio": float(np.mean(ratios)) if ratios else None,
-    }
+    (res,) = run_sessions(env, [teacher], [seed], config, task_name=task_name, record_rows=record_rows,
+                          session_ids=[session_id], participant_id=participant_id, extra=extra, on_row=on_row)
+    return SessionResult(outcome=res["outcome"], rows=res["rows"], trace=res["trace"],
+                         content_sources=res["content_sources"])

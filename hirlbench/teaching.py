@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any, Protocol, Sequence
 import numpy as np
 
 if TYPE_CHECKING:  # pragma: no cover
-    from hirlbench.learner import AdviseQLearner
+    from hirlbench.learner import LearnerView
 
 #: Label codes used by datasets and decision models.
 NONE, DEMONSTRATION, FEEDBACK = 0, 1, 2
@@ -55,7 +55,7 @@ class SessionContext:
 
     task_name: str
     env: Any  #: the task environment (``expert_action()``, ``distance_to_goal()``, ...)
-    learner: "AdviseQLearner"
+    learner: "LearnerView"  #: the one view of the learner teachers get (docs/engine.md)
     demo_budget: int
     feedback_budget: int
     seconds_per_step: float
@@ -84,7 +84,7 @@ class StepContext:
     session_step: int  #: step within the session, from 1
     demo_budget_left: int
     feedback_budget_left: int
-    learner: "AdviseQLearner"
+    learner: "LearnerView"
     env: Any
     distance_to_goal: float
     cum_reward: float

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hirlbench.learner import AdviseQLearner, LearnerParams, advise_probabilities, shaped_policy
+from hirlbench_learners.advise import AdviseQLearner, LearnerParams, advise_probabilities, shaped_policy
 
 
 def test_advise_formula_matches_hand_computation():

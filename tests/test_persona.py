@@ -7,7 +7,7 @@ import pytest
 
 from hirlbench.data.generate import with_generator_columns
 from hirlbench.data.judge import optimal_moves
-from hirlbench.learner import AdviseQLearner
+from hirlbench_learners.advise import AdviseQLearner
 from hirlbench.plugins import get_registry
 from hirlbench.session import run_session
 from hirlbench.teaching import SessionContext, StepContext

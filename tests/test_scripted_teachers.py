@@ -13,7 +13,7 @@ import pytest
 
 from hirlbench import Demonstration, Feedback
 from hirlbench.data.features import FEATURES, compute_features
-from hirlbench.learner import AdviseQLearner, LearnerParams
+from hirlbench_learners.advise import AdviseQLearner, LearnerParams
 from hirlbench.plugins import get_registry
 from hirlbench.session import SessionConfig, run_session
 from hirlbench.teaching import SessionContext, StepContext
@@ -198,7 +198,7 @@ def run_recorded(teacher, seed=0, demo_budget=12, feedback_budget=10, time_limit
         feedback_budget=feedback_budget,
         time_limit_s=time_limit,
         eval_episodes=1,
-        learner=learner or LearnerParams(),
+        learner_params=learner or {},
     )
     result = run_session(env or FakeGridEnv(), rec, seed=seed, config=cfg, record_rows=False)
     return rec.log, result.outcome
@@ -228,7 +228,7 @@ def test_every_scripted_teacher_answers_within_budgets_and_is_deterministic(name
     spec = _build_or_skip(name)
     logs = []
     # the default learner, and one with q_init = 0 whose Q-values (hence importance) spread at once
-    for seed, learner in [(3, None), (3, None), (3, LearnerParams(q_init=0.0)), (4, None)]:
+    for seed, learner in [(3, None), (3, None), (3, {"q_init": 0.0}), (4, None)]:
         steps = 0
         run_logs = []
         for k in range(40):  # sessions until at least 100 decisions (good teachers end them fast)

@@ -46,6 +46,7 @@ def register_tasks(register):
                 gym_id=gym_id,
                 params={"task": name},
                 batch_factory="hirlbench_panda.batch:BatchGridEnv",
+                batch_backends=("kinematic",),
             )
         )
 

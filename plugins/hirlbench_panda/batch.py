@@ -97,8 +97,9 @@ class BatchGridEnv:
         """Back to the start cell and first target: every copy, or those in ``mask`` (bool or indices)."""
         self.reset_index(self._index(mask))
 
-    def reset_index(self, idx: np.ndarray) -> None:
-        """:meth:`reset` for the copies ``idx`` (int array)."""
+    def reset_index(self, idx: np.ndarray, seed_offsets: np.ndarray | None = None) -> None:
+        """:meth:`reset` for the copies ``idx`` (int array); the grid has no randomness, so
+        ``seed_offsets`` (the session engine's per-episode reset seeds) change nothing."""
         self.cell[idx] = self.mdp.start
         self.subgoal[idx] = 0
         self.steps[idx] = 0
@@ -166,6 +167,14 @@ class BatchGridEnv:
     def state_index(self) -> np.ndarray:
         """State numbers ``cell + subgoal * n_cells`` (n,); ``state_keys[i]`` is the key of state i."""
         return self.cell + self.subgoal * self.n_cells
+
+    def state_ids(self, idx: np.ndarray) -> np.ndarray:
+        """State numbers of the copies ``idx``."""
+        return self.cell[idx] + self.subgoal[idx] * self.n_cells
+
+    def optimal_mask_of(self, idx: np.ndarray) -> np.ndarray:
+        """(len(idx), 6) booleans: the moves on some shortest path from the copies ``idx``."""
+        return self._optimal[self.cell[idx] + self.subgoal[idx] * self.n_cells]
 
     def distance_to_goal(self, idx: np.ndarray | None = None) -> np.ndarray:
         """Euclidean distance (m) from each copy's cell centre to its current target."""

@@ -105,8 +105,26 @@ def expert_q_values(env: Any, gamma: float) -> np.ndarray:
     return np.asarray(rewards) + gamma * v_next
 
 
+_IMPORTANCE: "weakref.WeakKeyDictionary[Any, dict]" = weakref.WeakKeyDictionary()
+
+
 def expert_importance(env: Any, gamma: float) -> float:
-    """Torrey & Taylor's importance from the expert's Q: ``max_a Q*(s,a) - min_a Q*(s,a)``."""
+    """Torrey & Taylor's importance from the expert's Q: ``max_a Q*(s,a) - min_a Q*(s,a)``.
+
+    On hirlbench's grid it is a function of (cell, sub-goal, gamma) alone, remembered per grid.
+    """
+    gs = _grid_state(env)
+    if gs is not None:
+        mdp, c, g = gs
+        cache = _IMPORTANCE.get(mdp)
+        if cache is None:
+            cache = _IMPORTANCE[mdp] = {}
+        key = (c, g, float(gamma))
+        value = cache.get(key)
+        if value is None:
+            q = expert_q_values(env, gamma)
+            value = cache[key] = float(q.max() - q.min())
+        return value
     q = expert_q_values(env, gamma)
     return float(q.max() - q.min())
 
@@ -158,10 +176,31 @@ class NoTeacher:
     def decide(self, step_context: StepContext) -> None:
         return None
 
+    @staticmethod
+    def decide_batch(teachers: list, batch: Any) -> dict:
+        """Nothing, for every session at once."""
+        return {}
+
 
 # ---------------------------------------------------------------------------------------------
 # Oracles after Torrey & Taylor (2013)
 # ---------------------------------------------------------------------------------------------
+
+
+_GOOD, _BAD = Feedback(+1), Feedback(-1)
+
+
+def advise_batch(batch: Any, positions: np.ndarray, demo_length: int) -> dict:
+    """:func:`advise` at the positions ``positions`` of a step batch, the "good" answers as one array test."""
+    opt = batch.optimal_mask()[positions]
+    good = opt[np.arange(len(positions)), batch.learner_action[positions]]
+    fb_left = batch.feedback_budget_left[positions] > 0
+    out = {int(w): _GOOD for w in positions[good & fb_left].tolist()}
+    for w in positions[~good].tolist():
+        answer = advise(batch.context(w), demo_length)
+        if answer is not None:
+            out[w] = answer
+    return out
 
 
 def advise(ctx: StepContext, demo_length: int):
@@ -199,6 +238,14 @@ class EarlyAdvisingOracle:
     def decide(self, ctx: StepContext):
         return advise(ctx, self.demo_length)
 
+    @staticmethod
+    def decide_batch(teachers: "list[EarlyAdvisingOracle]", batch: Any) -> dict:
+        """:meth:`decide` for many sessions (one shortest-path test for all of them)."""
+        lengths = {t.demo_length for t in teachers}
+        if len(lengths) > 1:
+            return {w: t.decide(batch.context(w)) for w, t in enumerate(teachers)}
+        return advise_batch(batch, np.arange(len(teachers)), lengths.pop())
+
 
 class _ImportanceOracle:
     """Shared parts of importance advising and mistake correcting."""
@@ -221,9 +268,27 @@ class _ImportanceOracle:
             return learner_importance(ctx)
         return expert_importance(ctx.env, self.gamma)
 
+    def _batch_key(self) -> tuple:
+        return (type(self), self.threshold, self.demo_length, self.q_source, self.gamma)
+
+    @classmethod
+    def decide_batch(cls, teachers: list, batch: Any) -> dict:
+        """:meth:`decide` for many sessions: importance per session, the advice of :func:`advise_batch`."""
+        if len({t._batch_key() for t in teachers}) > 1:
+            return {w: t.decide(batch.context(w)) for w, t in enumerate(teachers)}
+        first = teachers[0]
+        candidates = np.arange(len(teachers))
+        if cls.only_mistakes:
+            opt = batch.optimal_mask()
+            candidates = candidates[~opt[candidates, batch.learner_action[candidates]]]
+        keep = [w for w in candidates.tolist() if teachers[w].importance(batch.context(w)) > first.threshold]
+        return advise_batch(batch, np.asarray(keep, dtype=np.int64), first.demo_length)
+
 
 class ImportanceAdvisingOracle(_ImportanceOracle):
     """Torrey & Taylor's importance advising: advise (:func:`advise`) only where ``I(s) > threshold``."""
+
+    only_mistakes = False
 
     def decide(self, ctx: StepContext):
         if self.importance(ctx) > self.threshold:
@@ -235,6 +300,8 @@ class MistakeCorrectingOracle(_ImportanceOracle):
     """Torrey & Taylor's mistake correcting: advise only where ``I(s) > threshold`` and the
     learner's chosen action is not on a shortest path (so the advice is always a demonstration,
     or "bad" once the demonstration budget is spent)."""
+
+    only_mistakes = True
 
     def decide(self, ctx: StepContext):
         if ctx.learner_action in ctx.env.optimal_actions():

@@ -1,4 +1,4 @@
-"""Vectorised kinematic sessions: BatchGridEnv = GridEnv, lock-step sessions = run_session."""
+"""The engine: BatchGridEnv = GridEnv; n sessions in lock-step = the same sessions one at a time."""
 
 from __future__ import annotations
 
@@ -14,7 +14,9 @@ from hirlbench.evaluate import decision_points, fit_teacher_model
 from hirlbench.plugins import get_registry
 from hirlbench.results import session_trace
 from hirlbench.session import SessionConfig, run_session
-from hirlbench.vector_session import LearnedPlan, _lemire_is_exact, run_sessions_vectorised
+from hirlbench.batch_rng import lemire_is_exact as _lemire_is_exact
+from hirlbench.deploy import LearnedPlan
+from hirlbench.session import run_sessions as run_sessions_vectorised
 from hirlbench_panda.batch import BatchGridEnv, compare_with_single_env
 from hirlbench_panda.envs import GridEnv
 

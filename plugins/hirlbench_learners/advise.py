@@ -1,0 +1,232 @@
+"""Tabular Q-learning with Boltzmann exploration and Advise policy shaping (Griffith et al. 2013).
+
+Feedback on (s, a) adds +1/-1 to ``delta[s, a]``. With feedback consistency C::
+
+    P_F(a|s) = C**delta / (C**delta + (1 - C)**delta)
+    pi(a|s)  ∝ softmax(Q[s] / tau)[a] * P_F(a|s)
+
+Demonstrated steps reach the learner through :meth:`AdviseQLearner.observe` like any other
+transition. :class:`BatchAdvise` holds n learners' tables as arrays (the engine's batched path);
+every formula is the scalar learner's, applied to rows, and the draws are the scalar ones.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from hirlbench.batch_rng import BlockUniforms, TieBreaker, inverse_cdf
+from hirlbench.learner import GREEDY_TIE, N_ACTIONS
+
+
+@dataclass(frozen=True)
+class LearnerParams:
+    """Learner hyper-parameters; recorded in every result.
+
+    alpha: learning rate. gamma: discount. tau: Boltzmann temperature. consistency: Advise's C,
+    the assumed probability that a feedback signal is right (0.5 < C < 1).
+    q_init: initial Q-value; the default ``None`` means -1/(1-gamma), the value of never reaching
+    the goal under -1 per step, so unexplored moves look neither better nor worse than explored
+    ones and a demonstrated path to the goal stands out as soon as it is seen.
+    """
+
+    alpha: float = 0.5
+    gamma: float = 0.9
+    tau: float = 0.2
+    consistency: float = 0.8
+    q_init: float | None = None
+
+    def __post_init__(self) -> None:
+        if not 0 < self.alpha <= 1:
+            raise ValueError(f"alpha must be in (0, 1], got {self.alpha}")
+        if not 0 <= self.gamma < 1:
+            raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
+        if self.tau <= 0:
+            raise ValueError(f"tau must be > 0, got {self.tau}")
+        if not 0.5 < self.consistency < 1:
+            raise ValueError(f"consistency C must be in (0.5, 1), got {self.consistency}")
+
+    @property
+    def initial_q(self) -> float:
+        return -1.0 / (1.0 - self.gamma) if self.q_init is None else float(self.q_init)
+
+    def as_dict(self) -> dict:
+        return {**asdict(self), "q_init": self.initial_q}
+
+
+def advise_probabilities(delta: np.ndarray, consistency: float) -> np.ndarray:
+    """Advise's P_F(a|s) = C**delta / (C**delta + (1-C)**delta), elementwise, overflow-safe."""
+    c = consistency
+    # divide through by C**delta: 1 / (1 + ((1-C)/C)**delta)
+    return 1.0 / (1.0 + np.power((1.0 - c) / c, np.asarray(delta, dtype=float)))
+
+
+def boltzmann(q: np.ndarray, tau: float) -> np.ndarray:
+    """softmax(Q[s] / tau)."""
+    z = (q - q.max()) / tau
+    boltz = np.exp(z)
+    boltz /= boltz.sum()
+    return boltz
+
+
+def shaped_policy(q: np.ndarray, delta: np.ndarray, tau: float, consistency: float) -> np.ndarray:
+    """pi(a|s) ∝ softmax(Q[s]/tau)[a] * P_F(a|s), normalised over actions."""
+    p = boltzmann(q, tau) * advise_probabilities(delta, consistency)
+    return p / p.sum()
+
+
+class AdviseQLearner:
+    """The learning robot: tabular Q-learning + Advise, states keyed by the task's ``state_key``."""
+
+    def __init__(self, params: LearnerParams | None = None, rng: np.random.Generator | None = None):
+        self.params = params or LearnerParams()
+        self.rng = rng if rng is not None else np.random.default_rng()
+        self._q: dict[str, np.ndarray] = {}
+        self._delta: dict[str, np.ndarray] = {}
+
+    def q_values(self, state: str) -> np.ndarray:
+        """Q[s] (a view; unseen states start at ``params.initial_q``)."""
+        q = self._q.get(state)
+        if q is None:
+            q = self._q[state] = np.full(N_ACTIONS, self.params.initial_q)
+        return q
+
+    def feedback_delta(self, state: str) -> np.ndarray:
+        """delta[s]: net feedback (good minus bad) per action."""
+        d = self._delta.get(state)
+        return d if d is not None else np.zeros(N_ACTIONS)
+
+    def action_probabilities(self, state: str) -> np.ndarray:
+        """The shaped acting policy pi(.|s)."""
+        return shaped_policy(
+            self.q_values(state), self.feedback_delta(state), self.params.tau, self.params.consistency
+        )
+
+    def act(self, state: str) -> int:
+        """Sample an action from the acting policy."""
+        p = self.action_probabilities(state)
+        return int(self.rng.choice(N_ACTIONS, p=p))
+
+    def greedy_action(self, state: str) -> int:
+        """argmax of the acting policy, ties broken at random."""
+        p = self.action_probabilities(state)
+        best = np.flatnonzero(p >= p.max() - GREEDY_TIE)
+        return int(best[0] if len(best) == 1 else self.rng.choice(best))
+
+    def observe(self, s: str, a: int, r: float, s2: str, done: bool) -> None:
+        """One Q-learning update from the transition (s, a, r, s2)."""
+        q = self.q_values(s)
+        target = r if done else r + self.params.gamma * float(self.q_values(s2).max())
+        q[a] += self.params.alpha * (target - q[a])
+
+    def receive_feedback(self, s: str, a: int, value: int) -> None:
+        """Add +1 (good) or -1 (bad) to delta[s, a]."""
+        if value not in (1, -1):
+            raise ValueError(f"feedback value must be +1 or -1, got {value!r}")
+        d = self._delta.get(s)
+        if d is None:
+            d = self._delta[s] = np.zeros(N_ACTIONS)
+        d[a] += value
+
+
+def make_advise(rng: np.random.Generator, **params) -> AdviseQLearner:
+    """The ``advise`` learner's factory: ``factory(rng=..., **params)``."""
+    return AdviseQLearner(LearnerParams(**params), rng=rng)
+
+
+# --- batched ------------------------------------------------------------------------------------
+
+
+class _Row:
+    """Session i of a :class:`BatchAdvise`, read through the scalar learner's API (views of the tables)."""
+
+    __slots__ = ("_b", "_i", "_index", "params")
+
+    def __init__(self, batch: "BatchAdvise", i: int):
+        self._b, self._i, self._index, self.params = batch, int(i), batch.state_index, batch.params
+
+    def q_values(self, state: str) -> np.ndarray:
+        return self._b.q[self._i, self._index[state]]
+
+    def feedback_delta(self, state: str) -> np.ndarray:
+        return self._b.delta[self._i, self._index[state]].astype(float)
+
+    def action_probabilities(self, state: str) -> np.ndarray:
+        return shaped_policy(self.q_values(state), self.feedback_delta(state), self.params.tau, self.params.consistency)
+
+
+class BatchAdvise:
+    """The Q and feedback-delta tables of n :class:`AdviseQLearner` s, ``(n, n_states, 6)`` arrays.
+
+    Actions are drawn by inverse CDF with one uniform per decision from each session's stream
+    (what ``Generator.choice(6, p=p)`` does); greedy ties as ``Generator.choice(candidates)``.
+    """
+
+    #: P_F looked up for |delta| up to this; larger deltas are computed directly
+    ADVISE_TABLE = 1024
+
+    def __init__(self, n: int, state_index: Mapping[str, int], rngs: Sequence[np.random.Generator], **params):
+        self.params = LearnerParams(**params)
+        self.state_index = state_index
+        self.n, self.n_states = n, len(state_index)
+        self.q = np.full((n, self.n_states, N_ACTIONS), self.params.initial_q)
+        self.delta = np.zeros((n, self.n_states, N_ACTIONS), dtype=np.int32)
+        self._q2 = self.q.reshape(n * self.n_states, N_ACTIONS)
+        self._d2 = self.delta.reshape(n * self.n_states, N_ACTIONS)
+        self._offset = self.ADVISE_TABLE
+        with np.errstate(over="ignore"):  # P_F is 0 or 1 to double precision out there
+            self._advise = advise_probabilities(np.arange(-self._offset, self._offset + 1, dtype=float), self.params.consistency)
+        self._uniforms = BlockUniforms(rngs)
+        self._ties: TieBreaker | None = None
+
+    def policy(self, idx: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """(m, 6) shaped policies ``pi(.|s)`` of sessions ``idx`` in states ``s`` (see ``shaped_policy``)."""
+        rows = idx * self.n_states + s
+        q = self._q2[rows]
+        z = (q - q.max(axis=1, keepdims=True)) / self.params.tau
+        boltz = np.exp(z)
+        boltz /= boltz.sum(axis=1, keepdims=True)
+        d = self._d2[rows]
+        if d.size and np.abs(d).max() > self._offset:
+            pf = advise_probabilities(d, self.params.consistency)
+        else:
+            pf = self._advise[d + self._offset]
+        p = boltz * pf
+        p /= p.sum(axis=1, keepdims=True)
+        return p
+
+    def act(self, idx: np.ndarray, s: np.ndarray) -> np.ndarray:
+        return inverse_cdf(self.policy(idx, s), self._uniforms.draw(idx))
+
+    def observe(self, idx, s, a, r, s2, done) -> None:
+        """One Q-learning update per session from (s, a, r, s2)."""
+        rows = idx * self.n_states + s
+        target = np.where(done, r, r + self.params.gamma * self._q2[idx * self.n_states + s2].max(axis=1))
+        qa = self._q2[rows, a]
+        self._q2[rows, a] = qa + self.params.alpha * (target - qa)
+
+    def receive_feedback(self, idx, s, a, values) -> None:
+        """delta[i, s, a] += value (+1 / -1)."""
+        self._d2[idx * self.n_states + s, a] += values
+
+    def receive_demonstration(self, idx, s, a) -> None:
+        """Demonstrated moves are ordinary transitions (``observe``); nothing more."""
+
+    def begin_evaluation(self, rngs: Sequence[np.random.Generator]) -> None:
+        self._ties = TieBreaker(rngs)
+
+    def greedy(self, idx: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """argmax of the shaped policy; ties broken from each session's evaluation stream."""
+        p = self.policy(idx, s)
+        return self._ties.argmax(idx, p >= p.max(axis=1, keepdims=True) - GREEDY_TIE)
+
+    def end_evaluation(self) -> None:
+        self._ties = None
+
+    def source(self, i: int) -> _Row:
+        return _Row(self, i)
+
+    def params_of(self, i: int) -> LearnerParams:
+        return self.params

@@ -1,0 +1,176 @@
+"""Q-learning without feedback, and the human-reward combinations of Knox & Stone (AAMAS 2012).
+
+"Reinforcement learning from simultaneous human and MDP reward" compares ways of combining a
+model of the human's reward ``H`` with an MDP learner. Here ``H`` is tabular: feedback ``h``
+(+1 / -1) on ``(s, a)`` moves ``H[s, a]`` toward ``h`` with step size ``alpha_h``::
+
+    H[s, a] <- H[s, a] + alpha_h * (h - H[s, a])        (unseen pairs: H = 0)
+
+and the combination weight decays with every observed transition ``t`` (demonstrated ones too)::
+
+    beta_t = beta * beta_decay ** t
+
+- ``reward_shaping``: the Q-update uses ``r + beta_t * H[s, a]`` instead of ``r``;
+- ``action_biasing``: acts on ``Q[s] + beta_t * H[s]`` (Boltzmann at temperature ``tau``;
+  greedy = its argmax); the update uses ``r`` alone, the bias acts at selection only;
+- ``control_sharing``: with probability ``min(beta_t, 1)`` takes ``argmax_a H[s, a]`` (ties
+  shared equally) where ``H[s]`` has a non-zero entry, else the Boltzmann action of ``Q``.
+
+``q_learning`` is the same Q-learner with no use of feedback at all (demonstrated moves are
+still observed as transitions). All share ``alpha``, ``gamma``, ``tau`` and ``q_init`` with
+``advise`` (:class:`~hirlbench_learners.advise.LearnerParams` defaults).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from hirlbench.learner import GREEDY_TIE, N_ACTIONS
+from hirlbench_learners.advise import boltzmann
+
+
+@dataclass(frozen=True)
+class HumanRewardParams:
+    """Hyper-parameters of the Q-learners below (recorded in every result).
+
+    alpha, gamma, tau, q_init: as ``advise`` (``q_init=None``: -1/(1-gamma)).
+    alpha_h: step size of the tabular human-reward model H.
+    beta: initial combination weight; beta_decay: its factor per observed transition.
+    """
+
+    alpha: float = 0.5
+    gamma: float = 0.9
+    tau: float = 0.2
+    q_init: float | None = None
+    alpha_h: float = 0.5
+    beta: float = 1.0
+    beta_decay: float = 0.998
+
+    def __post_init__(self) -> None:
+        if not 0 < self.alpha <= 1:
+            raise ValueError(f"alpha must be in (0, 1], got {self.alpha}")
+        if not 0 <= self.gamma < 1:
+            raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
+        if self.tau <= 0:
+            raise ValueError(f"tau must be > 0, got {self.tau}")
+        if not 0 < self.alpha_h <= 1:
+            raise ValueError(f"alpha_h must be in (0, 1], got {self.alpha_h}")
+        if self.beta < 0:
+            raise ValueError(f"beta must be >= 0, got {self.beta}")
+        if not 0 < self.beta_decay <= 1:
+            raise ValueError(f"beta_decay must be in (0, 1], got {self.beta_decay}")
+
+    @property
+    def initial_q(self) -> float:
+        return -1.0 / (1.0 - self.gamma) if self.q_init is None else float(self.q_init)
+
+    def as_dict(self) -> dict:
+        return {**asdict(self), "q_init": self.initial_q}
+
+
+class QLearner:
+    """Tabular Q-learning with Boltzmann exploration; feedback is ignored (``q_learning``)."""
+
+    def __init__(self, params: HumanRewardParams, rng: np.random.Generator):
+        self.params = params
+        self.rng = rng
+        self._q: dict[str, np.ndarray] = {}
+        self._h: dict[str, np.ndarray] = {}
+        self.transitions = 0
+
+    def q_values(self, state: str) -> np.ndarray:
+        """Q[s] (a view; unseen states start at ``params.initial_q``)."""
+        q = self._q.get(state)
+        if q is None:
+            q = self._q[state] = np.full(N_ACTIONS, self.params.initial_q)
+        return q
+
+    def human_reward(self, state: str) -> np.ndarray:
+        """H[s]: the model of the human's feedback per action (0 where none was given)."""
+        h = self._h.get(state)
+        return h if h is not None else np.zeros(N_ACTIONS)
+
+    @property
+    def beta_now(self) -> float:
+        """beta * beta_decay ** (transitions observed so far)."""
+        return self.params.beta * self.params.beta_decay ** self.transitions
+
+    def action_probabilities(self, state: str) -> np.ndarray:
+        return boltzmann(self.q_values(state), self.params.tau)
+
+    def act(self, state: str) -> int:
+        return int(self.rng.choice(N_ACTIONS, p=self.action_probabilities(state)))
+
+    def greedy_action(self, state: str) -> int:
+        p = self.action_probabilities(state)
+        best = np.flatnonzero(p >= p.max() - GREEDY_TIE)
+        return int(best[0] if len(best) == 1 else self.rng.choice(best))
+
+    def shaped_reward(self, s: str, a: int, r: float) -> float:
+        return r
+
+    def observe(self, s: str, a: int, r: float, s2: str, done: bool) -> None:
+        r = self.shaped_reward(s, a, r)
+        q = self.q_values(s)
+        target = r if done else r + self.params.gamma * float(self.q_values(s2).max())
+        q[a] += self.params.alpha * (target - q[a])
+        self.transitions += 1
+
+    def receive_feedback(self, s: str, a: int, value: int) -> None:
+        """Ignored: plain Q-learning learns from the MDP reward alone."""
+
+
+class _HumanModel(QLearner):
+    """A Q-learner that keeps the tabular model H of the human's feedback."""
+
+    def receive_feedback(self, s: str, a: int, value: int) -> None:
+        if value not in (1, -1):
+            raise ValueError(f"feedback value must be +1 or -1, got {value!r}")
+        h = self._h.get(s)
+        if h is None:
+            h = self._h[s] = np.zeros(N_ACTIONS)
+        h[a] += self.params.alpha_h * (value - h[a])
+
+
+class RewardShapingLearner(_HumanModel):
+    """Knox & Stone's reward shaping: the Q-update's reward is ``r + beta_t * H[s, a]``."""
+
+    def shaped_reward(self, s: str, a: int, r: float) -> float:
+        return r + self.beta_now * float(self.human_reward(s)[a])
+
+
+class ActionBiasingLearner(_HumanModel):
+    """Knox & Stone's action biasing: act on ``Q[s] + beta_t * H[s]`` (selection only)."""
+
+    def action_probabilities(self, state: str) -> np.ndarray:
+        return boltzmann(self.q_values(state) + self.beta_now * self.human_reward(state), self.params.tau)
+
+
+class ControlSharingLearner(_HumanModel):
+    """Knox & Stone's control sharing: follow ``argmax H[s]`` with probability ``min(beta_t, 1)``."""
+
+    def action_probabilities(self, state: str) -> np.ndarray:
+        p = boltzmann(self.q_values(state), self.params.tau)
+        h = self.human_reward(state)
+        if not h.any():
+            return p
+        share = min(self.beta_now, 1.0)
+        best = h >= h.max() - GREEDY_TIE
+        return (1.0 - share) * p + share * best / best.sum()
+
+
+def _factory(cls):
+    def make(rng: np.random.Generator, **params):
+        return cls(HumanRewardParams(**params), rng)
+
+    make.__name__ = f"make_{cls.__name__}"
+    make.__doc__ = f"``factory(rng=..., **params)`` of :class:`{cls.__name__}`."
+    return make
+
+
+make_q_learning = _factory(QLearner)
+make_reward_shaping = _factory(RewardShapingLearner)
+make_action_biasing = _factory(ActionBiasingLearner)
+make_control_sharing = _factory(ControlSharingLearner)
