@@ -35,6 +35,8 @@ def run(
     teacher: List[str] = typer.Option([], "--teacher", "-t", help="Teacher to run (repeatable)."),
     all_teachers: bool = typer.Option(False, "--all", help="Run every registered teacher."),
     exclude: List[str] = typer.Option([], "--exclude", help="With --all: leave this teacher out (repeatable)."),
+    learner: List[str] = typer.Option([], "--learner", "-l", help="Learner every teacher teaches (repeatable; default advise; `hirlbench list learners`)."),
+    all_learners: bool = typer.Option(False, "--all-learners", help="Every registered learner."),
     tasks: str = typer.Option("reach,reach_obstacle,sequential", "--tasks", help="Comma-separated tasks."),
     sessions: int = typer.Option(30, "--sessions", min=1, help="Sessions per teacher and task."),
     seed: int = typer.Option(0, "--seed", min=0, help="Root seed (same seed, same numbers, whatever --jobs)."),
@@ -71,6 +73,9 @@ def run(
         fail("name at least one --teacher (or --all); `hirlbench list teachers` shows them")
     for name in names:
         reg.teacher(name)
+    learners = reg.names("learners") if all_learners else list(dict.fromkeys(learner or ["advise"]))
+    for name in learners:
+        reg.learner(name)
     task_list = [t.strip() for t in tasks.split(",") if t.strip()]
     modes = [m.strip() for m in decision.split(",") if m.strip()]
     decision = ",".join(dict.fromkeys(modes)) or decision
@@ -78,7 +83,7 @@ def run(
         teachers=names, tasks=task_list, sessions=sessions, seed=seed, dataset=dataset,
         decision=decision, params=_load_params(params_file, names), backend=backend, jobs=jobs,
         executor=executor, scheduler=scheduler, out=out, resume=resume, compiled=not no_compile,
-        folds=folds, fit_rows=fit_rows, force=force, decision_time_limit_s=decision_time_limit,
+        folds=folds, fit_rows=fit_rows, force=force, decision_time_limit_s=decision_time_limit, learners=learners,
     )
     with progress() as bar:
         task_id = bar.add_task("checking inputs, fitting teachers", total=None)

@@ -59,6 +59,8 @@ class Group:
     teacher_version: int | None
     family: str
     decision: str
+    learner: str | None  #: None: records written before learners were plugins (the learner was advise v1)
+    learner_version: int | None
     task: str
     task_version: int | None
     backend: str
@@ -77,8 +79,8 @@ class Group:
 
     @property
     def series(self) -> tuple:
-        """What identifies this teacher across tasks in the figures."""
-        return (self.teacher, self.teacher_version, self.decision, self.backend)
+        """What identifies this teacher (teaching this learner) across tasks in the figures."""
+        return (self.teacher, self.teacher_version, self.decision, self.backend, self.learner)
 
 
 def load_records(folder: str | Path) -> list[dict]:
@@ -101,14 +103,17 @@ def group_sessions(records: Sequence[dict]) -> list[Group]:
     groups: dict[tuple, Group] = {}
     for rec in _by_key(r for r in records if r.get("kind") == "session"):
         teacher, task, ds = rec.get("teacher") or {}, rec.get("task") or {}, _dataset_of(rec)
+        learner = rec.get("learner") or {}
         key = (
             teacher.get("name"), teacher.get("version"), teacher.get("decision") or "",
             task.get("name"), task.get("version"), rec.get("backend") or "", ds.get("sha256") or "",
+            learner.get("name"), learner.get("version"),
         )
         if key not in groups:
             groups[key] = Group(
                 teacher=str(key[0] or UNKNOWN_TEACHER), teacher_version=key[1], family=str(teacher.get("family") or ""),
-                decision=key[2], task=str(key[3] or "unknown task"), task_version=key[4], backend=key[5],
+                decision=key[2], learner=key[7], learner_version=key[8], task=str(key[3] or "unknown task"),
+                task_version=key[4], backend=key[5],
                 dataset=str(ds.get("name") or (key[6][:12] if key[6] else "unknown dataset")),
                 dataset_sha256=key[6],
             )
@@ -230,6 +235,10 @@ def render_failed_markdown(failed: Sequence[dict]) -> str:
 
 def _identity(ref: Group, teacher: Group | None, n_sessions: int) -> dict:
     """The identifying columns of a row: ``teacher``'s, or the human reference's of ``ref``'s section."""
+    learner = {} if ref.learner is None else {
+        "learner": teacher.learner if teacher else None,
+        "learner_version": teacher.learner_version if teacher else None,
+    }
     return {
         "section": ref.section,
         "rank": None,
@@ -240,6 +249,7 @@ def _identity(ref: Group, teacher: Group | None, n_sessions: int) -> dict:
         "teacher_version": teacher.teacher_version if teacher else None,
         "family": teacher.family if teacher else HUMAN,
         "decision": teacher.decision if teacher else None,
+        **learner,
         "task": ref.task,
         "task_version": ref.task_version,
         "backend": ref.backend,
@@ -367,7 +377,7 @@ def _rank_order(row: dict) -> tuple:
     realism, success = row.get("realism"), row.get("success_rate")
     return (
         realism is None, -(realism or 0.0), success is None, -(success or 0.0),
-        row["teacher"], row["teacher_version"] or 0, row["decision"] or "",
+        row["teacher"], row["teacher_version"] or 0, row["decision"] or "", row.get("learner") or "",
     )
 
 
@@ -398,6 +408,14 @@ DISPLAY: tuple[tuple[str, str, str, int], ...] = (
     ("p interventions", "p_interventions", "p", 3),
 )
 DASH = "—"
+LEARNER_COLUMN = ("learner", "learner", "text", 0)
+
+
+def display_columns(rows: Sequence[dict]) -> tuple[tuple[str, str, str, int], ...]:
+    """:data:`DISPLAY`, with the learner after the teacher when the records name learners."""
+    if any("learner" in row for row in rows):
+        return DISPLAY[:2] + (LEARNER_COLUMN,) + DISPLAY[2:]
+    return DISPLAY
 
 
 UNKNOWN_TEACHER = "unknown teacher"
@@ -462,12 +480,13 @@ def render_markdown(rows: Sequence[dict]) -> str:
         "",
         _caption(rows),
     ]
+    display = display_columns(rows)
     for section, members in _sections(rows).items():
         out += ["", f"## {section}", ""]
-        out.append("| " + " | ".join(h for h, *_ in DISPLAY) + " |")
-        out.append("|" + "|".join("---:" if how in ("int", "ci", "num", "p") else ":---" for _, _, how, _ in DISPLAY) + "|")
+        out.append("| " + " | ".join(h for h, *_ in display) + " |")
+        out.append("|" + "|".join("---:" if how in ("int", "ci", "num", "p") else ":---" for _, _, how, _ in display) + "|")
         for row in members:
-            cells = [format_cell(row, c, how, d) for _, c, how, d in DISPLAY]
+            cells = [format_cell(row, c, how, d) for _, c, how, d in display]
             if row.get("family") == HUMAN:
                 cells[1] = "**human** (ceiling)"
             else:
@@ -537,11 +556,11 @@ document.querySelectorAll("table.lb").forEach(function (table) {
 
 def _html_columns(rows: Sequence[dict]) -> list[tuple[str, str, str, int]]:
     extra = sorted(c for c in (rows[0] if rows else {}) if c.startswith("ks_"))
-    return list(DISPLAY) + [(c.replace("_", " "), c, "num", 3) for c in extra]
+    return list(display_columns(rows)) + [(c.replace("_", " "), c, "num", 3) for c in extra]
 
 
-def render_html(rows: Sequence[dict]) -> str:
-    """A single static page (inline CSS and JS, nothing fetched): one sortable table per section."""
+def render_html(rows: Sequence[dict], appendix: str = "") -> str:
+    """A single static page (inline CSS and JS, nothing fetched): one sortable table per section, then ``appendix``."""
     columns = _html_columns(rows)
     esc = html.escape
     out = [
@@ -568,13 +587,15 @@ def render_html(rows: Sequence[dict]) -> str:
         if foot:
             out.append("<tfoot>" + "".join(foot) + "</tfoot>")
         out.append("</table>")
+    if appendix:
+        out.append(appendix.rstrip("\n"))
     out += [f"<script>{_JS}</script>", "</body></html>"]
     return "\n".join(out) + "\n"
 
 
 # --------------------------------------------------------------------------- terminal
 
-_TERMINAL = ("#", "teacher", "n", "realism", "success", "time to completion (s, Done)", "attempts (Done)",
+_TERMINAL = ("#", "teacher", "learner", "n", "realism", "success", "time to completion (s, Done)", "attempts (Done)",
              "interventions / session", "demo steps / session", "feedback / session", "greedy success",
              "macro-F1 (grouped)")
 _TERMINAL_CI = ("realism", "success_rate")  # the other columns show means only, to fit a terminal
@@ -586,7 +607,7 @@ def print_tables(rows: Sequence[dict], console: Any) -> None:
 
     display = [
         (header, column, "num" if how == "ci" and column not in _TERMINAL_CI else how, digits)
-        for header, column, how, digits in DISPLAY
+        for header, column, how, digits in display_columns(rows)
         if header in _TERMINAL
     ]
     for section, members in _sections(rows).items():
@@ -640,12 +661,14 @@ def select_series(
 
 
 def _label(series: tuple, all_series: list[tuple]) -> str:
-    name, version, decision, backend = series
+    name, version, decision, backend, learner = series
     label = f"{name} v{version}"
     if decision not in ("", "argmax", "scripted", None):
         label += f" ({decision})"
     if len({s[3] for s in all_series}) > 1:
         label += f" [{backend}]"
+    if learner is not None:
+        label += f" → {learner}"
     return label
 
 
@@ -796,14 +819,18 @@ def build_leaderboard(
         "fig4": out / "fig4.png",
         "fig5": out / "fig5.png",
     }
+    from hirlbench import learner_matrix
+
     failed = failed_rows(records)
-    atomic_write_text(paths["md"], render_markdown(rows) + render_failed_markdown(failed))
+    view = learner_matrix.learner_view(groups, seed=seed)
+    atomic_write_text(paths["md"], render_markdown(rows) + render_failed_markdown(failed) + learner_matrix.render_markdown(view))
     atomic_write_text(paths["csv"], render_csv(rows))
-    atomic_write_text(paths["json"], render_json(rows + failed) if failed else render_json(rows))
-    atomic_write_text(paths["html"], render_html(rows))
+    atomic_write_text(paths["json"], render_json([*rows, *failed, *view]))
+    atomic_write_text(paths["html"], render_html(rows, learner_matrix.render_html(view)))
     scope = _figure_scope(groups)
     series = select_series(scope, figure_teachers)
     plot_fig4(scope, series, paths["fig4"])
     plot_fig5(scope, series, paths["fig5"])
     paths["rows"] = rows
+    paths["learner_view"] = view
     return paths

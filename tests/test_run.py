@@ -132,3 +132,33 @@ def test_fitted_model_deployed_without_compiling_gives_the_same_records(referenc
     ours = {r["key"]: r for r in _comparable(tmp_path) if r["kind"] == "session"}
     theirs = {r["key"]: r for r in _comparable(ref) if r["key"] in ours}
     assert len(ours) == 6 and ours == theirs
+
+
+def test_run_with_two_learners_writes_rows_and_a_matrix_carrying_the_learner(tmp_path):
+    """The issue's command (on kinematic, for speed): every record, row and matrix cell names its learner."""
+    args = [sys.executable, "-m", "hirlbench.cli", "run", "--teacher", "oracle", "--teacher", "layered_rf",
+            "--learner", "advise", "--learner", "q_learning", "--tasks", "reach", "--sessions", "4",
+            "--backend", "kinematic", "--out", str(tmp_path)]
+    res = subprocess.run(args, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-3000:]
+    sessions = [r for r in RecordStore(tmp_path).read() if r["kind"] == "session"]
+    assert len(sessions) == 2 * 2 * 4
+    assert {r["learner"]["name"] for r in sessions} == {"advise", "q_learning"}
+    assert {r["session_config"]["learner"].get("consistency") for r in sessions} == {0.8, None}
+    entries = json.loads((tmp_path / "leaderboard.json").read_text())
+    rows = [e for e in entries if "view" not in e and e["family"] != "human"]
+    assert sorted((r["teacher"], r["learner"]) for r in rows) == [
+        ("layered_rf", "advise"), ("layered_rf", "q_learning"), ("oracle", "advise"), ("oracle", "q_learning")]
+    cells = [e for e in entries if e.get("view") == "learner_matrix"]
+    assert len(cells) == 4 and all(c["learner"] in ("advise", "q_learning") for c in cells)
+    (ranking,) = [e for e in entries if e.get("view") == "learner_ranking"]
+    assert ranking["realistic_teachers"] == ["layered_rf"] and ranking["learners"] == ["advise", "q_learning"]
+    md = (tmp_path / "leaderboard.md").read_text()
+    assert "| learner |" in md and "Kendall's τ" in md
+
+
+def test_an_unknown_learner_is_one_sentence_and_exit_2(tmp_path):
+    args = [sys.executable, "-m", "hirlbench.cli", "run", "--teacher", "oracle", "--learner", "advice",
+            "--out", str(tmp_path)]
+    res = subprocess.run(args, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and "did you mean 'advise'" in res.stderr and "Traceback" not in res.stderr
