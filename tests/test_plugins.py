@@ -226,3 +226,30 @@ def test_plugins_command_lists_each_plugin_with_what_it_registered_and_its_error
     assert "boom" in rows["broken_plugin"]["errors"][0]["error"]
     out = subprocess.run([sys.executable, "-m", "hirlbench.cli", "plugins", "--json"], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and {r["plugin"] for r in json.loads(out.stdout)} >= {"hirlbench_teachers", "hirlbench_datasets"}
+
+
+def test_example_learner_installs_lists_and_runs_with_learner_on_both_backends(tmp_path):
+    """An outside learner written against the documented contract only: pip, list, run on pybullet and kinematic."""
+    target = tmp_path / "site"
+    pip = subprocess.run(
+        [sys.executable, "-m", "pip", "install", "--no-deps", "--quiet",
+         "--target", str(target), str(REPO / "plugins/examples/hirlbench-example-learner")],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert pip.returncode == 0, pip.stderr
+    env = {"PYTHONPATH": os.pathsep.join([str(target), os.environ.get("PYTHONPATH", "")])}
+    out = _cli("list", "learners", "--json", env=env)
+    assert out.returncode == 0, out.stderr
+    rows = {r["name"]: r for r in json.loads(out.stdout)}
+    assert rows["epsilon_critic"]["plugin"] == "example_learner" and rows["epsilon_critic"]["batched"] is False
+    assert {"advise", "q_learning", "reward_shaping", "action_biasing", "control_sharing"} <= set(rows)
+    for backend in ("kinematic", "pybullet"):
+        folder = tmp_path / backend
+        run = _cli("run", "--teacher", "oracle", "--learner", "epsilon_critic", "--tasks", "reach",
+                   "--sessions", "2", "--backend", backend, "--out", str(folder), env=env)
+        assert run.returncode == 0, run.stderr[-2000:]
+        records = [json.loads(line) for line in (folder / "records.jsonl").read_text().splitlines()]
+        sessions = [r for r in records if r["kind"] == "session"]
+        assert len(sessions) == 2
+        assert all(r["learner"]["name"] == "epsilon_critic" and r["learner"]["params"]["epsilon"] == 0.1 for r in sessions)
+        assert all(r["metrics"]["demo_steps"] > 0 for r in sessions)
