@@ -27,6 +27,7 @@ SCRIPTED_TASKS = ("reach", "reach_obstacle", "sequential")
 LEARNED_TASKS = ("reach_obstacle",)
 SESSIONS = 2
 SEED = 3
+FOLDS = 2  #: cross-fitting folds: sessions 0 and 1 are deployed with different folds' models
 BACKENDS = ("kinematic", "pybullet")
 #: fields that legitimately differ between two runs of the same code, or between code versions
 #: that must give the same numbers
@@ -46,7 +47,11 @@ def identity(rec: dict) -> str:
 
 
 def comparable(rec: dict) -> dict:
-    return {k: v for k, v in rec.items() if k not in DROPPED}
+    out = {k: v for k, v in rec.items() if k not in DROPPED}
+    dataset = (out.get("run") or {}).get("dataset")
+    if dataset and dataset.get("path"):  # where the checkout lives is not a result
+        out["run"] = {**out["run"], "dataset": {**dataset, "path": Path(dataset["path"]).name}}
+    return out
 
 
 def run(backend: str, teachers, tasks, decision: str = "argmax,sample", **config) -> dict[str, dict]:
@@ -56,7 +61,7 @@ def run(backend: str, teachers, tasks, decision: str = "argmax,sample", **config
 
     with tempfile.TemporaryDirectory() as out:
         cfg = RunConfig(teachers=list(teachers), tasks=list(tasks), sessions=SESSIONS, seed=SEED,
-                        decision=decision, backend=backend, out=Path(out), **config)
+                        decision=decision, backend=backend, out=Path(out), folds=FOLDS, **config)
         run_benchmark(cfg)
         records = RecordStore(Path(out)).read()
     # round-trip through JSON so values compare as the fixture stores them
