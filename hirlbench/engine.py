@@ -318,7 +318,8 @@ def _advance(eng: Engine, book: _Book, act: np.ndarray, sel) -> None:
         d = act if kk is None else act[kk]
         learner_action = eng.learner.act(d, s if kk is None else s[kk])
         if kk is None:
-            action = learner_action.copy()
+            # the executed actions: a position's entry changes (a demonstration) only after its own decision
+            action = learner_action
             batch = StepBatch(eng, book, d, state=s, learner_action=learner_action, step=st, session_step=sst,
                               distance_to_goal=dist)
         else:
@@ -326,6 +327,8 @@ def _advance(eng: Engine, book: _Book, act: np.ndarray, sel) -> None:
             batch = StepBatch(eng, book, d, state=s[kk], learner_action=learner_action, step=st[kk],
                               session_step=sst[kk], distance_to_goal=dist[kk])
         for w, decision in _decisions(eng, batch):
+            if kk is None and action is learner_action:
+                action = learner_action.copy()  # keep what the learner chose for the batch's readers
             _apply(eng, book, int(d[w]), w if kk is None else int(kk[w]), w, decision, batch, action, label, fbval, sst)
     rew, term, trunc = env.step_index(act, action)[:3]
     s2 = env.state_ids(act)

@@ -96,6 +96,13 @@ def _seed_int(ss: np.random.SeedSequence) -> int:
     return int(ss.generate_state(1, dtype=np.uint32)[0])
 
 
+_BOOL = {False: np.zeros(1, bool), True: np.ones(1, bool)}  # read only: never written by the engine
+
+
+def _ONE_FLOAT(x: float) -> np.ndarray:
+    return np.array([x])
+
+
 class SingleEnvBatch:
     """One gymnasium task env seen as a batch of one (the engine's interface; n = 1).
 
@@ -135,7 +142,7 @@ class SingleEnvBatch:
 
     def step_index(self, idx: np.ndarray, actions: np.ndarray):
         _, reward, terminated, truncated, _info = self.env.step(int(actions[0]))
-        return np.array([float(reward)]), np.array([bool(terminated)]), np.array([bool(truncated)])
+        return _ONE_FLOAT(float(reward)), _BOOL[bool(terminated)], _BOOL[bool(truncated)]
 
     def optimal_path_length(self) -> int:
         return self.env.optimal_path_length()
