@@ -232,13 +232,14 @@ class DeployedTeacher:
     def decide_batch(teachers: "list[DeployedTeacher]", batch: Any) -> dict[int, Any]:
         """:meth:`decide` for many sessions of one deployed model: one model call for all of them."""
         first = teachers[0]
-        labels = decide_labels(first.predictor, first.decision, batch.features, [t.rng for t in teachers])
-        demo_left, fb_left = batch.demo_budget_left, batch.feedback_budget_left
-        ask = np.flatnonzero(((labels == DEMONSTRATION) & (demo_left > 0)) | ((labels == FEEDBACK) & (fb_left > 0)))
+        rngs = [t.rng for t in teachers] if first.decision == "sample" else None
+        labels = decide_labels(first.predictor, first.decision, batch.features, rngs)
         out = {}
-        for w in ask.tolist():  # the content policy only where the decision asks for it
+        for w in np.flatnonzero(labels).tolist():  # the content policy only where the decision asks for it
             t = teachers[w]
-            out[w] = answer(int(labels[w]), batch.context(w), t.policy, t.rng, t.sources)
+            decision = answer(int(labels[w]), batch.context(w), t.policy, t.rng, t.sources)
+            if decision is not None:
+                out[w] = decision
         return out
 
 

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass
-from functools import cached_property
 from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
@@ -116,46 +115,13 @@ class StepBatch:
         self._lists: dict[str, list] = {}
         self.__dict__.update(columns)
 
-    @cached_property
-    def features(self) -> np.ndarray:
-        return compute_features({
-            "cum_demo_steps": self._book.cum_demo[self.sessions],
-            "demo_budget": self._eng.demo_budget,  # broadcast: the same for every session
-            "cum_feedback": self._book.cum_fb[self.sessions],
-            "feedback_budget": self._eng.feedback_budget,
-            "t_episode": self.t_episode,
-            "t_session": self.t_session,
-            "distance_to_goal": self.distance_to_goal,
-            "cum_reward": self.cum_reward,
-        })
-
-    @cached_property
-    def t_episode(self) -> np.ndarray:
-        return (self.step - 1) * float(self._env.seconds_per_step)
-
-    @cached_property
-    def t_session(self) -> np.ndarray:
-        return (self.session_step - 1) * float(self._env.seconds_per_step)
-
-    @cached_property
-    def last_action(self) -> np.ndarray:
-        return self._book.last_action[self.sessions]
-
-    @cached_property
-    def episode(self) -> np.ndarray:
-        return self._book.episode[self.sessions]
-
-    @cached_property
-    def cum_reward(self) -> np.ndarray:
-        return self._book.cum_reward[self.sessions]
-
-    @cached_property
-    def demo_budget_left(self) -> np.ndarray:
-        return self._eng.demo_budget - self._book.cum_demo[self.sessions]
-
-    @cached_property
-    def feedback_budget_left(self) -> np.ndarray:
-        return self._eng.feedback_budget - self._book.cum_fb[self.sessions]
+    def __getattr__(self, name: str) -> Any:
+        """A lazy column, computed on first read and kept (a plain attribute from then on)."""
+        make = _LAZY_COLUMNS.get(name)
+        if make is None:
+            raise AttributeError(name)
+        value = self.__dict__[name] = make(self)
+        return value
 
     def __len__(self) -> int:
         return len(self.sessions)
@@ -193,6 +159,32 @@ class StepBatch:
         for w in range(len(self)):
             mask[w, list(self.env(w).optimal_actions())] = True
         return mask
+
+
+def _features(b: StepBatch) -> np.ndarray:
+    return compute_features({
+        "cum_demo_steps": b._book.cum_demo[b.sessions],
+        "demo_budget": b._eng.demo_budget,  # broadcast: the same for every session
+        "cum_feedback": b._book.cum_fb[b.sessions],
+        "feedback_budget": b._eng.feedback_budget,
+        "t_episode": b.t_episode,
+        "t_session": b.t_session,
+        "distance_to_goal": b.distance_to_goal,
+        "cum_reward": b.cum_reward,
+    })
+
+
+#: StepBatch columns computed only when a teacher reads them
+_LAZY_COLUMNS: dict[str, Callable[[StepBatch], Any]] = {
+    "features": _features,
+    "t_episode": lambda b: (b.step - 1) * float(b._env.seconds_per_step),
+    "t_session": lambda b: (b.session_step - 1) * float(b._env.seconds_per_step),
+    "last_action": lambda b: b._book.last_action[b.sessions],
+    "episode": lambda b: b._book.episode[b.sessions],
+    "cum_reward": lambda b: b._book.cum_reward[b.sessions],
+    "demo_budget_left": lambda b: b._eng.demo_budget - b._book.cum_demo[b.sessions],
+    "feedback_budget_left": lambda b: b._eng.feedback_budget - b._book.cum_fb[b.sessions],
+}
 
 
 def _field(name: str) -> property:
