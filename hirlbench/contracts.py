@@ -60,6 +60,33 @@ class Task(Protocol):
 
 
 @runtime_checkable
+class Learner(Protocol):
+    """One session's learner, built by ``LearnerSpec.factory(rng=..., **params)`` (docs/learners.md).
+
+    Optional members, used where present: ``receive_demonstration(s, a)``, ``q_values(s)``,
+    ``feedback_delta(s)``.
+    """
+
+    rng: np.random.Generator  #: the session's learner stream (swapped for the evaluation stream meanwhile)
+    params: Any  #: recorded in every result; teachers read ``params.gamma`` where it exists
+
+    def act(self, state: str) -> int:
+        """The action to take in ``state`` (drawn from ``rng``)."""
+
+    def action_probabilities(self, state: str) -> np.ndarray:
+        """The acting policy over the six moves."""
+
+    def greedy_action(self, state: str) -> int:
+        """The action of the post-session evaluation."""
+
+    def observe(self, s: str, a: int, r: float, s2: str, done: bool) -> None:
+        """Every executed move, demonstrated ones included."""
+
+    def receive_feedback(self, s: str, a: int, value: int) -> None:
+        """The teacher's +1 / -1 on the move just executed."""
+
+
+@runtime_checkable
 class Teacher(Protocol):
     """A runtime teacher (``TeacherSpec(family="scripted").factory(**params)`` returns one)."""
 

@@ -26,27 +26,12 @@ from __future__ import annotations
 from dataclasses import asdict, is_dataclass
 from typing import Any, Mapping, Protocol, Sequence
 
+from hirlbench.contracts import Learner  # noqa: F401  the scalar contract, re-exported
+
 import numpy as np
 
 N_ACTIONS = 6
 GREEDY_TIE = 1e-12  #: probabilities within this of the maximum are tied
-
-
-class Learner(Protocol):
-    """One session's learner (the scalar contract)."""
-
-    rng: np.random.Generator
-    params: Any
-
-    def act(self, state: str) -> int: ...
-
-    def action_probabilities(self, state: str) -> np.ndarray: ...
-
-    def greedy_action(self, state: str) -> int: ...
-
-    def observe(self, s: str, a: int, r: float, s2: str, done: bool) -> None: ...
-
-    def receive_feedback(self, s: str, a: int, value: int) -> None: ...
 
 
 def params_dict(params: Any) -> dict[str, Any]:

@@ -221,6 +221,36 @@ def _sample_sessions(k: int) -> list[dict]:
     return out
 
 
+def check_learner(spec: Any, seed: int = 0) -> None:
+    """A learner: builds from ``factory(rng=..., **params)``, meets the scalar contract, and teaches on a batched task."""
+    import json
+
+    import numpy as np
+
+    from hirlbench.contracts import Learner
+    from hirlbench.learner import params_dict
+    from hirlbench.session import SessionConfig, run_sessions
+
+    learner = spec.build(rng=np.random.default_rng(seed))
+    if not isinstance(learner, Learner):
+        missing = [m for m in ("act", "action_probabilities", "greedy_action", "observe", "receive_feedback", "rng", "params")
+                   if not hasattr(learner, m)]
+        raise ContractError(f"learner {spec.name!r} lacks {', '.join(missing)}")
+    p = np.asarray(learner.action_probabilities("s"), dtype=float)
+    if p.shape != (6,) or p.min() < 0 or not np.isclose(p.sum(), 1.0):
+        raise ContractError(f"learner {spec.name!r}: action_probabilities must be 6 probabilities summing to 1, got {p}")
+    for name, a in (("act", learner.act("s")), ("greedy_action", learner.greedy_action("s"))):
+        if int(a) != a or not 0 <= a < 6:
+            raise ContractError(f"learner {spec.name!r}: {name} must return an action 0-5, got {a!r}")
+    try:
+        json.dumps(params_dict(learner.params))
+    except TypeError as exc:
+        raise ContractError(f"learner {spec.name!r}: params are not JSON-able ({exc})") from None
+    res = run_sessions("reach", "oracle", [seed, seed + 1], SessionConfig(learner=spec, time_limit_s=30))
+    if any(r["outcome"]["steps"] <= 0 for r in res):
+        raise ContractError(f"learner {spec.name!r}: a session did not run")
+
+
 def check_metric(spec: MetricSpec) -> None:
     """Check a metric: kind and direction declared, and its function returns a float on sample input
     (downstream: ``fn(metrics)``; realism: ``fn(sim_sessions, human_sessions)``, equal sides
@@ -273,6 +303,7 @@ def check_dataset(spec: DatasetSpec) -> None:
 CHECKS: dict[str, Callable[[Any], None]] = {
     "teachers": check_teacher,
     "tasks": check_task,
+    "learners": check_learner,
     "metrics": check_metric,
     "datasets": check_dataset,
 }

@@ -18,6 +18,11 @@ def test_registered_tasks_keep_the_contract(spec, check):
     check(spec)
 
 
+@parametrize_with_checks("learners")
+def test_registered_learners_keep_the_contract(spec, check):
+    check(spec)
+
+
 @parametrize_with_checks("metrics")
 def test_registered_metrics_keep_the_contract(spec, check):
     check(spec)
