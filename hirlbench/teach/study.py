@@ -25,7 +25,6 @@ import pandas as pd
 
 from hirlbench.data.errors import DatasetError
 from hirlbench.data.summary import session_table
-from hirlbench.learner import LearnerParams
 from hirlbench.session import DEFAULT_DEMO_BUDGET, DEFAULT_FEEDBACK_BUDGET, SessionConfig, run_session
 from hirlbench.teach.live import BrowserTeacher, Live, Refused, SessionStopped, row_writer
 from hirlbench.teach.record import Recorder
@@ -188,7 +187,7 @@ class Study:
             limit = cfg.time_limit_s if cfg.time_limit_s is not None else float(env.session_time_limit)
             session_cfg = SessionConfig(
                 demo_budget=cfg.demo_budget, feedback_budget=cfg.feedback_budget,
-                learner=LearnerParams(), time_limit_s=cfg.time_limit_s,
+                learner="advise", time_limit_s=cfg.time_limit_s,
             )
             teacher = BrowserTeacher(live, cfg.pace_s, index, len(cfg.tasks), limit)
             self.recorder.log({
