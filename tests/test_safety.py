@@ -548,7 +548,7 @@ def test_both_backends_refuse_the_same_answers(answer, message):
     from hirlbench.guard import InvalidDecision
     from hirlbench.plugins import get_registry
     from hirlbench.session import run_session
-    from hirlbench.vector_session import run_sessions_vectorised
+    from hirlbench.session import run_sessions as run_sessions_vectorised
 
     class Forger:
         def reset(self, ctx):
