@@ -4,12 +4,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 from hirlbench.leaderboard import build_leaderboard, load_records
 
 FOLDER = Path(__file__).resolve().parents[1] / "leaderboards"
 NEWEST = max(FOLDER.glob("hirl-v*"), key=lambda p: int(p.name.split("-v")[1]))
 
 
+@pytest.mark.slow  # ~2 min: 15,750 session records, every bootstrap redone
 def test_the_newest_published_tables_rebuild_byte_for_byte_from_their_records(tmp_path):
     records = load_records(NEWEST)
     assert len(records) > 3000
