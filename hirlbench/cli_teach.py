@@ -32,7 +32,7 @@ def teach(
     time_limit: Optional[float] = typer.Option(None, "--time-limit", help="Session time limit in simulated seconds (default: the task's own)."),
     demo_budget: int = typer.Option(150, "--demo-budget", min=0, help="Demonstration steps per session."),
     feedback_budget: int = typer.Option(75, "--feedback-budget", min=0, help="Feedback signals per session."),
-    learner: str = typer.Option("advise", "--learner", help="The learning robot (advise: Q-learning + Advise)."),
+    learner: str = typer.Option("advise", "--learner", help="The learning robot: any registered learner (`hirlbench list learners`); default advise, Q-learning + Advise."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Root seed (default: a fresh seed per session; always recorded)."),
     token: Optional[str] = typer.Option(None, "--token", help="The study token (default: generated when --host is not loopback)."),
     abandon_after: float = typer.Option(300.0, "--abandon-after", help="End a session whose page has been closed this many seconds."),
@@ -41,7 +41,7 @@ def teach(
     from hirlbench.registry import UnknownNameError
     from hirlbench.teach.live import Refused
     from hirlbench.teach.record import StudyFolderError
-    from hirlbench.teach.study import BACKEND, LEARNERS, Study, StudyConfig, check_participant_id
+    from hirlbench.teach.study import BACKEND, Study, StudyConfig, check_participant_id
     from hirlbench.ui import registry
 
     reg = registry()
@@ -52,8 +52,7 @@ def teach(
         spec = reg.task(name)  # an unknown name raises with a suggestion
         if BACKEND not in spec.backends:
             fail(f"task {name!r} has no {BACKEND} backend, which the teaching page shows; it has: {', '.join(spec.backends)}")
-    if learner not in LEARNERS:
-        fail(f"unknown learner {learner!r}; available: {', '.join(LEARNERS)}")
+    reg.learner(learner)  # an unknown name raises with a suggestion
     if not pace > 0:
         fail(f"--pace must be a positive number of seconds, got {pace}")
     if time_limit is not None and not time_limit > 0:

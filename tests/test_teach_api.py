@@ -332,3 +332,13 @@ def test_a_session_whose_page_is_gone_pauses_then_ends_keeping_its_rows(tmp_path
     assert 3 <= len(rows) <= live.version <= 3 + 10
     assert live.sessions[0]["ended"] == "stopped" and live.sessions[0]["valid"] is True
     study.stop()
+
+
+def test_teach_accepts_any_registered_learner_and_names_an_unknown_one(tmp_path):
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "hirlbench.cli", "teach", "--task", "reach", "--learner", "qlearn",
+                          "--out", str(tmp_path / "study")], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and "did you mean 'q_learning'" in out.stderr and "Traceback" not in out.stderr
+    assert not (tmp_path / "study").exists()

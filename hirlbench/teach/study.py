@@ -29,8 +29,6 @@ from hirlbench.session import DEFAULT_DEMO_BUDGET, DEFAULT_FEEDBACK_BUDGET, Sess
 from hirlbench.teach.live import BrowserTeacher, Live, Refused, SessionStopped, row_writer
 from hirlbench.teach.record import Recorder
 
-#: learners a study can teach (the learner registry of DESIGN section 10 will replace this)
-LEARNERS: tuple[str, ...] = ("advise",)
 PARTICIPANT_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,39}")
 BACKEND = "pybullet"
 
@@ -187,7 +185,7 @@ class Study:
             limit = cfg.time_limit_s if cfg.time_limit_s is not None else float(env.session_time_limit)
             session_cfg = SessionConfig(
                 demo_budget=cfg.demo_budget, feedback_budget=cfg.feedback_budget,
-                learner="advise", time_limit_s=cfg.time_limit_s,
+                learner=cfg.learner, time_limit_s=cfg.time_limit_s,
             )
             teacher = BrowserTeacher(live, cfg.pace_s, index, len(cfg.tasks), limit)
             self.recorder.log({
