@@ -239,3 +239,56 @@ def guarded_factory(spec: Any, params: dict[str, Any], time_limit_s: float | Non
 def _one_line(exc: BaseException) -> str:
     text = " ".join(str(exc).split()) or type(exc).__name__
     return text if len(text) <= 200 else text[:197] + "..."
+
+
+class GuardedLearners:
+    """A plugin learner's batch (scalar learners adapted, or its own batched form), isolated.
+
+    Whatever the learner's code raises, and any move outside 0..5 from ``act`` or ``greedy``,
+    becomes a :class:`~hirlbench.errors.PluginError` naming the learner and its plugin, so the
+    run fails that learner's sessions (error records) and the others go on, as for teachers.
+    """
+
+    _FORWARD = ("observe", "receive_feedback", "receive_demonstration", "begin_evaluation", "end_evaluation")
+
+    def __init__(self, inner, spec):
+        self.inner, self.spec = inner, spec
+
+    def _fail(self, reason: str):
+        from hirlbench.errors import PluginError
+
+        return PluginError(self.spec.plugin, self.spec.name, f"learner {self.spec.name!r}: {reason}", kind="learner")
+
+    def _call(self, name: str, *args):
+        from hirlbench.errors import PluginError
+
+        try:
+            return getattr(self.inner, name)(*args)
+        except PluginError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - a plugin's failure is reported, not propagated
+            raise self._fail(f"{name} raised {type(exc).__name__}: {exc}") from None
+
+    def _moves(self, name: str, idx, s):
+        import numpy as np
+
+        moves = self._call(name, idx, s)
+        try:
+            arr = np.asarray(moves)
+            ok = arr.shape == (len(idx),) and np.issubdtype(arr.dtype, np.integer) and ((arr >= 0) & (arr <= 5)).all()
+        except Exception:  # noqa: BLE001
+            ok = False
+        if not ok:
+            raise self._fail(f"{name} returned {moves!r}; expected one move 0..5 per session")
+        return arr
+
+    def act(self, idx, s):
+        return self._moves("act", idx, s)
+
+    def greedy(self, idx, s):
+        return self._moves("greedy", idx, s)
+
+    def __getattr__(self, name: str):
+        if name in GuardedLearners._FORWARD:
+            return lambda *args: self._call(name, *args)
+        return getattr(self.inner, name)

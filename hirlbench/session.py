@@ -165,8 +165,16 @@ def _learners(spec, params: Mapping[str, Any], env: Any, streams: list[dict]) ->
     rngs = [np.random.default_rng(ss["learner"]) for ss in streams]
     index = getattr(env, "state_index_of", None)
     if index is not None and spec.batch_factory is not None:
-        return spec.build_batch(len(streams), index, rngs, **dict(params))
-    return ScalarLearners([spec.build(rng=r, **dict(params)) for r in rngs], env.state_keys)
+        batch = spec.build_batch(len(streams), index, rngs, **dict(params))
+    else:
+        batch = ScalarLearners([spec.build(rng=r, **dict(params)) for r in rngs], env.state_keys)
+    from hirlbench.plugins import DEFAULT_PLUGINS
+
+    if getattr(spec, "plugin", "") in DEFAULT_PLUGINS:  # built-ins are tested here: no wrapper on the hot path
+        return batch
+    from hirlbench.guard import GuardedLearners
+
+    return GuardedLearners(batch, spec)  # a plugin's learner fails its own sessions, never the run
 
 
 def resolve_teachers(teachers: Any, n: int, extra: Mapping[str, Any]) -> Callable[[int], Any]:

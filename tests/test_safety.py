@@ -864,3 +864,64 @@ def test_tune_with_a_database_whose_driver_is_missing_is_one_sentence(hb, tmp_pa
     pytest.importorskip("sqlalchemy")
     code, _out, err = hb("tune", "--teacher", "flat_rf", "--trials", "1", "--storage", "mysql://u@localhost/db", "--out", tmp_path / "t")
     assert code == 2 and "needs the database driver" in one_sentence(err)
+
+
+def test_a_learner_plugin_that_raises_fails_only_its_own_sessions(tmp_path):
+    """Learners are isolated like teachers: a plugin learner raising in act fails its sessions
+    with error records naming the learner and its plugin; the built-in learner's sessions run."""
+    import types
+
+    from hirlbench import LearnerSpec, hookimpl
+    from hirlbench.benchmark import RunConfig, run_benchmark
+    from hirlbench.leaderboard import load_records
+    from hirlbench.plugins import build_registry, make_plugin_manager
+    import hirlbench.plugins as plugins_module
+
+    class Clumsy:
+        def __init__(self, rng=None):
+            self.rng, self.params, self.calls = rng, {}, 0
+
+        def act(self, state):
+            self.calls += 1
+            if self.calls == 3:
+                raise RuntimeError("lost its footing")
+            return 0
+
+        def action_probabilities(self, state):
+            return [1 / 6] * 6
+
+        def greedy_action(self, state):
+            return 0
+
+        def observe(self, s, a, r, s2, done):
+            pass
+
+        def receive_feedback(self, s, a, value):
+            pass
+
+    module = types.ModuleType("clumsy_learner")
+
+    @hookimpl
+    def register_learners(register):
+        register(LearnerSpec(name="clumsy", factory=Clumsy, family="scripted", description="raises on its 3rd move"))
+
+    module.register_learners = register_learners
+    pm, failures = make_plugin_manager(load_entry_points=False, extra=[("clumsy_learner", module)])
+    registry = build_registry(pm, failures)
+    original = plugins_module.get_registry
+    plugins_module.get_registry.cache_clear()
+    try:
+        plugins_module.get_registry = lambda: registry  # noqa: E731 - this test's plugin set
+        import hirlbench.benchmark as bm
+        import hirlbench.session as sess
+        config = RunConfig(teachers=["none"], learners=["advise", "clumsy"], tasks=["reach"], sessions=2,
+                           backend="kinematic", out=tmp_path / "run")
+        run_benchmark(config)
+    finally:
+        plugins_module.get_registry = original
+    records = load_records(tmp_path / "run")
+    errors = [r for r in records if r["kind"] == "error"]
+    sessions = [r for r in records if r["kind"] == "session"]
+    assert len(errors) == 2 and all(e["error"]["plugin"] == "clumsy_learner" for e in errors)
+    assert all("learner 'clumsy'" in e["error"]["reason"] and "lost its footing" in e["error"]["reason"] for e in errors)
+    assert len(sessions) == 2 and {s["learner"]["name"] for s in sessions} == {"advise"}
