@@ -250,9 +250,12 @@ class GuardedLearners:
     """
 
     _FORWARD = ("observe", "receive_feedback", "receive_demonstration", "begin_evaluation", "end_evaluation")
+    #: seconds one learner call may take per session it serves (the teachers' decision default)
+    time_limit_s: float = DEFAULT_DECISION_TIME_LIMIT_S
 
     def __init__(self, inner, spec):
         self.inner, self.spec = inner, spec
+        self._watch = _WATCHDOG.start(self.time_limit_s)
 
     def _fail(self, reason: str):
         from hirlbench.errors import PluginError
@@ -262,12 +265,26 @@ class GuardedLearners:
     def _call(self, name: str, *args):
         from hirlbench.errors import PluginError
 
+        n = len(args[0]) if args and hasattr(args[0], "__len__") else 1
+        limit = self.time_limit_s * max(n, 1)
+        started = time.monotonic()
         try:
-            return getattr(self.inner, name)(*args)
+            if self._watch:
+                _WATCHDOG.call += 1
+                _WATCHDOG.deadline = started + limit
+            try:
+                out = getattr(self.inner, name)(*args)
+            finally:
+                _WATCHDOG.deadline = None
+        except _DecisionTimeout:
+            raise self._fail(f"{name} took longer than the time limit of {limit:g} s") from None
         except PluginError:
             raise
         except Exception as exc:  # noqa: BLE001 - a plugin's failure is reported, not propagated
             raise self._fail(f"{name} raised {type(exc).__name__}: {exc}") from None
+        if time.monotonic() - started > limit:
+            raise self._fail(f"{name} took {time.monotonic() - started:.3g} s, over the time limit of {limit:g} s")
+        return out
 
     def _moves(self, name: str, idx, s):
         import numpy as np

@@ -925,3 +925,28 @@ def test_a_learner_plugin_that_raises_fails_only_its_own_sessions(tmp_path):
     assert len(errors) == 2 and all(e["error"]["plugin"] == "clumsy_learner" for e in errors)
     assert all("learner 'clumsy'" in e["error"]["reason"] and "lost its footing" in e["error"]["reason"] for e in errors)
     assert len(sessions) == 2 and {s["learner"]["name"] for s in sessions} == {"advise"}
+
+
+def test_a_slow_learner_plugin_fails_on_the_time_limit(monkeypatch):
+    import time as _time
+
+    import numpy as np
+
+    from hirlbench.errors import PluginError
+    from hirlbench.guard import GuardedLearners
+
+    class Slow:
+        def act(self, idx, s):
+            _time.sleep(0.5)
+            return np.zeros(len(idx), dtype=np.int64)
+
+    class Spec:
+        plugin, name = "slow_plugin", "slow"
+
+    monkeypatch.setattr(GuardedLearners, "time_limit_s", 0.05)
+    guarded = GuardedLearners(Slow(), Spec())
+    with pytest.raises(PluginError, match="learner 'slow': act took"):
+        guarded.act(np.array([0]), np.array([0]))
+    bad = GuardedLearners(type("Bad", (), {"act": lambda self, idx, s: np.array([9])})(), Spec())
+    with pytest.raises(PluginError, match="act returned"):
+        bad.act(np.array([0]), np.array([0]))
