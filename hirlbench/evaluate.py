@@ -315,11 +315,7 @@ def fit_and_score(
         "params": _jsonable(resolved),
         "protocol": protocol,
         "seed": seed,
-        "folds": len(splits) if cross else None,
-        "n_train": int(round(np.mean([len(tr) for tr, _ in splits]))),
-        "n_test": int(len(test_all)),
-        "n_train_participants": int(round(np.mean([participants.iloc[tr].nunique() for tr, _ in splits]))),
-        "n_test_participants": int(participants.iloc[test_all].nunique()),
+        **_split_sizes(splits, test_all, participants, protocol),
         **scores(y[test_all], pred_all),
         "fold_macro_f1": [round(f, 4) for f in fold_f1] if cross else None,
         "fold_macro_f1_sd": round(float(np.std(fold_f1)), 4) if cross else None,
@@ -332,6 +328,17 @@ def fit_and_score(
         "dataset": data.name,
         "dataset_sha256": data.sha256,
     }, models
+
+
+def _split_sizes(splits: list, test: np.ndarray, participants: pd.Series, protocol: str) -> dict:
+    """The size fields of a predictive record: folds, mean training rows/participants per fold, test totals."""
+    return {
+        "folds": len(splits) if protocol != "paper" else None,
+        "n_train": int(round(np.mean([len(tr) for tr, _ in splits]))),
+        "n_test": int(len(test)),
+        "n_train_participants": int(round(np.mean([participants.iloc[tr].nunique() for tr, _ in splits]))),
+        "n_test_participants": int(participants.iloc[test].nunique()),
+    }
 
 
 #: the optional per-row columns with the generating process's own decision probabilities
@@ -392,11 +399,7 @@ def generator_record(
         "params": {"rule": "argmax(p * w), w per fold", "w": [round(float(v), 4) for v in weights]},
         "protocol": protocol,
         "seed": seed,
-        "folds": len(splits) if protocol != "paper" else None,
-        "n_train": int(round(np.mean([len(tr) for tr, _ in splits]))),
-        "n_test": int(len(test)),
-        "n_train_participants": int(round(np.mean([participants.iloc[tr].nunique() for tr, _ in splits]))),
-        "n_test_participants": int(participants.iloc[test].nunique()),
+        **_split_sizes(splits, test, participants, protocol),
         **scores(y[test], np.concatenate(preds)),
         "feature_importances": None,
         "sampler_fallback": [],
