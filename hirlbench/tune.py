@@ -97,7 +97,7 @@ def realism_objective(
     backend; the pooled sessions are compared with every inner participant's sessions by the
     registered ``realism_score``; the objective is the mean over tasks.
     """
-    from hirlbench.benchmark import session_seed
+    from hirlbench.run import session_seed
     from hirlbench.compile import compile_model
     from hirlbench.deploy import DeployedTeacher, content_policies
     from hirlbench.evaluate import fit_and_score, grouped_participants

@@ -87,7 +87,7 @@ def test_deployed_models_are_fitted_on_decision_points_only(data):
 
 
 def test_run_deploys_fold_k_models_only_in_fold_k_sessions(tmp_path):
-    from hirlbench.benchmark import RunConfig, run_benchmark
+    from hirlbench.run import RunConfig, run_benchmark
     from hirlbench.leaderboard import load_records
 
     config = RunConfig(teachers=["logistic", "none"], tasks=["reach"], sessions=10, backend="kinematic",

@@ -56,7 +56,7 @@ def comparable(rec: dict) -> dict:
 
 def run(backend: str, teachers, tasks, decision: str = "argmax,sample", **config) -> dict[str, dict]:
     """Session records of a small run, by :func:`identity`, made comparable."""
-    from hirlbench.benchmark import RunConfig, run_benchmark
+    from hirlbench.run import RunConfig, run_benchmark
     from hirlbench.results import RecordStore
 
     with tempfile.TemporaryDirectory() as out:
