@@ -152,8 +152,8 @@ def _describe(shares: list[dict[str, Any]]) -> str:
 
 
 def _timed_chunk(task: str, teacher: str, indices) -> float:
-    """Busy seconds of one :func:`hirlbench.benchmark._bench_chunk` call (in whichever process runs it)."""
-    from hirlbench.benchmark import _bench_chunk
+    """Busy seconds of one :func:`hirlbench.run._bench_chunk` call (in whichever process runs it)."""
+    from hirlbench.run import _bench_chunk
 
     started = time.perf_counter()
     _bench_chunk(task, teacher, indices)
@@ -215,7 +215,7 @@ def sessions_per_hour(
 
     from joblib import Parallel, delayed
 
-    from hirlbench.benchmark import session_seed
+    from hirlbench.run import session_seed
 
     workers = workers or os.cpu_count() or 1
     plan = learned_plan(teacher)
@@ -263,7 +263,7 @@ def run_bench(quick: bool = False) -> dict[str, Any]:
         run_session(env, get_registry().teacher("none").build(), seed=0, record_rows=True)
         env.close()
 
-    from hirlbench.benchmark import session_seed
+    from hirlbench.run import session_seed
 
     seeds = [session_seed(0, "reach_obstacle", i) for i in range(250)]
     plan = learned_plan("layered_rf")
@@ -393,11 +393,11 @@ def measure_throughput(
     see :func:`learned_plan`; fitting is not timed) or a :class:`LearnedPlan`. The vectorised
     run (``"vectorised"``: the task's batch env) runs ``n_sessions``; one session at a time on one
     env (``"kinematic"``, ``"pybullet"``) runs the first ``scalar_sessions[backend]`` of the same seeds (default: up to 100 and 20),
-    env construction not timed. Seeds are ``hirlbench run``'s (``benchmark.session_seed``).
+    env construction not timed. Seeds are ``hirlbench run``'s (``hirlbench.run.session_seed``).
     Returns per backend sessions, seconds, sessions/s, steps/s and mean steps, plus the
     speed-ups of the vectorised loop.
     """
-    from hirlbench.benchmark import session_seed
+    from hirlbench.run import session_seed
     from hirlbench.deploy import DeployedTeacher
     from hirlbench.plugins import get_registry
     from hirlbench.session import SessionConfig, run_session, run_sessions
@@ -467,7 +467,7 @@ def measure_scaling(
     Runs ``sizes`` sessions at the task's own time limit, and ``max(sizes)`` sessions at each of
     ``time_limits``; reports seconds, session-steps and microseconds per session-step.
     """
-    from hirlbench.benchmark import session_seed
+    from hirlbench.run import session_seed
     from hirlbench.session import SessionConfig, run_sessions
 
     plan = learned_plan(teacher) if _is_learned(teacher) and isinstance(teacher, str) else teacher
@@ -488,38 +488,3 @@ def measure_scaling(
         })
     name = teacher if isinstance(teacher, str) else type(teacher).__name__
     return {"task": task, "teacher": name, "repeats": repeats, "runs": rows}
-
-
-def main(argv: list[str] | None = None) -> None:
-    """``python -m hirlbench.bench [--task reach] [--teacher none ...] [--sessions 1000] [--scaling]``
-
-    Prints one JSON line per teacher (:func:`measure_throughput`), and with ``--scaling`` one
-    more (:func:`measure_scaling`).
-    """
-    import argparse
-    import json
-
-    parser = argparse.ArgumentParser(description="Throughput of batched kinematic sessions vs one session at a time")
-    parser.add_argument("--task", default="reach")
-    parser.add_argument("--teacher", nargs="+", default=["none", "oracle", "layered_rf"])
-    parser.add_argument("--sessions", type=int, default=1000)
-    parser.add_argument("--kinematic-sessions", type=int, default=100)
-    parser.add_argument("--pybullet-sessions", type=int, default=20)
-    parser.add_argument("--batch-size", type=int, default=1000, help="sessions per lock-step batch")
-    parser.add_argument("--vectorised-only", action="store_true", help="skip the scalar loops")
-    parser.add_argument("--scaling", action="store_true", help="also time 250/500/1000 sessions and 150/300/600 s limits")
-    args = parser.parse_args(argv)
-    for t in args.teacher:
-        r = measure_throughput(
-            args.task, t, args.sessions,
-            backends=("vectorised",) if args.vectorised_only else ("vectorised", "kinematic", "pybullet"),
-            scalar_sessions={"kinematic": args.kinematic_sessions, "pybullet": args.pybullet_sessions},
-            batch_size=args.batch_size,
-        )
-        print(json.dumps(r))
-        if args.scaling:
-            print(json.dumps(measure_scaling(args.task, t)))
-
-
-if __name__ == "__main__":
-    main()

@@ -2,16 +2,11 @@
 
 from __future__ import annotations
 
-import json
 import sys
-from typing import Optional
 
 import typer
-from rich.console import Console
-from rich.table import Table
 
 from hirlbench.errors import HirlbenchError
-from hirlbench.registry import KINDS
 
 app = typer.Typer(
     help="hirlbench: a benchmark for realistic simulated teachers in human-interactive robot learning.",
@@ -19,84 +14,60 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-dataset_app = typer.Typer(help="Inspect, validate and generate teaching datasets.", no_args_is_help=True)
-app.add_typer(dataset_app, name="dataset")
+groups = {
+    "dataset": typer.Typer(help="Inspect, validate and generate teaching datasets.", no_args_is_help=True),
+    "tasks": typer.Typer(help="Check that a task plugin's backends behave as its spec says.", no_args_is_help=True),
+}
+for _name, _group in groups.items():
+    app.add_typer(_group, name=_name)
 
-from hirlbench.ui import console, err_console, fail, registry  # noqa: E402
+from hirlbench import (  # noqa: E402  (each file is named after the command it holds)
+    cli_bench, cli_dataset, cli_evaluate, cli_leaderboard, cli_list, cli_plugins, cli_run, cli_tasks, cli_teach, cli_tune,
+)
+from hirlbench.ui import err_console  # noqa: E402
 
+#: every command, in the order of ``hirlbench --help``: (group, name, function); group None is the top level
+COMMANDS = (
+    (None, "list", cli_list.list_cmd),
+    (None, "evaluate", cli_evaluate.evaluate),
+    (None, "tune", cli_tune.tune),
+    (None, "run", cli_run.run),
+    (None, "leaderboard", cli_leaderboard.leaderboard),
+    (None, "bench", cli_bench.bench),
+    (None, "plugins", cli_plugins.plugins_cmd),
+    (None, "teach", cli_teach.teach),
+    ("dataset", "info", cli_dataset.info),
+    ("dataset", "validate", cli_dataset.validate),
+    ("dataset", "generate", cli_dataset.generate),
+    ("tasks", "check", cli_tasks.check),
+)
 
-def _describe(kind: str, spec) -> dict:
-    row = {
-        "kind": kind[:-1],
-        "name": spec.name,
-        "plugin": spec.plugin,
-        "version": spec.version,
-        "description": spec.description,
-    }
-    if kind in ("teachers", "learners"):
-        row["family"] = spec.family
-        row["params"] = dict(spec.params)
-    if kind == "learners":
-        row["batched"] = spec.batch_factory is not None
-    elif kind == "tasks":
-        row["backends"] = list(spec.backends)
-        row["batch_backends"] = list(spec.batch_backends)
-        row["gym_id"] = spec.gym_id
-    elif kind == "metrics":
-        row["metric_kind"] = spec.kind
-        row["higher_is_better"] = spec.higher_is_better
-    elif kind == "datasets":
-        row["path"] = spec.path
-        row["default"] = spec.default
-    return row
-
-
-@app.command("list")
-def list_cmd(
-    kind: Optional[str] = typer.Argument(None, help="teachers, learners, tasks, metrics or datasets (default: all)"),
-    as_json: bool = typer.Option(False, "--json", help="Print a JSON list of objects."),
-) -> None:
-    """List the registered teachers, tasks, metrics and datasets, with the plugin of each."""
-    if kind is not None and kind not in KINDS:
-        from hirlbench.registry import unknown_message
-
-        fail(unknown_message("kind", kind, KINDS).split(" (see")[0])
-    reg = registry()
-    kinds = [kind] if kind else list(KINDS)
-    rows = [_describe(k, spec) for k in kinds for spec in reg.items(k)]
-    if as_json:
-        print(json.dumps(rows, indent=2, default=str))
-        return
-    for k in kinds:
-        table = Table(title=k, title_justify="left", show_lines=False)
-        for col in ("name", "plugin", "version", "description"):
-            table.add_column(col, overflow="fold")
-        for spec in reg.items(k):
-            table.add_row(spec.name, spec.plugin, str(spec.version), spec.description)
-        console.print(table)
-
-
-def _register_commands() -> None:
-    """Commands that live next to the code they drive register themselves here."""
-    from hirlbench import cli_bench, cli_dataset, cli_plugins, cli_predict, cli_teach
-
-    for module in (cli_dataset, cli_predict, cli_bench, cli_plugins, cli_teach):
-        module.register(app, dataset_app)
-
-
-_register_commands()
+for _group, _name, _fn in COMMANDS:
+    (groups[_group] if _group else app).command(_name)(_fn)
 
 
 def main() -> None:
-    """Console-script entry point: every :class:`HirlbenchError` becomes one sentence and exit code 2."""
+    """Console-script entry point: every :class:`HirlbenchError` and every option the parser refuses
+    (a value outside an option's choices, a missing argument) becomes one sentence and exit code 2."""
+    # typer's click (vendored since typer 0.2x, the click package before): its UsageError and Abort
+    usage_error = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "UsageError")
     try:
-        app()
+        code = app(standalone_mode=False)
     except HirlbenchError as exc:
         err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
         sys.exit(2)
-    except KeyboardInterrupt:
+    except usage_error as exc:
+        if type(exc).__name__ == "NoArgsIsHelpError":  # a bare group: its help, as click prints it
+            exc.show()
+            sys.exit(exc.exit_code)
+        where = f" (see `{exc.ctx.command_path} --help`)" if exc.ctx is not None else ""
+        message = " ".join(exc.format_message().replace("Value error, ", "").split())
+        err_console.print(f"[bold red]error:[/] {message}{where}", highlight=False, soft_wrap=True)
+        sys.exit(exc.exit_code)
+    except (KeyboardInterrupt, typer.Abort):
         err_console.print("interrupted; finished records are kept, rerun with --resume to continue")
         sys.exit(130)
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,183 +1,33 @@
-"""`hirlbench run` and `hirlbench leaderboard`."""
+"""`hirlbench bench`: measure the speed ratios, or (with --throughput / --scaling) one task's throughput."""
 
 from __future__ import annotations
 
 import json
-from pathlib import Path
 from typing import List, Optional
 
 import typer
 
-from hirlbench.guard import DEFAULT_DECISION_TIME_LIMIT_S
-from hirlbench.ui import console, err_console, fail, progress, registry
-
-
-def _load_params(params_file: Optional[Path], teachers: list[str]) -> dict[str, dict]:
-    """--params FILE (read by the one params-file reader, tune's): teacher -> params."""
-    if params_file is None:
-        return {}
-    from hirlbench.tune import TuneError, read_params_file
-
-    try:
-        owner, params = read_params_file(params_file)
-    except TuneError as exc:
-        fail(str(exc))
-    if owner is not None:
-        if owner not in teachers:
-            fail(f"--params file {str(params_file)!r} is for teacher {owner!r}, which is not in this run")
-        return {owner: params}
-    if len(teachers) == 1:
-        return {teachers[0]: params}
-    fail(f"--params file {str(params_file)!r} must be a `hirlbench tune` result or, with one --teacher, a JSON object of parameters")
-
-
-def run(
-    teacher: List[str] = typer.Option([], "--teacher", "-t", help="Teacher to run (repeatable)."),
-    all_teachers: bool = typer.Option(False, "--all", help="Run every registered teacher."),
-    exclude: List[str] = typer.Option([], "--exclude", help="With --all: leave this teacher out (repeatable)."),
-    learner: List[str] = typer.Option([], "--learner", "-l", help="Learner every teacher teaches (repeatable; default advise; `hirlbench list learners`)."),
-    all_learners: bool = typer.Option(False, "--all-learners", help="Every registered learner."),
-    tasks: str = typer.Option("reach,reach_obstacle,sequential", "--tasks", help="Comma-separated tasks."),
-    sessions: int = typer.Option(30, "--sessions", min=1, help="Sessions per teacher and task."),
-    seed: int = typer.Option(0, "--seed", min=0, help="Root seed (same seed, same numbers, whatever --jobs)."),
-    dataset: Optional[str] = typer.Option(None, "--dataset", help="Dataset name or file (default: the bundled hirl-synth-v2)."),
-    decision: str = typer.Option("argmax", "--decision", help="Learned teachers: argmax (the paper's), sample, or argmax,sample for both."),
-    params_file: Optional[Path] = typer.Option(None, "--params", help="Teacher parameters (a `hirlbench tune` result)."),
-    backend: str = typer.Option("pybullet", "--backend", help="pybullet or kinematic."),
-    jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="Worker processes."),
-    executor: str = typer.Option("loky", "--executor", help="loky (this machine) or dask."),
-    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Dask scheduler address (with --executor dask)."),
-    out: Path = typer.Option(Path("hirlbench-results"), "--out", help="Output folder (hirlbench's own: a folder with other files is refused without --force)."),
-    resume: bool = typer.Option(False, "--resume", help="Keep finished records and run only what is missing (same seed and dataset only)."),
-    no_compile: bool = typer.Option(False, "--no-compile", help="Deploy the fitted scikit-learn model itself (slow; same numbers)."),
-    folds: int = typer.Option(5, "--folds", min=2, help="Cross-fitting folds over participants: each fold's model meets only the fold's held-out people."),
-    fit_rows: str = typer.Option("decision", "--fit-rows", help="Fit deployed models on decision points (default) or on all rows (the paper's)."),
-    force: bool = typer.Option(False, "--force", help="Write into --out even if it holds files hirlbench did not write."),
-    decision_time_limit: float = typer.Option(DEFAULT_DECISION_TIME_LIMIT_S, "--decision-time-limit", min=0.001,
-                                              help="Seconds one teacher decision may take before that teacher's session fails."),
-) -> None:
-    """The main job: fit, deploy, score; records, leaderboard and figures in --out.
-
-    Exit code 0: every session ran; 1: some teacher's plugin failed (its sessions hold error
-    records, the others ran and the leaderboard marks it failed); 2: a mistake in the request,
-    reported before anything was written.
-    """
-    from hirlbench.benchmark import RunConfig, run_benchmark
-
-    reg = registry()
-    for name in exclude:
-        reg.teacher(name)
-    names = reg.names("teachers") if all_teachers else list(dict.fromkeys(teacher))
-    names = [n for n in names if n not in exclude]
-    if not names:
-        fail("name at least one --teacher (or --all); `hirlbench list teachers` shows them")
-    for name in names:
-        reg.teacher(name)
-    learners = reg.names("learners") if all_learners else list(dict.fromkeys(learner or ["advise"]))
-    for name in learners:
-        reg.learner(name)
-    task_list = [t.strip() for t in tasks.split(",") if t.strip()]
-    modes = [m.strip() for m in decision.split(",") if m.strip()]
-    decision = ",".join(dict.fromkeys(modes)) or decision
-    config = RunConfig(
-        teachers=names, tasks=task_list, sessions=sessions, seed=seed, dataset=dataset,
-        decision=decision, params=_load_params(params_file, names), backend=backend, jobs=jobs,
-        executor=executor, scheduler=scheduler, out=out, resume=resume, compiled=not no_compile,
-        folds=folds, fit_rows=fit_rows, force=force, decision_time_limit_s=decision_time_limit, learners=learners,
-    )
-    with progress() as bar:
-        task_id = bar.add_task("checking inputs, fitting teachers", total=None)
-
-        def start(total: int) -> None:
-            bar.update(task_id, description="teaching sessions", total=total, completed=0)
-
-        def finish() -> None:  # under the folder's lock: the leaderboard is part of the run's output
-            bar.stop()
-            _report(out, seed)
-
-        summary = run_benchmark(config, on_start=start, on_done=lambda n: bar.advance(task_id, n), on_finish=finish)
-    for note in summary["notes"]:
-        err_console.print(f"note: {note}", highlight=False)
-    err_console.print(
-        f"{summary['sessions_run']} sessions run, {summary['sessions_skipped']} already done, "
-        f"{summary['seconds']} s; records: {summary['records']}",
-        highlight=False,
-    )
-    if summary["failures"]:
-        for f in summary["failures"]:
-            err_console.print(
-                f"[bold red]failed:[/] teacher {f['teacher']!r} of plugin {f['plugin']!r} in {f['sessions']} "
-                f"session(s): {f['reason']}",
-                highlight=False, soft_wrap=True,
-            )
-        raise typer.Exit(1)
-
-
-def _report(out: Path, seed: int) -> None:
-    from hirlbench.leaderboard import build_leaderboard, load_records, print_tables
-
-    records = load_records(out)
-    _print_table_one(records)
-    result = build_leaderboard(records, out, seed=seed)
-    print_tables(result["rows"], console)
-    console.print(f"leaderboard and figures written to {out}/", highlight=False)
-
-
-def _print_table_one(records: list[dict]) -> None:
-    """The paper's Table I (grouped protocol) from the predictive records."""
-    from rich.table import Table
-
-    preds = [r for r in records if r.get("kind") == "predictive"]
-    if not preds:
-        return
-    first = preds[0]
-    table = Table(title=f"Table I: predicting human teaching decisions ({first['protocol']} protocol, "
-                        f"cross-fitted over {first.get('folds')} folds of participants: out-of-fold scores)",
-                  title_justify="left")
-    for col in ("model", "class", "precision", "recall", "F1"):
-        table.add_column(col, justify="left" if col in ("model", "class") else "right")
-    from hirlbench.teaching import LABELS
-
-    for rec in preds:
-        for i, cls in enumerate(LABELS):  # the paper's order: nothing, demonstration, feedback
-            m = rec["per_class"][cls]
-            table.add_row(rec["teacher"] if i == 0 else "", cls, f"{m['precision']:.2f}", f"{m['recall']:.2f}", f"{m['f1']:.2f}")
-        sd = rec.get("fold_macro_f1_sd")
-        table.add_row("", "macro-F1" + (f" (sd over folds {sd:.2f})" if sd is not None else ""), "", "",
-                      f"{rec['macro_f1']:.2f}", end_section=True)
-    console.print(table)
-
-
-def leaderboard(
-    records_dir: Path = typer.Argument(Path("hirlbench-results"), help="A run folder with records.jsonl."),
-    out: Optional[Path] = typer.Option(None, "--out", help="Where to write the leaderboard (default: the run folder)."),
-    seed: int = typer.Option(0, "--seed", min=0, help="Bootstrap seed."),
-) -> None:
-    """Rebuild leaderboard.md/csv/json/html and the figures from the records alone."""
-    from hirlbench.leaderboard import build_leaderboard, load_records, print_tables
-
-    try:
-        records = load_records(records_dir)
-    except ValueError as exc:
-        fail(str(exc))
-    if not records:
-        fail(f"no records in {str(records_dir)!r}; run `hirlbench run` first")
-    from hirlbench.outdir import FolderLock, check_output_folder, claim
-
-    target = check_output_folder(out or records_dir, what="--out" if out else "run folder")
-    with FolderLock(target):
-        claim(target)
-        result = build_leaderboard(records, target, seed=seed)
-    print_tables(result["rows"], console)
-    console.print(f"leaderboard and figures written to {target}/", highlight=False)
+from hirlbench.ui import console, progress
 
 
 def bench(
     as_json: bool = typer.Option(False, "--json", help="Print a JSON object."),
+    vectorised_only: bool = typer.Option(False, "--vectorised-only", help="With --throughput: time only the batched loop (not one session at a time)."),
     quick: bool = typer.Option(False, "--quick", help="Fewer repetitions (a rough look in ~1 minute)."),
+    throughput: bool = typer.Option(False, "--throughput", help="Instead of the ratios: sessions/s of batched kinematic sessions vs one at a time, per --teacher, on --task."),
+    scaling: bool = typer.Option(False, "--scaling", help="Instead of the ratios: how the batched loop's time grows with sessions and session time limit, per --teacher, on --task."),
+    task: Optional[str] = typer.Option(None, "--task", help="With --throughput/--scaling: the task (default: the first registered one)."),
+    teacher: List[str] = typer.Option([], "--teacher", "-t", help="With --throughput/--scaling: a teacher (repeatable; default: the first scripted teacher)."),
+    sessions: int = typer.Option(1000, "--sessions", min=1, help="With --throughput: batched sessions."),
+    batch_size: int = typer.Option(1000, "--batch-size", min=1, help="With --throughput: sessions per lock-step batch."),
 ) -> None:
     """Measure the speed ratios (loop overhead, decision, kinematic, parallel, sessions/hour) and what limits each."""
     from hirlbench.bench import run_bench
+
+    if throughput or scaling:
+        _task_throughput(task, teacher, sessions, batch_size, throughput=throughput, scaling=scaling, as_json=as_json,
+                         vectorised_only=vectorised_only)
+        return
 
     with progress(transient=True) as bar:
         bar.add_task("measuring (a few minutes)", total=None)
@@ -213,8 +63,37 @@ def bench(
     console.print(table)
 
 
-def register(app, dataset_app) -> None:
-    """Add the run, leaderboard and bench commands."""
-    app.command("run")(run)
-    app.command("leaderboard")(leaderboard)
-    app.command("bench")(bench)
+def _task_throughput(task, teachers, sessions, batch_size, *, throughput: bool, scaling: bool, as_json: bool,
+                     vectorised_only: bool) -> None:
+    """``--throughput`` / ``--scaling``: one row per teacher (and measure), as JSON lines or a table."""
+    from hirlbench.bench import measure_scaling, measure_throughput
+    from hirlbench.ui import registry
+
+    reg = registry()
+    task = reg.task(task).name if task else reg.names("tasks")[0]
+    names = [reg.teacher(t).name for t in teachers] or [next(s.name for s in reg.items("teachers") if s.family == "scripted")]
+    rows = []
+    with progress(transient=True) as bar:
+        job = bar.add_task("measuring", total=len(names) * (throughput + scaling))
+        for name in names:
+            if throughput:
+                rows.append({"measure": "throughput", **measure_throughput(
+                    task, name, sessions, batch_size=batch_size,
+                    backends=("vectorised",) if vectorised_only else ("vectorised", "kinematic", "pybullet"))})
+                bar.advance(job)
+            if scaling:
+                rows.append({"measure": "scaling", **measure_scaling(task, name)})
+                bar.advance(job)
+    if as_json:
+        print(json.dumps(rows, indent=2))
+        return
+    from rich.table import Table
+
+    for row in rows:
+        table = Table(title=f"{row['measure']}: {row['teacher']} on {row['task']}", title_justify="left")
+        body = {k: v for k, v in row.items() if k not in ("measure", "teacher", "task")}
+        table.add_column("measure")
+        table.add_column("value", overflow="fold")
+        for key, value in body.items():
+            table.add_row(key, json.dumps(value) if isinstance(value, (dict, list)) else str(value))
+        console.print(table)

@@ -9,6 +9,7 @@ from typing import Optional
 import typer
 from rich.table import Table
 
+from hirlbench.cli_choices import Backend, default_backend, split_tasks, tasks_help
 from hirlbench.ui import console, fail, progress
 
 
@@ -79,7 +80,10 @@ def _fmt(v) -> str:
     return str(v)
 
 
-def validate(path: str = typer.Argument(..., help="A dataset file (Parquet or CSV) or folder.")) -> None:
+def validate(
+    path: str = typer.Argument(..., help="A dataset file (Parquet or CSV) or folder."),
+    as_json: bool = typer.Option(False, "--json", help="Print the summary as a JSON object."),
+) -> None:
     """Check a dataset file against schema v1: exit 0 and a one-line summary, or the error.
 
     The file is read in blocks of whole sessions (bounded memory, with a progress bar).
@@ -93,6 +97,9 @@ def validate(path: str = typer.Argument(..., help="A dataset file (Parquet or CS
     with progress(transient=True) as bar:
         job = bar.add_task(f"validating {file.name}", total=None)
         summary = validate_file(file, known, on_progress=lambda done, total: bar.update(job, completed=done, total=total))
+    if as_json:
+        print(json.dumps({"file": str(file), "valid": True, "schema": 1, **summary}, indent=2, default=str))
+        return
     console.print(
         f"ok: {file} is valid schema v1: {summary['rows']:,} rows, "
         f"{summary['participants']} participants, {summary['sessions']} sessions, "
@@ -106,21 +113,25 @@ def generate(
     out: Path = typer.Option(..., "--out", help="Output folder (created; existing files are replaced atomically)."),
     participants: int = typer.Option(30, "--participants", min=1, help="Number of persona participants."),
     seed: int = typer.Option(0, "--seed", min=0, help="Root seed; the same seed gives a byte-identical data file."),
-    tasks: Optional[str] = typer.Option(None, "--tasks", help="Comma-separated task names (default: reach,reach_obstacle,sequential)."),
-    backend: str = typer.Option("pybullet", "--backend", help="pybullet or kinematic."),
+    tasks: Optional[str] = typer.Option(None, "--tasks", metavar="TASK[,TASK...]", help=tasks_help()),
+    backend: Backend = typer.Option(default_backend(), "--backend", help="The tasks' simulator."),
     jobs: int = typer.Option(1, "--jobs", min=1, help="Worker processes (results do not depend on it)."),
     teacher: str = typer.Option("persona", "--teacher", help="The scripted teacher playing the participants (persona_v1 reproduces hirl-synth-v1)."),
     rows_per_move: int = typer.Option(1, "--rows-per-move", min=1, max=50, help="Rows (frames) logged per move, as a study GUI sampling K frames per move would; every frame carries the move's label."),
+    as_json: bool = typer.Option(False, "--json", help="Print the datacard as a JSON object."),
 ) -> None:
     """Generate a synthetic dataset folder: data file, datacard and checksum."""
-    from hirlbench.data.generate import DEFAULT_TASKS, generate as run_generator
+    from hirlbench.data.generate import generate as run_generator
     from hirlbench.ui import registry
 
     from hirlbench.outdir import check_output_folder
 
     check_output_folder(out, force=True)  # a file, an unwritable place: one sentence before any work
     reg = registry()
-    task_list = tuple(t.strip() for t in tasks.split(",")) if tasks else DEFAULT_TASKS
+    task_list = tuple(split_tasks(tasks))
+    if backend is None:
+        fail("no registered task declares a backend; `hirlbench plugins` shows what loaded")
+    backend = backend.value
     for t in task_list:
         spec = reg.task(t)  # unknown names raise with a suggestion
         if backend not in spec.backends:
@@ -133,6 +144,9 @@ def generate(
             out, participants=participants, seed=seed, tasks=task_list, backend=backend,
             teacher=teacher, jobs=jobs, on_session=lambda: bar.advance(job), rows_per_move=rows_per_move,
         )
+    if as_json:
+        print(json.dumps(card, indent=2, default=str))
+        return
     share = card["calibration"]["label_share"]
     console.print(
         f"wrote {out}/{card['file']} ({card['summary']['rows']:,} rows, sha256 {card['sha256'][:12]}...): "
@@ -141,9 +155,3 @@ def generate(
         soft_wrap=True,
     )
 
-
-def register(app, dataset_app) -> None:
-    """Add the dataset commands."""
-    dataset_app.command("info")(info)
-    dataset_app.command("validate")(validate)
-    dataset_app.command("generate")(generate)

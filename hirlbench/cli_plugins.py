@@ -56,7 +56,3 @@ def plugins_cmd(as_json: bool = typer.Option(False, "--json", help="Print a JSON
         )
     console.print(table)
 
-
-def register(app, dataset_app) -> None:
-    """Add `plugins`."""
-    app.command("plugins")(plugins_cmd)

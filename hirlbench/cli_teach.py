@@ -23,7 +23,7 @@ def _is_loopback(host: str) -> bool:
 
 
 def teach(
-    task: List[str] = typer.Option(["reach"], "--task", help="A task to teach; repeat (or comma-separate) for several, run in this order."),
+    task: List[str] = typer.Option([], "--task", help="A task to teach; repeat (or comma-separate) for several, run in this order (default: the first registered task)."),
     participant: Optional[str] = typer.Option(None, "--participant", help="Fixed participant ID (else the consent page asks for one)."),
     host: str = typer.Option("127.0.0.1", "--host", help="Address to listen on; beyond loopback a per-study token is required."),
     port: int = typer.Option(8765, "--port", min=0, max=65535, help="Port (0: any free port; the URL is printed)."),
@@ -45,9 +45,9 @@ def teach(
     from hirlbench.ui import registry
 
     reg = registry()
-    tasks = tuple(t.strip() for item in task for t in item.split(",") if t.strip())
+    tasks = tuple(t.strip() for item in task for t in item.split(",") if t.strip()) or tuple(reg.names("tasks")[:1])
     if not tasks:
-        fail("--task needs at least one task name")
+        fail("no task is registered; `hirlbench plugins` shows what loaded")
     for name in tasks:
         spec = reg.task(name)  # an unknown name raises with a suggestion
         if BACKEND not in spec.backends:
@@ -114,7 +114,3 @@ def serve(study, sock: socket.socket, host: str, *, token: Optional[str], loopba
         study.stop()
         console.print(f"stopped; data in {study.recorder.path}", highlight=False)
 
-
-def register(app, dataset_app) -> None:
-    """Add the teach command."""
-    app.command("teach")(teach)

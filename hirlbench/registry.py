@@ -97,6 +97,10 @@ class TaskSpec:
     batch_backends: the backends whose sessions ``batch_factory`` reproduces exactly; runs on
         these backends advance many sessions with one array operation per step, runs on the
         others one session at a time through the same engine.
+    check: optional callable or lazy ``"module:attr"``; ``check(name, moves=..., seed=...)``
+        returns a list of dicts, one per self-check of the task's backends, each with ``check``
+        (what is checked, a short sentence), ``ok`` (bool) and any measured numbers
+        (``hirlbench tasks check`` prints them and exits 1 when one is not ok).
     """
 
     name: str
@@ -108,6 +112,7 @@ class TaskSpec:
     params: Mapping[str, Any] = field(default_factory=dict)
     batch_factory: Callable[..., Any] | str | None = None
     batch_backends: tuple[str, ...] = ()
+    check: Callable[..., Any] | str | None = None
     plugin: str = ""
 
     def __post_init__(self) -> None:

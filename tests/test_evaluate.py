@@ -185,7 +185,7 @@ def test_cli_unknown_teacher_is_one_line_and_exit_2(dataset_file):
     "args, message",
     [
         (["-t", "oracle"], "only learned teachers"),
-        (["-t", "flat_rf", "--protocol", "loso"], "unknown protocol 'loso'"),
+        (["-t", "flat_rf", "--protocol", "loso"], "'loso' is not one of 'paper', 'grouped', 'decision', 'all'"),
         (["-t", "flat_rf", "--params", "/nonexistent/p.json"], "does not exist"),
         ([], "name at least one --teacher"),
     ],
@@ -193,4 +193,4 @@ def test_cli_unknown_teacher_is_one_line_and_exit_2(dataset_file):
 def test_cli_user_mistakes_are_one_sentence(dataset_file, args, message):
     result = runner.invoke(app, ["evaluate", *args, "--dataset", str(dataset_file)])
     assert result.exit_code == 2
-    assert message in result.stderr and "Traceback" not in result.output + result.stderr
+    assert message in " ".join(result.stderr.replace("│", " ").split()) and "Traceback" not in result.output + result.stderr

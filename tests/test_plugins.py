@@ -168,7 +168,7 @@ def test_list_json_has_the_contract_keys():
 def test_list_unknown_kind_is_one_sentence_and_exit_2():
     out = _cli("list", "teacher")
     assert out.returncode == 2
-    assert "did you mean 'teachers'" in out.stderr
+    assert "'teacher' is not one of 'teachers'" in " ".join(out.stderr.replace("│", " ").split())
     assert "Traceback" not in out.stderr
 
 

@@ -178,7 +178,7 @@ EXPECTED = {
     "no tasks": "--tasks names no task",
     "unknown task": "did you mean 'reach'",
     "unknown teacher": "did you mean 'oracle'",
-    "bad decision mode": "--decision must be",
+    "bad decision mode": "'maybe' is not one of 'argmax', 'sample', 'argmax,sample'",
     "one-participant dataset": "need at least 5 participants, the dataset has 1",
     "resume with another seed": "were made with --seed 0, not 7",
     "resume with another dataset": "were made on another dataset",
@@ -544,7 +544,7 @@ def test_a_resumed_run_retries_the_failed_sessions(hb, tmp_path, bad_plugin_regi
     ("feedback", "expected None, Feedback or Demonstration"),
 ])
 def test_both_backends_refuse_the_same_answers(answer, message):
-    from hirlbench.benchmark import session_seed
+    from hirlbench.run import session_seed
     from hirlbench.guard import InvalidDecision
     from hirlbench.plugins import get_registry
     from hirlbench.session import run_session
@@ -639,7 +639,7 @@ def test_the_allow_list_names_classes_where_they_are_defined():
 
 
 def test_the_session_plan_is_generated_lazily():
-    from hirlbench.benchmark import TeacherPlan, session_jobs
+    from hirlbench.run import TeacherPlan, session_jobs
 
     plan = TeacherPlan("none", 1, "scripted", "p", {}, "scripted")
     started = time.perf_counter()
@@ -653,7 +653,7 @@ def test_the_session_plan_is_generated_lazily():
 
 
 def test_jobs_beyond_the_cores_are_capped_with_a_note(hb, tmp_path):
-    from hirlbench.benchmark import machine_cores
+    from hirlbench.run import machine_cores
 
     code, _out, err = hb("run", "--teacher", "none", *BASE, "--jobs", "999", "--out", tmp_path / "run")
     assert code == 0, err
@@ -872,7 +872,7 @@ def test_a_learner_plugin_that_raises_fails_only_its_own_sessions(tmp_path):
     import types
 
     from hirlbench import LearnerSpec, hookimpl
-    from hirlbench.benchmark import RunConfig, run_benchmark
+    from hirlbench.run import RunConfig, run_benchmark
     from hirlbench.leaderboard import load_records
     from hirlbench.plugins import build_registry, make_plugin_manager
     import hirlbench.plugins as plugins_module
@@ -912,7 +912,7 @@ def test_a_learner_plugin_that_raises_fails_only_its_own_sessions(tmp_path):
     plugins_module.get_registry.cache_clear()
     try:
         plugins_module.get_registry = lambda: registry  # noqa: E731 - this test's plugin set
-        import hirlbench.benchmark as bm
+        import hirlbench.run as bm
         import hirlbench.session as sess
         config = RunConfig(teachers=["none"], learners=["advise", "clumsy"], tasks=["reach"], sessions=2,
                            backend="kinematic", out=tmp_path / "run")

@@ -47,6 +47,7 @@ def register_tasks(register):
                 params={"task": name},
                 batch_factory="hirlbench_panda.batch:BatchGridEnv",
                 batch_backends=("kinematic",),
+                check="hirlbench_panda.checks:check_task",
             )
         )
 

@@ -9,14 +9,13 @@ next one, entering the last terminates, ``truncated`` on the ``max_episode_steps
 teachers use (``state_key``, ``distance_to_goal()``, ``expert_action()``, ...), so scripted
 teachers run per session unchanged.
 
-``python -m hirlbench_panda.batch [--moves 2000] [--backend kinematic pybullet]`` replays the
+``hirlbench tasks check`` replays the
 same action sequences on the batch and on the single envs and counts the differences
 (:func:`compare_with_single_env`).
 """
 
 from __future__ import annotations
 
-import argparse
 from typing import Any
 
 import numpy as np
@@ -387,24 +386,3 @@ def compare_with_single_env(
         "truncations": int(b_rec[..., 4].sum()),
         "blocked_by_grid": grid_blocked,
     }
-
-
-def main(argv: list[str] | None = None) -> None:
-    from hirlbench_panda.grid import GEOMETRIES
-
-    parser = argparse.ArgumentParser(description="BatchGridEnv vs the single envs: same actions, count differences")
-    parser.add_argument("--moves", type=int, default=2000, help="moves per copy (default 2000)")
-    parser.add_argument("--copies", type=int, default=4, help="copies per task (default 4)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--backend", nargs="+", default=["kinematic", "pybullet"], choices=["kinematic", "pybullet"])
-    parser.add_argument("--tasks", nargs="+", default=list(GEOMETRIES), choices=list(GEOMETRIES))
-    args = parser.parse_args(argv)
-    print(f"{'task':<15} {'backend':<10} {'moves':>7} {'goals':>6} {'grid-blocked':>12} {'differ':>7} {'phys.blocked':>12}")
-    for task in args.tasks:
-        for backend in args.backend:
-            r = compare_with_single_env(task, backend, args.copies, args.moves, args.seed)
-            print(f"{task:<15} {backend:<10} {r['moves']:>7d} {r['goals']:>6d} {r['blocked_by_grid']:>12d} {r['differences']:>7d} {r['physically_blocked']:>12d}")
-
-
-if __name__ == "__main__":
-    main()

@@ -1,6 +1,6 @@
 """Measure the PyBullet backend: move fidelity, moves per second, agreement with the grid.
 
-``python -m hirlbench_panda.fidelity [--moves 3000] [--seed 0] [--tasks reach ...]``
+Run it as ``hirlbench tasks check`` (the rows of :mod:`hirlbench_panda.checks`).
 
 Per task: (1) every free cell of the workspace is probed (arm placed by IK, landing error and
 contact measured); (2) ``--moves`` uniformly random actions are played from the start (reset at
@@ -13,14 +13,13 @@ default) and without it (every move solves IK from scratch).
 
 from __future__ import annotations
 
-import argparse
 import time
 from typing import Any
 
 import numpy as np
 
 from hirlbench_panda.envs import GridEnv
-from hirlbench_panda.grid import GEOMETRIES, MOVED
+from hirlbench_panda.grid import MOVED
 from hirlbench_panda.pybullet_env import PandaGridEnv
 
 
@@ -82,35 +81,3 @@ def measure(task: str, moves: int, seed: int) -> dict[str, Any]:
         "edges_ok": sum(p["contact"] is None and p["error"] <= env.landing_tolerance for p in midway),
         "tolerance_mm": 1e3 * env.landing_tolerance,
     }
-
-
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--moves", type=int, default=3000, help="random moves per task (default 3000)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--tasks", nargs="+", default=list(GEOMETRIES), choices=list(GEOMETRIES))
-    args = parser.parse_args(argv)
-    rows = [measure(task, args.moves, args.seed) for task in args.tasks]
-    print(
-        f"{'task':<15} {'allowed':>7} {'fidelity':>9} {'phys.bl.':>8} {'max err':>8} {'moves/s':>8} "
-        f"{'no cache':>8} {'kinem.':>8} {'differ':>6} {'cells ok':>9} {'max err':>8} {'halfway ok':>11}"
-    )
-    for r in rows:
-        print(
-            f"{r['task']:<15} {r['attempted']:>7d} {100 * r['fidelity']:>8.2f}% {r['physically_blocked']:>8d} "
-            f"{r['max_move_error_mm']:>6.2f}mm {r['moves_per_s']:>8.0f} {r['moves_per_s_uncached']:>8.0f} "
-            f"{r['kinematic_moves_per_s']:>8.0f} {r['disagreements']:>6d} "
-            f"{r['cells_ok']:>4d}/{r['cells']:<4d} {r['max_cell_error_mm']:>6.2f}mm "
-            f"{r['edges_ok']:>5d}/{r['edges']:<5d}"
-        )
-    print(
-        f"\n{args.moves} random moves per task (seed {args.seed}); fidelity = share of the moves the grid "
-        f"allows ('allowed') that land within {rows[0]['tolerance_mm']:.0f} mm of the intended cell centre with no contact; "
-        "'differ' = moves where pybullet and kinematic disagree on cell or reward; "
-        "'cells ok' = free cells where the arm lands without contact; 'halfway ok' = the "
-        "same halfway along every allowed move."
-    )
-
-
-if __name__ == "__main__":
-    main()
