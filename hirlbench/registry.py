@@ -5,7 +5,7 @@ from __future__ import annotations
 import difflib
 import importlib
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Iterable, Literal, Mapping
 
 from hirlbench.errors import HirlbenchError
@@ -118,25 +118,45 @@ class TaskSpec:
     def __post_init__(self) -> None:
         _check_name("task", self.name)
         _check_version("task", self.name, self.version)
+
+    def check_capabilities(self, plugin: str) -> None:
+        """Refuse, in one sentence naming ``plugin``, capabilities the spec declares but cannot serve.
+
+        Called once, when the spec is registered: a task with no backend, a batched backend
+        without a ``batch_factory``, or a batched backend that is not among its backends.
+        """
+        where = f"plugin {plugin!r} registered task {self.name!r}"
         if not self.backends:
-            raise RegistryError(f"task {self.name!r}: needs at least one backend")
+            raise RegistryError(f"{where} with no backend; a task needs at least one")
         if self.batch_backends and self.batch_factory is None:
-            raise RegistryError(f"task {self.name!r}: batch_backends need a batch_factory")
-        unknown = set(self.batch_backends) - set(self.backends)
+            raise RegistryError(
+                f"{where} with batched backends {', '.join(self.batch_backends)} but no batch_factory to run them"
+            )
+        unknown = [b for b in self.batch_backends if b not in self.backends]
         if unknown:
-            raise RegistryError(f"task {self.name!r}: batch_backends {sorted(unknown)} are not among its backends")
+            raise RegistryError(f"{where} with batched backends {', '.join(unknown)} that are not among its backends")
 
     def batched(self, backend: str) -> bool:
         """Whether sessions on ``backend`` advance in lock-step over ``batch_factory``'s arrays."""
         return backend in self.batch_backends
 
-    def make(self, backend: str | None = None, **overrides: Any) -> Any:
-        """Build the task's environment on ``backend`` (default: the first listed)."""
+    def check_backend(self, backend: str | None) -> str:
+        """``backend`` (default: the first listed) if the task has it; else one sentence naming what it has."""
         backend = backend or self.backends[0]
         if backend not in self.backends:
             raise UnknownNameError(
                 f"task {self.name!r} has no backend {backend!r}; it has: {', '.join(self.backends)}"
             )
+        return backend
+
+    @property
+    def fastest_backend(self) -> str:
+        """The backend short checks and previews use: the first batched one, else the default."""
+        return (self.batch_backends or self.backends)[0]
+
+    def make(self, backend: str | None = None, **overrides: Any) -> Any:
+        """Build the task's environment on ``backend`` (default: the first listed)."""
+        backend = self.check_backend(backend)
         return resolve(self.factory)(backend=backend, **{**dict(self.params), **overrides})
 
     def make_batch(self, n: int) -> Any:
@@ -287,8 +307,9 @@ class Registry:
                 f"{_SINGULAR[kind]} {spec.name!r} is registered twice: by plugin "
                 f"{existing.plugin!r} and by plugin {plugin!r}"
             )
-        from dataclasses import replace
-
+        check = getattr(spec, "check_capabilities", None)
+        if check is not None:
+            check(plugin)
         self._items[kind][spec.name] = replace(spec, plugin=plugin)
 
     def items(self, kind: str) -> list[Any]:
@@ -296,7 +317,24 @@ class Registry:
         return [self._items[kind][n] for n in sorted(self._items[kind])]
 
     def names(self, kind: str) -> list[str]:
+        """The names of ``kind``, sorted."""
         return sorted(self._items[kind])
+
+    def in_registration_order(self, kind: str) -> list[Any]:
+        """All specs of ``kind`` in the order the plugins registered them (built-ins first)."""
+        return list(self._items[kind].values())
+
+    def default_tasks(self) -> list[str]:
+        """The tasks a run, a generated dataset or a tuning objective covers when none is named:
+        every registered task, in registration order."""
+        return [spec.name for spec in self.in_registration_order("tasks")]
+
+    def default_learner(self) -> str:
+        """The learner sessions use when none is named: the first one registered."""
+        learners = self.in_registration_order("learners")
+        if not learners:
+            raise UnknownNameError("no learner is registered (is the hirlbench_learners plugin disabled?)")
+        return learners[0].name
 
     def get(self, kind: str, name: str) -> Any:
         """The spec of ``kind`` called ``name``; an unknown name raises with 'did you mean'."""

@@ -103,6 +103,46 @@ def test_duplicate_name_is_an_error_naming_both_plugins():
     assert reg.teacher("oracle").plugin == "hirlbench_teachers"  # the first one stays
 
 
+def _task_plugin(plugin: str, **spec) -> types.ModuleType:
+    from hirlbench import TaskSpec
+
+    @hookimpl
+    def register_tasks(register):
+        register(TaskSpec(**{"factory": "nowhere:make", "description": "t", **spec}))
+
+    return _module(plugin, register_tasks=register_tasks)
+
+
+def test_default_tasks_are_every_registered_task_in_registration_order():
+    builtin = _registry().default_tasks()
+    reg = _registry(("more_tasks", _task_plugin("more_tasks", name="aaa_first_by_name")))
+    assert reg.default_tasks() == [*builtin, "aaa_first_by_name"]  # registration order, not sorted
+    assert builtin and set(builtin) == set(_registry().names("tasks"))
+
+
+@pytest.mark.parametrize(
+    "spec, match",
+    [
+        ({"batch_backends": ("kinematic",), "backends": ("kinematic",)}, "batched backends kinematic but no batch_factory"),
+        ({"batch_backends": ("fast",), "batch_factory": "nowhere:batch"}, "batched backends fast that are not among"),
+        ({"backends": ()}, "with no backend"),
+    ],
+)
+def test_a_task_declaring_a_capability_it_lacks_is_refused_once_at_registration_naming_its_plugin(spec, match):
+    reg = _registry(("half_task", _task_plugin("half_task", name="half", **spec)))
+    assert [(f.plugin, f.stage) for f in reg.failures] == [("half_task", "register_tasks")]
+    assert "plugin 'half_task' registered task 'half'" in reg.failures[0].error
+    assert match in reg.failures[0].error
+    assert "half" not in reg.names("tasks")
+
+
+def test_an_unknown_backend_is_one_sentence_naming_the_ones_the_task_has():
+    spec = _registry().task(_registry().default_tasks()[0])
+    with pytest.raises(UnknownNameError, match=r"has no backend 'warp'; it has: "):
+        spec.check_backend("warp")
+    assert spec.check_backend(None) == spec.backends[0]
+
+
 def test_disabled_plugins_are_not_loaded(monkeypatch):
     monkeypatch.setenv("HIRLBENCH_DISABLE_PLUGINS", "hirlbench_teachers, extra_one")
     reg = _registry(("extra_one", _teacher_plugin("extra_one", "extra_teacher")))
