@@ -31,7 +31,6 @@ from hirlbench.outdir import FolderLock, check_output_folder, claim
 from hirlbench.params import blame_params, check_params
 from hirlbench.results import RecordStore, human_sessions, provenance
 
-DEFAULT_TASKS: tuple[str, ...] = ("reach", "reach_obstacle", "sequential")
 DEFAULT_SESSIONS = 30
 CHUNK = 5  # pybullet sessions per worker job: amortises sending the fitted model to a worker
 KINEMATIC_CHUNK = 250  # kinematic sessions per job: they advance together, so bigger is faster
@@ -67,7 +66,7 @@ class RunConfig:
     """Everything a run depends on (recorded)."""
 
     teachers: Sequence[str]
-    tasks: Sequence[str] = DEFAULT_TASKS
+    tasks: Sequence[str] = field(default_factory=lambda: _registry().default_tasks())  #: default: every registered task
     sessions: int = DEFAULT_SESSIONS
     seed: int = 0
     dataset: str | None = None
@@ -82,10 +81,16 @@ class RunConfig:
     compiled: bool = True  #: False: deploy the fitted scikit-learn model itself (slow reference)
     folds: int = 5  #: cross-fitting folds over participants
     fit_rows: str = "decision"  #: deployed models are fitted on "decision" points (default) or "all" rows
-    learners: Sequence[str] = ("advise",)  #: every teacher teaches every one of these learners
+    learners: Sequence[str] = field(default_factory=lambda: [_registry().default_learner()])  #: every teacher teaches every one of these
     learner_params: dict[str, dict] = field(default_factory=dict)  #: learner -> params overrides
     force: bool = False  #: write into a folder that holds files hirlbench did not write
     decision_time_limit_s: float | None = DEFAULT_DECISION_TIME_LIMIT_S  #: per ``decide`` call; None: none
+
+
+def _registry() -> Any:
+    from hirlbench.plugins import get_registry
+
+    return get_registry()
 
 
 class RunConfigError(HirlbenchError, ValueError):
@@ -131,7 +136,7 @@ def plan_learners(config: Any) -> list[LearnerPlan]:
     from hirlbench.session import SessionConfig
 
     plans = []
-    for name in dict.fromkeys(getattr(config, "learners", ("advise",))):
+    for name in dict.fromkeys(getattr(config, "learners", None) or [get_registry().default_learner()]):
         spec = get_registry().learner(name)
         params = dict(getattr(config, "learner_params", {}).get(name, {}))
         resolved = SessionConfig(learner=spec, learner_params=params).resolved_learner_params()
@@ -400,9 +405,7 @@ def check_config(config: RunConfig, reg: Any) -> None:
         if name not in config.teachers:
             raise RunConfigError(f"parameters were given for teacher {name!r}, which is not in this run")
     for t in config.tasks:
-        spec = reg.task(t)
-        if config.backend not in spec.backends:
-            raise RunConfigError(f"task {t!r} has no backend {config.backend!r}; it has: {', '.join(spec.backends)}")
+        reg.task(t).check_backend(config.backend)
     modes = config.decision.split(",")
     if not modes or any(m not in DECISION_MODES for m in modes):
         raise RunConfigError(f"--decision must be argmax, sample or argmax,sample; got {config.decision!r}")

@@ -28,7 +28,6 @@ from hirlbench.teaching import SessionContext
 DEFAULT_DEMO_BUDGET = 150
 DEFAULT_FEEDBACK_BUDGET = 75
 DEFAULT_EVAL_EPISODES = 3
-DEFAULT_LEARNER = "advise"
 #: sessions per lock-step batch by default (memory of a batched learner: batch x states x 6 x 8 bytes per table)
 DEFAULT_BATCH_SIZE = 1000
 
@@ -37,23 +36,25 @@ DEFAULT_BATCH_SIZE = 1000
 class SessionConfig:
     """Per-session settings (recorded in every result).
 
-    ``learner``: a registered learner's name (default ``advise``) or a
-    :class:`~hirlbench.registry.LearnerSpec`; ``learner_params`` override its defaults.
+    ``learner``: a registered learner's name or a :class:`~hirlbench.registry.LearnerSpec`
+    (default: the registry's :meth:`~hirlbench.registry.Registry.default_learner`);
+    ``learner_params`` override its defaults.
     """
 
     demo_budget: int = DEFAULT_DEMO_BUDGET
     feedback_budget: int = DEFAULT_FEEDBACK_BUDGET
     eval_episodes: int = DEFAULT_EVAL_EPISODES
-    learner: Any = DEFAULT_LEARNER
+    learner: Any = None
     learner_params: Mapping[str, Any] = field(default_factory=dict)
     time_limit_s: float | None = None  #: None: the task's own session time limit
 
     def learner_spec(self):
         """The learner's :class:`~hirlbench.registry.LearnerSpec`."""
-        if isinstance(self.learner, str):
+        if self.learner is None or isinstance(self.learner, str):
             from hirlbench.plugins import get_registry
 
-            return get_registry().learner(self.learner)
+            reg = get_registry()
+            return reg.learner(self.learner or reg.default_learner())
         return self.learner
 
     def resolved_learner_params(self) -> dict[str, Any]:

@@ -91,7 +91,7 @@ def check_teacher(spec: TeacherSpec, task: str | None = None, seed: int = 0, tim
         _check_learned(spec)
         return
     reg = _registry()
-    task = task or reg.names("tasks")[0]
+    task = task or reg.default_tasks()[0]
     try:
         built = spec.build()
     except Exception as exc:  # noqa: BLE001 - the point is to report it
@@ -110,7 +110,7 @@ def _teacher_session(spec: TeacherSpec, task: str, seed: int, time_limit_s: floa
 
     reg = _registry()
     task_spec = reg.task(task)
-    env = task_spec.make(backend="kinematic" if "kinematic" in task_spec.backends else None)
+    env = task_spec.make(backend=task_spec.fastest_backend)
     extra = {}
     try:
         extra["content_policy"] = content_policies(_registry_default_frame())[task]
@@ -246,9 +246,29 @@ def check_learner(spec: Any, seed: int = 0) -> None:
         json.dumps(params_dict(learner.params))
     except TypeError as exc:
         raise ContractError(f"learner {spec.name!r}: params are not JSON-able ({exc})") from None
-    res = run_sessions("reach", "oracle", [seed, seed + 1], SessionConfig(learner=spec, time_limit_s=30))
+    res = run_sessions(_registry().default_tasks()[0], [_ProbeTeacher(), _ProbeTeacher()], [seed, seed + 1],
+                       SessionConfig(learner=spec, time_limit_s=30))
     if any(r["outcome"]["steps"] <= 0 for r in res):
         raise ContractError(f"learner {spec.name!r}: a session did not run")
+
+
+class _ProbeTeacher:
+    """Exercises a learner's whole contract: a short expert demonstration every 10th step,
+    feedback on whether the learner's move is on a shortest path every 3rd."""
+
+    def reset(self, session_context: Any) -> None:
+        self.steps = 0
+
+    def decide(self, step_context: Any) -> Any:
+        from hirlbench.teaching import Demonstration, Feedback
+
+        self.steps += 1
+        moves = step_context.env.expert_path(2) if self.steps % 10 == 0 and step_context.demo_budget_left > 1 else []
+        if moves:
+            return Demonstration(moves)
+        if self.steps % 3 == 0 and step_context.feedback_budget_left > 0:
+            return Feedback(1 if step_context.learner_action in step_context.env.optimal_actions() else -1)
+        return None
 
 
 def check_metric(spec: MetricSpec) -> None:

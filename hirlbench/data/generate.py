@@ -17,8 +17,16 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import pandas as pd
 
-DEFAULT_TASKS: tuple[str, ...] = ("reach", "reach_obstacle", "sequential")
 DATA_FILE = "sessions.parquet"
+
+
+def __getattr__(name: str) -> Any:
+    # ``DEFAULT_TASKS`` was a hard-coded tuple; it is now the registry's (read when asked for)
+    if name == "DEFAULT_TASKS":
+        from hirlbench.plugins import get_registry
+
+        return tuple(get_registry().default_tasks())
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclass(frozen=True)
@@ -121,16 +129,27 @@ def generate(
     out_dir: str | Path,
     participants: int = 30,
     seed: int = 0,
-    tasks: Sequence[str] = DEFAULT_TASKS,
+    tasks: Sequence[str] | None = None,
     backend: str = "pybullet",
-    teacher: str = "persona",
+    teacher: str | None = None,
     jobs: int = 1,
     on_session: Callable[[], None] | None = None,
     name: str | None = None,
     rows_per_move: int = 1,
 ) -> dict:
-    """Generate the dataset folder ``out_dir`` (data file, datacard, checksum); returns the card."""
+    """Generate the dataset folder ``out_dir`` (data file, datacard, checksum); returns the card.
+
+    ``tasks`` default to the registry's :meth:`~hirlbench.registry.Registry.default_tasks`;
+    ``teacher`` to the generator of the default dataset.
+    """
     from joblib import Parallel, delayed
+
+    from hirlbench.plugins import get_registry
+
+    reg = get_registry()
+    tasks = list(reg.default_tasks()) if tasks is None else tasks
+    default_teacher = reg.default_dataset().generator
+    teacher = teacher or default_teacher
 
     from hirlbench.data.io import sha256_file, write_table
     from hirlbench.data.summary import summarize
@@ -154,14 +173,12 @@ def generate(
     write_table(frame, data_path)
     digest = sha256_file(data_path)
     from hirlbench.data.judge import optimal_moves
-    from hirlbench.plugins import get_registry
 
-    reg = get_registry()
     optimal = optimal_moves(reg, tasks)
     stats = summarize(frame, optimal=optimal)
     spec = reg.teacher(teacher)
     command = f"hirlbench dataset generate --participants {participants} --seed {seed} --backend {backend}"
-    command += f" --teacher {teacher}" if teacher != "persona" else ""
+    command += f" --teacher {teacher}" if teacher != default_teacher else ""
     command += f" --rows-per-move {rows_per_move}" if rows_per_move != 1 else ""
     card = {
         "name": name or out.name,
@@ -212,6 +229,12 @@ CALIBRATION_TARGETS: tuple[tuple[str, str, Callable[[Any], bool], str], ...] = (
 )
 
 
+def _registered_tasks() -> list[str]:
+    from hirlbench.plugins import get_registry
+
+    return get_registry().default_tasks()
+
+
 def calibration(frame: pd.DataFrame, stats: dict | None = None) -> dict:
     """The statistics the generator is calibrated to, measured on ``frame``, beside their targets."""
     from hirlbench.data.summary import session_table, summarize
@@ -222,7 +245,8 @@ def calibration(frame: pd.DataFrame, stats: dict | None = None) -> dict:
     by_person = stats.get("feedback_positive_share_by_participant") or {}
     delay = stats.get("reaction_delay_s") or {}
     fifths = stats.get("intervention_rate_by_fifth", {})
-    reach = fifths.get("reach")
+    # the paper's task 1 (the statistic keeps its published name) is the first registered task
+    first_task = next((fifths[t] for t in _registered_tasks() if t in fifths), None)
     spent = (sessions["demo_steps"] >= sessions["demo_budget"]) | (sessions["feedback"] >= sessions["feedback_budget"])
     measured = {
         "label_share.none": stats["label_share"]["none"],
@@ -234,7 +258,7 @@ def calibration(frame: pd.DataFrame, stats: dict | None = None) -> dict:
         "reaction_delay_median_s": delay.get("median"),
         "interventions_per_session_cv": float(counts.std() / counts.mean()) if counts.mean() else None,
         "sessions_with_a_budget_spent": int(spent.sum()),
-        "reach_rate_last_over_first_fifth": (reach[4] / reach[0]) if reach and reach[0] else None,
+        "reach_rate_last_over_first_fifth": (first_task[4] / first_task[0]) if first_task and first_task[0] else None,
     }
     table = []
     for name, target, check, source in CALIBRATION_TARGETS:

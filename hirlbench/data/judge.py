@@ -18,8 +18,7 @@ def optimal_moves(registry: Any, tasks: Iterable[str]) -> dict[str, Mapping[str,
         if task not in known:
             continue
         spec = registry.task(task)
-        backend = "kinematic" if "kinematic" in spec.backends else None
-        env = spec.make(backend=backend)
+        env = spec.make(backend=spec.fastest_backend)
         try:
             table = getattr(env, "optimal_actions_by_state", None)
             if table is not None:

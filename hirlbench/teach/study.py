@@ -113,7 +113,8 @@ class Study:
     def instructions(self, task: str) -> str:
         """What a participant is told about ``task``, from its geometry (targets, obstacle)."""
         if task not in self._instructions:
-            env = self.registry.task(task).make(backend="kinematic" if "kinematic" in self.registry.task(task).backends else BACKEND)
+            spec = self.registry.task(task)
+            env = spec.make(backend=spec.fastest_backend)
             try:
                 geo = env.geometry()
             finally:
