@@ -20,7 +20,6 @@ from __future__ import annotations
 import inspect
 import math
 import time
-import warnings
 from typing import Any, Mapping
 
 import numpy as np
@@ -32,6 +31,7 @@ from hirlbench.params import blame_params, check_built, check_params
 from hirlbench.data.structure import decision_points  # noqa: F401  (re-exported)
 from hirlbench.data.features import FEATURES, compute_features
 from hirlbench.registry import TeacherSpec, resolve
+from hirlbench.results import json_ready
 from hirlbench.teaching import LABEL_CODES, LABELS
 
 PROTOCOLS: tuple[str, ...] = ("paper", "grouped", "decision")
@@ -224,17 +224,30 @@ def feature_importances(model: Any) -> dict | None:
         return None
 
 
+def predictive_metrics(registry: Any = None) -> list[Any]:
+    """The registered predictive metrics, in registration order (their names are record fields)."""
+    if registry is None:
+        from hirlbench.plugins import get_registry
+
+        registry = get_registry()
+    return registry.metrics_of("predictive")
+
+
+def headline_score(y_true: np.ndarray, y_pred: np.ndarray) -> float:
+    """The rank-1 registered predictive metric (macro-F1 for the built-ins) of one prediction."""
+    from hirlbench.plugins import get_registry
+
+    return get_registry().headline("predictive")(y_true, y_pred)
+
+
 def scores(y_true: np.ndarray, y_pred: np.ndarray) -> dict:
-    """Per-class precision/recall/F1/support, macro-F1, balanced accuracy, confusion matrix."""
-    from sklearn.metrics import balanced_accuracy_score, confusion_matrix, precision_recall_fscore_support
+    """Per-class precision/recall/F1/support, every registered predictive metric, confusion matrix."""
+    from sklearn.metrics import confusion_matrix, precision_recall_fscore_support
 
     codes = list(range(len(LABELS)))
     precision, recall, f1, support = precision_recall_fscore_support(
         y_true, y_pred, labels=codes, zero_division=0
     )
-    with warnings.catch_warnings():  # a label absent from y_true: averaged over those present
-        warnings.simplefilter("ignore")
-        balanced = float(balanced_accuracy_score(y_true, y_pred)) if len(y_true) else 0.0
     return {
         "per_class": {
             name: {
@@ -245,8 +258,7 @@ def scores(y_true: np.ndarray, y_pred: np.ndarray) -> dict:
             }
             for i, name in enumerate(LABELS)
         },
-        "macro_f1": float(np.mean(f1)),
-        "balanced_accuracy": balanced,
+        **{m.name: m(y_true, y_pred) for m in predictive_metrics()},
         "confusion_matrix": confusion_matrix(y_true, y_pred, labels=codes).tolist(),
     }
 
@@ -303,7 +315,7 @@ def fit_and_score(
         models.append(model)
         tests.append(test)
         preds.append(y_pred)
-        fold_f1.append(scores(y[test], y_pred)["macro_f1"])
+        fold_f1.append(headline_score(y[test], y_pred))
     test_all = np.concatenate(tests)
     pred_all = np.concatenate(preds)
     cross = protocol != "paper"
@@ -312,7 +324,7 @@ def fit_and_score(
         "teacher": spec.name,
         "teacher_version": spec.version,
         "plugin": spec.plugin,
-        "params": _jsonable(resolved),
+        "params": json_ready(resolved),
         "protocol": protocol,
         "seed": seed,
         **_split_sizes(splits, test_all, participants, protocol),
@@ -346,21 +358,18 @@ GENERATOR_PROBABILITIES: tuple[str, str, str] = ("p_none", "p_demonstration", "p
 _WEIGHT_GRID = np.geomspace(1.0, 200.0, 24)
 
 
-def _macro_f1(y: np.ndarray, pred: np.ndarray) -> float:
-    """Macro-F1 over the three labels (as :func:`scores`), from a confusion count."""
-    cm = np.bincount(y * 3 + pred, minlength=9).reshape(3, 3).astype(float)
-    tp = np.diag(cm)
-    denom = cm.sum(axis=0) + cm.sum(axis=1)
-    return float(np.mean(np.divide(2 * tp, denom, out=np.zeros(3), where=denom > 0)))
-
-
 def _ceiling_weights(P: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Class weights ``w`` (none fixed at 1) maximising macro-F1 of ``argmax(P * w)`` on ``(P, y)``."""
-    best, best_w = -1.0, np.ones(3)
+    """Class weights ``w`` (none fixed at 1) maximising the headline predictive metric (macro-F1)
+    of ``argmax(P * w)`` on ``(P, y)``."""
+    from hirlbench.plugins import get_registry
+
+    spec = get_registry().headline("predictive")
+    metric, sign = resolve(spec.fn), 1.0 if spec.higher_is_better else -1.0
+    best, best_w = -math.inf, np.ones(3)
     for w_demo in _WEIGHT_GRID:
         for w_fb in _WEIGHT_GRID:
             w = np.array([1.0, w_demo, w_fb])
-            f1 = _macro_f1(y, np.argmax(P * w, axis=1))
+            f1 = sign * metric(y, np.argmax(P * w, axis=1))
             if f1 > best:
                 best, best_w = f1, w
     return best_w
@@ -407,17 +416,3 @@ def generator_record(
         "dataset": data.name,
         "dataset_sha256": data.sha256,
     }
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, Mapping):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if value is None or isinstance(value, (bool, int, float, str)):
-        return value
-    return repr(value)

@@ -23,24 +23,10 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
-from hirlbench.results import RecordStore, atomic_write_bytes, atomic_write_text
+from hirlbench.results import RecordStore, atomic_write_bytes, atomic_write_text, json_number
 from hirlbench.stats import bootstrap_ci, bootstrap_ci_two_sample, fisher_success, mann_whitney
 
 HUMAN = "human"
-REALISM = "realism_score"
-#: downstream metrics laid out first, in this order; any other registered downstream metric follows
-HEADLINE_DOWNSTREAM: tuple[str, ...] = (
-    "success", "time_to_completion", "attempts", "interventions", "demonstrations", "demo_steps",
-    "feedback", "total_reward", "greedy_success", "greedy_path_ratio",
-)
-_COLUMN = {"success": "success_rate"}  # metric name -> leaderboard column, where they differ
-#: teacher-vs-human tests: column -> (metric, test)
-TESTS: dict[str, tuple[str, str]] = {
-    "p_success": ("success", "fisher"),
-    "p_time_to_completion": ("time_to_completion", "mann_whitney"),
-    "p_attempts": ("attempts", "mann_whitney"),
-    "p_interventions": ("interventions", "mann_whitney"),
-}
 PREDICTIVE_PROTOCOL = "grouped"
 #: a run's predictive record: cross-fitted grouped (models fitted on all rows) or decision points
 PREDICTIVE_PROTOCOLS = ("grouped", "decision")
@@ -155,26 +141,32 @@ def _predictive_record(predictive: list[dict], teacher: str, version: Any, sha: 
 
 
 def _num(x: Any) -> float | None:
-    """A JSON-ready number: None for missing, NaN or infinite; 6 significant digits."""
-    if x is None:
-        return None
-    x = float(x)
-    if not math.isfinite(x):
-        return None
-    return float(f"{x:.6g}")
+    """A leaderboard number: 6 significant digits, None where undefined."""
+    return json_number(x, significant=6)
+
+
+def _registry(registry: Any = None) -> Any:
+    if registry is None:
+        from hirlbench.plugins import get_registry
+
+        registry = get_registry()
+    return registry
 
 
 def _metric_fns(registry: Any, kind: str) -> dict[str, Callable[..., float]]:
     from hirlbench.registry import resolve
 
-    return {spec.name: resolve(spec.fn) for spec in registry.items("metrics") if spec.kind == kind}
+    return {spec.name: resolve(spec.fn) for spec in registry.metrics_of(kind)}
 
 
 def downstream_columns(registry: Any) -> list[tuple[str, str]]:
-    """(metric name, column name) of every registered downstream metric, headline ones first."""
-    names = [m.name for m in registry.items("metrics") if m.kind == "downstream"]
-    ordered = [n for n in HEADLINE_DOWNSTREAM if n in names] + sorted(n for n in names if n not in HEADLINE_DOWNSTREAM)
-    return [(n, _COLUMN.get(n, n)) for n in ordered]
+    """(metric name, column name) of every registered downstream metric, in registration order."""
+    return [(m.name, m.column_name) for m in registry.metrics_of("downstream")]
+
+
+def _human_tests(registry: Any) -> list[tuple[str, str, str]]:
+    """(p-value column, metric name, test) of every metric that declares a teacher-vs-human test."""
+    return [(f"p_{m.name}", m.name, m.human_test) for m in registry.metrics_of("downstream") if m.human_test]
 
 
 def _values(fn: Callable[[dict], float], sessions: Sequence[dict]) -> np.ndarray:
@@ -191,9 +183,9 @@ def _downstream(sessions: Sequence[dict], fns: dict, columns: list, seed: int, n
     return out
 
 
-def _tests(sim: Sequence[dict], human: Sequence[dict], fns: dict) -> dict:
+def _tests(sim: Sequence[dict], human: Sequence[dict], fns: dict, tests: list[tuple[str, str, str]]) -> dict:
     out: dict[str, Any] = {}
-    for column, (metric, test) in TESTS.items():
+    for column, metric, test in tests:
         if metric not in fns or not sim or not human:
             out[column] = None
             continue
@@ -276,32 +268,31 @@ def score_groups(
     groups: list[Group], *, seed: int = 0, n_resamples: int = 2000, realism_resamples: int = 200, registry: Any = None
 ) -> list[dict]:
     """The rows of ``groups`` (see :func:`leaderboard_rows`); also sets each group's ``row`` and ``human_row``."""
-    if registry is None:
-        from hirlbench.plugins import get_registry
-
-        registry = get_registry()
+    registry = _registry(registry)
     down_fns = _metric_fns(registry, "downstream")
     real_fns = _metric_fns(registry, "realism")
     columns = downstream_columns(registry)
-    components = sorted(n for n in real_fns if n != REALISM)
+    tests = _human_tests(registry)
+    score = registry.headline("realism")
+    realism, predictive_columns = score.column_name, [(m.name, m.column_name) for m in registry.metrics_of("predictive")]
+    components = sorted(n for n in real_fns if n != score.name)
+    rank_order = _rank_order(registry)
     recorded = {"bootstrap_seed": seed, "bootstrap_resamples": n_resamples, "realism_resamples": realism_resamples,
                 "realism_ci_method": "centred percentile"}
 
     def teacher_row(g: Group) -> dict:
         row = _identity(g, g, len(g.sessions))
-        realism = {"estimate": None, "low": None, "high": None}
-        if REALISM in real_fns and g.human:
-            realism = bootstrap_ci_two_sample(
-                g.sessions, g.human, real_fns[REALISM], n_resamples=realism_resamples, seed=seed,
+        ci = {"estimate": None, "low": None, "high": None}
+        if g.human:
+            ci = bootstrap_ci_two_sample(
+                g.sessions, g.human, real_fns[score.name], n_resamples=realism_resamples, seed=seed,
                 centred=True, bounds=(0.0, 1.0),
             )
-        row.update(realism=_num(realism["estimate"]), realism_ci_low=_num(realism["low"]),
-                   realism_ci_high=_num(realism["high"]))
+        row.update(_ci_columns(realism, ci))
         row.update(_downstream(g.sessions, down_fns, columns, seed, n_resamples))
         predictive = g.predictive or {}
-        row.update(macro_f1=_num(predictive.get("macro_f1")),
-                   balanced_accuracy=_num(predictive.get("balanced_accuracy")))
-        row.update(_tests(g.sessions, g.human, down_fns))
+        row.update({column: _num(predictive.get(name)) for name, column in predictive_columns})
+        row.update(_tests(g.sessions, g.human, down_fns, tests))
         values = {name: _num(real_fns[name](g.sessions, g.human)) if g.human else None for name in components}
         row.update(values)
         row["realism_components"] = values
@@ -313,12 +304,11 @@ def score_groups(
 
         row = _identity(ref, None, len(ref.human))
         ceiling = human_ceiling(ref.human, n_sim, n_splits=realism_resamples, seed=seed)
-        row.update(realism=_num(ceiling["estimate"]), realism_ci_low=_num(ceiling["low"]),
-                   realism_ci_high=_num(ceiling["high"]), reference=CEILING_REFERENCE,
-                   ceiling_n_sim=n_sim, realism_components=None)
+        row.update(_ci_columns(realism, ceiling))
+        row.update(reference=CEILING_REFERENCE, ceiling_n_sim=n_sim, realism_components=None)
         row.update(_downstream(ref.human, down_fns, columns, seed, n_resamples))
-        row.update(macro_f1=None, balanced_accuracy=None)
-        row.update({name: None for name in (*TESTS, *components)})
+        row.update({column: None for _, column in predictive_columns})
+        row.update({name: None for name in (*(t[0] for t in tests), *components)})
         return {**row, **recorded}
 
     sections: dict[tuple, list[Group]] = defaultdict(list)
@@ -329,7 +319,7 @@ def score_groups(
         members = sections[key]
         for g in members:
             g.row = teacher_row(g)
-        ranked_groups = sorted((g for g in members if not g.row["reference"]), key=lambda g: _rank_order(g.row))
+        ranked_groups = sorted((g for g in members if not g.row["reference"]), key=lambda g: rank_order(g.row))
         for i, g in enumerate(ranked_groups, start=1):
             g.row["rank"] = i
         if ranked_groups and ranked_groups[0].human and realism_resamples:
@@ -345,10 +335,10 @@ def score_groups(
         ordered = [g.row for g in ranked_groups] + [g.row for g in references]
         if members[0].human:
             reference = human_row(members[0], max(len(g.sessions) for g in members))
-            ceiling = reference["realism"]
+            ceiling = reference[realism]
             for row in ordered:
                 row["realism_share_of_ceiling"] = (
-                    round(row["realism"] / ceiling, 4) if row.get("realism") is not None and ceiling else None
+                    round(row[realism] / ceiling, 4) if row.get(realism) is not None and ceiling else None
                 )
             ordered.append(reference)
             for g in members:
@@ -373,49 +363,80 @@ def _section_order(g: Group) -> tuple:
     return (g.task, g.task_version or 0, g.backend, g.dataset, g.dataset_sha256)
 
 
-def _rank_order(row: dict) -> tuple:
-    realism, success = row.get("realism"), row.get("success_rate")
-    return (
-        realism is None, -(realism or 0.0), success is None, -(success or 0.0),
-        row["teacher"], row["teacher_version"] or 0, row["decision"] or "", row.get("learner") or "",
-    )
+def _rank_order(registry: Any) -> Callable[[dict], tuple]:
+    """The sort key of a section's rows: the ranking metrics in rank order (each in its direction,
+    undefined last), then the teacher's identity."""
+    ranking = registry.ranking("realism", "downstream")
+    if not ranking or ranking[0].kind != "realism":
+        raise ValueError("the leaderboard's rank-1 metric must be a realism metric (MetricSpec.rank)")
+    keys = [(m.column_name, -1.0 if m.higher_is_better else 1.0) for m in ranking]
+
+    def order(row: dict) -> tuple:
+        key: list[Any] = []
+        for column, sign in keys:
+            value = row.get(column)
+            key += [value is None, sign * (value or 0.0)]
+        return (*key, row["teacher"], row["teacher_version"] or 0, row["decision"] or "", row.get("learner") or "")
+
+    return order
+
+
+def _ci_columns(column: str, ci: dict) -> dict:
+    """``column`` and its ``_ci_low`` / ``_ci_high`` from an interval estimate."""
+    return {column: _num(ci["estimate"]), f"{column}_ci_low": _num(ci["low"]), f"{column}_ci_high": _num(ci["high"])}
 
 
 # --------------------------------------------------------------------------- formatting
 
 # (header, column, how, digits): how is text | int | ci | num | p
-DISPLAY: tuple[tuple[str, str, str, int], ...] = (
+IDENTITY_COLUMNS: tuple[tuple[str, str, str, int], ...] = (
     ("#", "rank_range", "text", 0),
     ("teacher", "teacher", "teacher", 0),
     ("family", "family", "text", 0),
     ("decision", "decision", "text", 0),
     ("n", "n_sessions", "int", 0),
-    ("realism", "realism", "ci", 2),
+)
+RANK_COLUMNS: tuple[tuple[str, str, str, int], ...] = (
     ("of ceiling", "realism_share_of_ceiling", "num", 2),
     ("p rank", "p_rank", "num", 2),
-    ("success", "success_rate", "ci", 2),
-    ("time to completion (s, Done)", "time_to_completion", "ci", 1),
-    ("attempts (Done)", "attempts", "ci", 1),
-    ("interventions / session", "interventions", "ci", 1),
-    ("demo steps / session", "demo_steps", "ci", 1),
-    ("feedback / session", "feedback", "ci", 1),
-    ("greedy success", "greedy_success", "ci", 2),
-    ("greedy path ratio", "greedy_path_ratio", "ci", 2),
-    ("macro-F1 (cross-fitted)", "macro_f1", "num", 2),
-    ("p success", "p_success", "p", 3),
-    ("p time", "p_time_to_completion", "p", 3),
-    ("p attempts", "p_attempts", "p", 3),
-    ("p interventions", "p_interventions", "p", 3),
 )
 DASH = "—"
 LEARNER_COLUMN = ("learner", "learner", "text", 0)
+#: the identifying columns the terminal table keeps
+_TERMINAL_IDENTITY = ("rank_range", "teacher", "learner", "n_sessions")
 
 
-def display_columns(rows: Sequence[dict]) -> tuple[tuple[str, str, str, int], ...]:
-    """:data:`DISPLAY`, with the learner after the teacher when the records name learners."""
+def _metric_column(m: Any, how: str) -> tuple[str, str, str, int]:
+    return (m.label, m.column_name, how, m.digits)
+
+
+def display_columns(rows: Sequence[dict], registry: Any = None) -> tuple[tuple[str, str, str, int], ...]:
+    """The tables' columns: identity, the realism score and its rank columns, then every metric with
+    a ``label`` in registration order (downstream, predictive), then the teacher-vs-human p-values;
+    the learner after the teacher when the records name learners."""
+    registry = _registry(registry)
+    score = registry.headline("realism")
+    down = [_metric_column(m, "ci") for m in registry.metrics_of("downstream") if m.label]
+    pred = [_metric_column(m, "num") for m in registry.metrics_of("predictive") if m.label]
+    tests = [(m.test_label or f"p {m.label or m.name}", f"p_{m.name}", "p", 3)
+             for m in registry.metrics_of("downstream") if m.human_test]
+    identity = IDENTITY_COLUMNS
     if any("learner" in row for row in rows):
-        return DISPLAY[:2] + (LEARNER_COLUMN,) + DISPLAY[2:]
-    return DISPLAY
+        identity = identity[:2] + (LEARNER_COLUMN,) + identity[2:]
+    return (*identity, _metric_column(score, "ci"), *RANK_COLUMNS, *down, *pred, *tests)
+
+
+def terminal_columns(rows: Sequence[dict], registry: Any = None) -> list[tuple[str, str, str, int]]:
+    """The terminal table's columns: a few identifying ones and the metrics declared ``terminal``;
+    intervals only for the ranking metrics, to fit a terminal."""
+    registry = _registry(registry)
+    shown = {m.column_name for m in registry.metrics_of("realism", "downstream", "predictive") if m.terminal}
+    with_ci = {m.column_name for m in registry.ranking("realism", "downstream")}
+    return [
+        (header, column, "num" if how == "ci" and column not in with_ci else how, digits)
+        for header, column, how, digits in display_columns(rows, registry)
+        if column in shown or column in _TERMINAL_IDENTITY
+    ]
 
 
 UNKNOWN_TEACHER = "unknown teacher"
@@ -470,7 +491,7 @@ def _caption(rows: Sequence[dict]) -> str:
     )
 
 
-def render_markdown(rows: Sequence[dict]) -> str:
+def render_markdown(rows: Sequence[dict], registry: Any = None) -> str:
     """GitHub-readable Markdown: one table per section."""
     out = [
         "# hirlbench leaderboard",
@@ -480,7 +501,7 @@ def render_markdown(rows: Sequence[dict]) -> str:
         "",
         _caption(rows),
     ]
-    display = display_columns(rows)
+    display = display_columns(rows, registry)
     for section, members in _sections(rows).items():
         out += ["", f"## {section}", ""]
         out.append("| " + " | ".join(h for h, *_ in display) + " |")
@@ -554,14 +575,17 @@ document.querySelectorAll("table.lb").forEach(function (table) {
 """
 
 
-def _html_columns(rows: Sequence[dict]) -> list[tuple[str, str, str, int]]:
-    extra = sorted(c for c in (rows[0] if rows else {}) if c.startswith("ks_"))
-    return list(display_columns(rows)) + [(c.replace("_", " "), c, "num", 3) for c in extra]
+def _html_columns(rows: Sequence[dict], registry: Any = None) -> list[tuple[str, str, str, int]]:
+    """The tables' columns, then every realism component (CSV and JSON have them too)."""
+    registry = _registry(registry)
+    score = registry.headline("realism").name
+    extra = sorted(m.name for m in registry.metrics_of("realism") if m.name != score and m.name in (rows[0] if rows else {}))
+    return list(display_columns(rows, registry)) + [(c.replace("_", " "), c, "num", 3) for c in extra]
 
 
-def render_html(rows: Sequence[dict], appendix: str = "") -> str:
+def render_html(rows: Sequence[dict], appendix: str = "", registry: Any = None) -> str:
     """A single static page (inline CSS and JS, nothing fetched): one sortable table per section, then ``appendix``."""
-    columns = _html_columns(rows)
+    columns = _html_columns(rows, registry)
     esc = html.escape
     out = [
         "<!doctype html>",
@@ -595,21 +619,11 @@ def render_html(rows: Sequence[dict], appendix: str = "") -> str:
 
 # --------------------------------------------------------------------------- terminal
 
-_TERMINAL = ("#", "teacher", "learner", "n", "realism", "success", "time to completion (s, Done)", "attempts (Done)",
-             "interventions / session", "demo steps / session", "feedback / session", "greedy success",
-             "macro-F1 (grouped)")
-_TERMINAL_CI = ("realism", "success_rate")  # the other columns show means only, to fit a terminal
-
-
-def print_tables(rows: Sequence[dict], console: Any) -> None:
-    """Print the downstream table of every section as a rich table (intervals for realism and success)."""
+def print_tables(rows: Sequence[dict], console: Any, registry: Any = None) -> None:
+    """Print the downstream table of every section as a rich table (intervals for the ranking metrics)."""
     from rich.table import Table
 
-    display = [
-        (header, column, "num" if how == "ci" and column not in _TERMINAL_CI else how, digits)
-        for header, column, how, digits in display_columns(rows)
-        if header in _TERMINAL
-    ]
+    display = terminal_columns(rows, registry)
     for section, members in _sections(rows).items():
         table = Table(title=f"{section}: teachers ranked by realism (human = reference, realism = ceiling)", title_justify="left")
         for header, _, how, _ in display:
@@ -637,7 +651,8 @@ def _figure_scope(groups: list[Group]) -> list[Group]:
 
 
 def select_series(
-    groups: list[Group], teachers: Sequence[str] | None = None, max_teachers: int = MAX_FIGURE_TEACHERS
+    groups: list[Group], teachers: Sequence[str] | None = None, max_teachers: int = MAX_FIGURE_TEACHERS,
+    registry: Any = None,
 ) -> list[tuple]:
     """The teachers the figures plot beside the humans, as ``Group.series`` tuples.
 
@@ -645,12 +660,13 @@ def select_series(
     Otherwise the learned teachers (all teachers when none is learned), best mean realism over the
     tasks first, at most ``max_teachers`` of them.
     """
+    realism = _registry(registry).headline("realism").column_name
     by_series: dict[tuple, list[Group]] = defaultdict(list)
     for g in groups:
         by_series[g.series].append(g)
 
     def order(series: tuple) -> tuple:
-        values = [g.row["realism"] for g in by_series[series] if g.row and g.row.get("realism") is not None]
+        values = [g.row[realism] for g in by_series[series] if g.row and g.row.get(realism) is not None]
         return (-sum(values) / len(values) if values else math.inf, str(series))
 
     if teachers:
@@ -688,12 +704,14 @@ def _colors(n: int) -> list:
     return [cmap(i % 10) for i in range(n)]
 
 
-def plot_fig4(groups: list[Group], series: list[tuple], path: str | Path) -> Path:
-    """The paper's Fig. 4: (a) success Done/Time, (b) time to completion (Done), (c) demonstrations,
-    (d) feedback per session; each selected teacher beside the humans, per task, error bars = CI."""
+def plot_fig4(groups: list[Group], series: list[tuple], path: str | Path, registry: Any = None) -> Path:
+    """The paper's Fig. 4: one panel per metric that declares a ``figure`` (the built-ins: (a) success
+    Done/Time, (b) time to completion (Done), (c) demonstrations, (d) feedback per session); each
+    selected teacher beside the humans, per task, error bars = CI."""
     from matplotlib.figure import Figure
 
     path = Path(path)
+    metrics = [m for m in _registry(registry).metrics_of("downstream") if m.figure]
     tasks = sorted({g.task for g in groups})
     teacher_rows = {(g.task, g.series): g.row for g in groups}
     humans: dict[str, dict | None] = {}
@@ -703,17 +721,18 @@ def plot_fig4(groups: list[Group], series: list[tuple], path: str | Path) -> Pat
     entries = [(HUMAN, "human", _HUMAN_COLOR)] + [
         (s, _label(s, series), c) for s, c in zip(series, _colors(len(series)))
     ]
-    fig = Figure(figsize=(max(8.0, 2.2 * len(tasks) + 4.0), 7.5), layout="constrained")
-    axes = fig.subplots(2, 2)
-    panels = (
-        (axes[0, 0], "success_rate", "(a) success per session", "share of sessions"),
-        (axes[0, 1], "time_to_completion", "(b) time to completion, Done sessions", "simulated seconds"),
-        (axes[1, 0], "demonstrations", "(c) demonstrations per session", "mean per session"),
-        (axes[1, 1], "feedback", "(d) feedback per session", "mean per session"),
-    )
+    n_rows = max(1, math.ceil(len(metrics) / 2))
+    fig = Figure(figsize=(max(8.0, 2.2 * len(tasks) + 4.0), 3.75 * n_rows), layout="constrained")
+    axes = list(fig.subplots(n_rows, 2, squeeze=False).flat)
+    panels = [
+        (ax, m.column_name, f"({chr(ord('a') + i)}) {m.figure[0]}", m.figure[1], m.binary)
+        for i, (ax, m) in enumerate(zip(axes, metrics))
+    ]
+    for ax in axes[len(metrics):]:
+        ax.set_visible(False)
     width = 0.8 / len(entries)
     x = np.arange(len(tasks))
-    for ax, column, title, ylabel in panels:
+    for ax, column, title, ylabel, binary in panels:
         for k, (key, label, color) in enumerate(entries):
             pos = x - 0.4 + width * (k + 0.5)
             cells = [humans.get(t) if key == HUMAN else teacher_rows.get((t, key)) for t in tasks]
@@ -722,14 +741,15 @@ def plot_fig4(groups: list[Group], series: list[tuple], path: str | Path) -> Pat
             yerr = np.vstack([np.clip(est - lo, 0, None), np.clip(hi - est, 0, None)])
             yerr = np.where(np.isnan(yerr), 0.0, yerr)
             ax.bar(pos, est, width, color=color, label=label, yerr=yerr, capsize=2, ecolor="black")
-            if column == "success_rate":
+            if binary:  # a share of sessions: the rest (Time) stacked above
                 ax.bar(pos, 1.0 - est, width, bottom=est, color=color, alpha=0.3, hatch="//", edgecolor="white")
         ax.set_title(title, loc="left", fontsize=10)
         ax.set_ylabel(ylabel)
         ax.set_xticks(x, tasks)
         ax.grid(axis="y", alpha=0.3)
         ax.set_axisbelow(True)
-    axes[0, 0].set_ylim(0, 1.05)
+        if binary:
+            ax.set_ylim(0, 1.05)
     from matplotlib.patches import Patch
 
     handles = [Patch(color=c, label=l) for _, l, c in entries]
@@ -809,6 +829,7 @@ def build_leaderboard(
     and the rows under ``rows`` (for :func:`print_tables`). Same records and seed, same bytes.
     """
     out = Path(out_dir)
+    registry = _registry(registry)
     groups = group_sessions(records)
     rows = score_groups(groups, seed=seed, n_resamples=n_resamples, realism_resamples=realism_resamples, registry=registry)
     paths: dict[str, Any] = {
@@ -823,13 +844,14 @@ def build_leaderboard(
 
     failed = failed_rows(records)
     view = learner_matrix.learner_view(groups, seed=seed)
-    atomic_write_text(paths["md"], render_markdown(rows) + render_failed_markdown(failed) + learner_matrix.render_markdown(view))
+    atomic_write_text(paths["md"], render_markdown(rows, registry) + render_failed_markdown(failed)
+                      + learner_matrix.render_markdown(view))
     atomic_write_text(paths["csv"], render_csv(rows))
     atomic_write_text(paths["json"], render_json([*rows, *failed, *view]))
-    atomic_write_text(paths["html"], render_html(rows, learner_matrix.render_html(view)))
+    atomic_write_text(paths["html"], render_html(rows, learner_matrix.render_html(view), registry))
     scope = _figure_scope(groups)
-    series = select_series(scope, figure_teachers)
-    plot_fig4(scope, series, paths["fig4"])
+    series = select_series(scope, figure_teachers, registry=registry)
+    plot_fig4(scope, series, paths["fig4"], registry)
     plot_fig5(scope, series, paths["fig5"])
     paths["rows"] = rows
     paths["learner_view"] = view

@@ -216,6 +216,9 @@ class LearnerSpec:
         return resolve(self.batch_factory)(n=n, state_index=state_index, rngs=rngs, **self.resolved_params(overrides))
 
 
+HUMAN_TESTS: tuple[str, ...] = ("fisher", "mann_whitney")
+
+
 @dataclass(frozen=True)
 class MetricSpec:
     """A metric. ``kind`` is predictive | downstream | realism.
@@ -223,6 +226,23 @@ class MetricSpec:
     fn: callable or lazy ``"module:attr"``. Downstream metrics take one session record's
         outcome mapping; realism metrics take (simulated sessions, human sessions); predictive
         metrics take (y_true, y_pred). Each returns a float (NaN when undefined).
+    higher_is_better: the direction, used wherever the metric ranks or is optimised.
+
+    How the leaderboard lays the metric out (columns appear in registration order;
+    docs/metrics-and-leaderboard.md):
+
+    rank: the metric's place in its table's ranking key (1 ranks, 2 breaks ties, ...; None: it
+        does not rank). Realism and downstream metrics rank the leaderboard, whose rank-1 metric
+        must be a realism metric (it is compared with the human ceiling); the rank-1 predictive
+        metric heads the predictive table (``hirlbench tune``'s default objective).
+    column: the column it fills in leaderboard rows (default: ``name``).
+    label: its column header in the Markdown, HTML and terminal tables ('' : CSV and JSON only).
+    digits: decimals shown in those tables.
+    terminal: also shown in the terminal table.
+    human_test: teacher vs human test per session value, in column ``p_<name>``: ``"fisher"``
+        (a 0/1 outcome) or ``"mann_whitney"``; None: no test.
+    test_label: the header of that p-value column.
+    figure: ``(panel title, y axis label)`` of its panel in the teacher-vs-human figure (fig4).
     """
 
     name: str
@@ -232,6 +252,14 @@ class MetricSpec:
     description: str
     version: int = 1
     plugin: str = ""
+    rank: int | None = None
+    column: str = ""
+    label: str = ""
+    digits: int = 2
+    terminal: bool = False
+    human_test: Literal["fisher", "mann_whitney"] | None = None
+    test_label: str = ""
+    figure: tuple[str, str] | None = None
 
     def __post_init__(self) -> None:
         _check_name("metric", self.name)
@@ -240,6 +268,22 @@ class MetricSpec:
             raise RegistryError(
                 f"metric {self.name!r}: kind must be predictive, downstream or realism, got {self.kind!r}"
             )
+        if self.rank is not None and (isinstance(self.rank, bool) or not isinstance(self.rank, int) or self.rank < 1):
+            raise RegistryError(f"metric {self.name!r}: rank must be a positive int or None, got {self.rank!r}")
+        if self.human_test is not None and self.human_test not in HUMAN_TESTS:
+            raise RegistryError(
+                f"metric {self.name!r}: human_test must be one of {', '.join(HUMAN_TESTS)} or None, got {self.human_test!r}"
+            )
+
+    @property
+    def column_name(self) -> str:
+        """The leaderboard column the metric fills."""
+        return self.column or self.name
+
+    @property
+    def binary(self) -> bool:
+        """Whether its per-session value is a 0/1 outcome (it is tested with Fisher's exact test)."""
+        return self.human_test == "fisher"
 
     def __call__(self, *args: Any, **kwargs: Any) -> float:
         return resolve(self.fn)(*args, **kwargs)
@@ -328,6 +372,21 @@ class Registry:
         """The tasks a run, a generated dataset or a tuning objective covers when none is named:
         every registered task, in registration order."""
         return [spec.name for spec in self.in_registration_order("tasks")]
+
+    def metrics_of(self, *kinds: str) -> list[MetricSpec]:
+        """The metrics of ``kinds``, in registration order (the order the leaderboard lays them out)."""
+        return [m for m in self.in_registration_order("metrics") if m.kind in kinds]
+
+    def ranking(self, *kinds: str) -> list[MetricSpec]:
+        """The metrics of ``kinds`` that rank, in ranking-key order (``MetricSpec.rank``)."""
+        return sorted((m for m in self.metrics_of(*kinds) if m.rank is not None), key=lambda m: m.rank)
+
+    def headline(self, kind: str) -> MetricSpec:
+        """The rank-1 metric of ``kind`` (the leaderboard's realism score, the predictive headline)."""
+        ranked = self.ranking(kind)
+        if not ranked:
+            raise UnknownNameError(f"no {kind} metric is registered with rank=1 (is the hirlbench_metrics plugin disabled?)")
+        return ranked[0]
 
     def default_learner(self) -> str:
         """The learner sessions use when none is named: the first one registered."""

@@ -11,15 +11,17 @@ whose ``key`` is already present.
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import re
 import subprocess
 import tempfile
+from contextlib import contextmanager
 from functools import lru_cache
 from importlib import metadata
 from pathlib import Path
-from typing import Any, Iterable, Iterator
+from typing import Any, BinaryIO, Iterator
 
 import numpy as np
 import pandas as pd
@@ -117,9 +119,9 @@ def human_sessions(frame: pd.DataFrame) -> list[dict[str, Any]]:
                 "metrics": {
                     "outcome": str(row["outcome"]),
                     "success": bool(row["outcome"] == "Done"),
-                    "attempts": _num(row["attempts"]),
-                    "time_to_completion": _num(row["time_to_completion"]),
-                    "total_reward": _num(row["total_reward"]),
+                    "attempts": json_number(row["attempts"]),
+                    "time_to_completion": json_number(row["time_to_completion"]),
+                    "total_reward": json_number(row["total_reward"]),
                     "demo_steps": int(row["demo_steps"]),
                     "demonstrations": int(row["demonstrations"]),
                     "feedback": int(row["feedback"]),
@@ -132,10 +134,14 @@ def human_sessions(frame: pd.DataFrame) -> list[dict[str, Any]]:
     return out
 
 
-def _num(v: Any) -> float | None:
-    if v is None or (isinstance(v, float) and np.isnan(v)) or pd.isna(v):
+def json_number(value: Any, significant: int | None = None) -> float | None:
+    """A JSON-ready number: None for missing, NaN or infinite; rounded to ``significant`` digits if given."""
+    if value is None or pd.isna(value):
         return None
-    return float(v)
+    x = float(value)
+    if not math.isfinite(x):
+        return None
+    return float(f"{x:.{significant}g}") if significant else x
 
 
 _PART_NAME = re.compile(r"^[0-9a-f]{40}\.json$")
@@ -240,22 +246,30 @@ def _loads(text: str, where: str) -> dict[str, Any]:
     return rec
 
 
-def atomic_write_bytes(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temp file in the same folder and ``os.replace``."""
+@contextmanager
+def atomic_open(path: str | Path) -> Iterator[BinaryIO]:
+    """A binary file to write ``path``'s new content into: a temp file in the same folder, synced
+    and moved onto ``path`` with ``os.replace`` when the block ends, removed if it raises. Readers
+    never see a half-written file; an interrupted write leaves the old one."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
+            yield fh
             fh.flush()
             os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; results are meant to be shared
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600; results and datasets are meant to be shared
         os.replace(tmp, path)
     except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (:func:`atomic_open`)."""
+    with atomic_open(path) as fh:
+        fh.write(data)
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:
@@ -263,8 +277,9 @@ def atomic_write_text(path: str | Path, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
-def iter_records(records: Iterable[dict], kind: str) -> Iterator[dict]:
-    return (r for r in records if r.get("kind") == kind)
+def json_ready(value: Any) -> Any:
+    """A plain JSON copy of ``value`` (NumPy values converted by :func:`jsonable`): what a record stores."""
+    return json.loads(json.dumps(value, default=jsonable))
 
 
 def jsonable(obj: Any) -> Any:

@@ -1,10 +1,11 @@
 """Hyper-parameter tuning of learned teachers with Optuna (``hirlbench tune``).
 
-An objective is a function ``objective(spec, params, dataset, protocol, seed) -> float`` in
-:data:`OBJECTIVES`. ``macro_f1`` scores a candidate by macro-F1 averaged over
-:data:`INNER_FOLDS` inner splits of the protocol's *training* rows (participants held out for
-``grouped``/``decision``, stratified rows for ``paper``), so tuning never sees the test rows that
-``hirlbench evaluate`` scores with the same seed.
+An objective is a function ``objective(spec, params, dataset, protocol, seed) -> float``
+(:func:`objectives`). Every registered predictive metric is one, named after it (macro-F1 for the
+built-ins, the default): it scores a candidate by that metric averaged over :data:`INNER_FOLDS`
+inner splits of the protocol's *training* rows (participants held out for ``grouped``/``decision``,
+stratified rows for ``paper``), so tuning never sees the test rows that ``hirlbench evaluate``
+scores with the same seed. ``realism`` scores short deployments with the registered realism score.
 
 Studies live in a storage (a journal file by default, an RDB URL on request) and resume: the
 trial count asked for is the **total** of finished trials, so rerunning with the same count does
@@ -23,8 +24,8 @@ import numpy as np
 
 from hirlbench.data.catalog import Dataset
 from hirlbench.data.features import compute_features
-from hirlbench.evaluate import EvaluationError, check_protocol, label_codes, resolve_params, scores, split
-from hirlbench.registry import TeacherSpec, resolve, unknown_message
+from hirlbench.evaluate import EvaluationError, check_protocol, label_codes, resolve_params, split
+from hirlbench.registry import MetricSpec, TeacherSpec, resolve, unknown_message
 from hirlbench.results import atomic_write_text
 
 INNER_FOLDS = 3
@@ -58,10 +59,10 @@ def _inner_seed(seed: int, fold: int) -> int:
     return int(np.random.SeedSequence([seed, fold]).generate_state(1)[0])
 
 
-def macro_f1_objective(
-    spec: TeacherSpec, params: Mapping[str, Any], dataset: Dataset, protocol: str, seed: int
+def predictive_objective(
+    metric: MetricSpec, spec: TeacherSpec, params: Mapping[str, Any], dataset: Dataset, protocol: str, seed: int
 ) -> float:
-    """Mean macro-F1 over :data:`INNER_FOLDS` inner splits of the protocol's training rows."""
+    """Mean of the predictive ``metric`` over :data:`INNER_FOLDS` inner splits of the protocol's training rows."""
     frame = dataset.frame
     outer_train, _ = split(frame, protocol, seed)
     inner = frame.iloc[outer_train]
@@ -74,13 +75,21 @@ def macro_f1_objective(
         train, test = split(inner, inner_protocol, _inner_seed(seed, fold))
         model = resolve(spec.factory)(**resolved)
         model.fit(X[train], y[train])
-        values.append(scores(y[test], np.asarray(model.predict(X[test])).astype(int))["macro_f1"])
+        values.append(metric(y[test], np.asarray(model.predict(X[test])).astype(int)))
     return float(np.mean(values))
+
+
+def macro_f1_objective(
+    spec: TeacherSpec, params: Mapping[str, Any], dataset: Dataset, protocol: str, seed: int
+) -> float:
+    """:func:`predictive_objective` of the headline predictive metric (macro-F1)."""
+    from hirlbench.plugins import get_registry
+
+    return predictive_objective(get_registry().headline("predictive"), spec, params, dataset, protocol, seed)
 
 
 #: short deployments scored by the realism objective (kinematic backend: the same grid MDP)
 REALISM_SESSIONS = 10
-REALISM_TASKS = ("reach", "reach_obstacle", "sequential")
 REALISM_FOLDS = 5
 
 
@@ -93,9 +102,10 @@ def realism_objective(
     the candidate is cross-fitted as ``hirlbench run`` does it: :data:`REALISM_FOLDS` folds of
     participants, each fold's model fitted on the other folds' decision points and deployed
     (its decision rule, the per-task content of its training participants) in the sessions
-    ``i`` with ``i % folds == k``, ``REALISM_SESSIONS`` sessions per task on the kinematic
-    backend; the pooled sessions are compared with every inner participant's sessions by the
-    registered ``realism_score``; the objective is the mean over tasks.
+    ``i`` with ``i % folds == k``, ``REALISM_SESSIONS`` sessions per task (every registered task)
+    on its fastest backend; the pooled sessions are compared with every inner participant's
+    sessions by the registered realism score (the rank-1 realism metric); the objective is the
+    mean over tasks.
     """
     from hirlbench.run import session_seed
     from hirlbench.compile import compile_model
@@ -118,10 +128,11 @@ def realism_objective(
         (compile_model(model), content_policies(inner[~who.isin(held)]))
         for model, held in zip(models, record["fold_participants"])
     ]
-    score = reg.metric("realism_score")
+    score = reg.headline("realism")
     values = []
-    for task in REALISM_TASKS:
-        env = reg.task(task).make(backend="kinematic")
+    for task in reg.default_tasks():
+        spec_ = reg.task(task)
+        env = spec_.make(backend=spec_.fastest_backend)
         sims = []
         for i in range(REALISM_SESSIONS):
             predictor, policies = deployed[i % folds]
@@ -135,34 +146,48 @@ def realism_objective(
     return float(np.mean(values)) if values else float("nan")
 
 
-OBJECTIVES: dict[str, Objective] = {
-    "macro_f1": Objective(
-        "macro_f1",
-        macro_f1_objective,
-        "maximize",
-        f"mean macro-F1 over {INNER_FOLDS} inner splits of the protocol's training rows",
-    ),
-    "realism": Objective(
-        "realism",
-        realism_objective,
-        "maximize",
-        f"realism score of {REALISM_SESSIONS} cross-fitted kinematic sessions per task vs the inner participants",
-    ),
-}
-#: objectives named in the design whose implementation lands with another part of hirlbench
-PLANNED_OBJECTIVES: dict[str, str] = {}
+REALISM_OBJECTIVE = "realism"
+
+
+def _direction(metric: MetricSpec) -> str:
+    return "maximize" if metric.higher_is_better else "minimize"
+
+
+def objectives(registry: Any = None) -> dict[str, Objective]:
+    """Every objective by name: one per registered predictive metric (the headline first), and ``realism``."""
+    from functools import partial
+
+    if registry is None:
+        from hirlbench.plugins import get_registry
+
+        registry = get_registry()
+    predictive = registry.ranking("predictive") + [m for m in registry.metrics_of("predictive") if m.rank is None]
+    out = {
+        m.name: Objective(m.name, partial(predictive_objective, m), _direction(m),
+                          f"mean {m.name} over {INNER_FOLDS} inner splits of the protocol's training rows")
+        for m in predictive
+    }
+    score = registry.headline("realism")
+    out[REALISM_OBJECTIVE] = Objective(
+        REALISM_OBJECTIVE, realism_objective, _direction(score),
+        f"{score.name} of {REALISM_SESSIONS} cross-fitted sessions per task vs the inner participants",
+    )
+    return out
+
+
+def default_objective() -> str:
+    """The objective ``hirlbench tune`` uses when none is named: the headline predictive metric."""
+    from hirlbench.plugins import get_registry
+
+    return get_registry().headline("predictive").name
 
 
 def get_objective(name: str) -> Objective:
     """The objective called ``name``; a one-sentence :class:`TuneError` otherwise."""
-    if name in OBJECTIVES:
-        return OBJECTIVES[name]
-    if name in PLANNED_OBJECTIVES:
-        raise TuneError(
-            f"objective {name!r} is not available yet ({PLANNED_OBJECTIVES[name]}); "
-            f"available: {', '.join(OBJECTIVES)}"
-        )
-    raise TuneError(unknown_message("objective", name, OBJECTIVES).split(" (see")[0])
+    known = objectives()
+    if name in known:
+        return known[name]
+    raise TuneError(unknown_message("objective", name, known).split(" (see")[0])
 
 
 def study_name(spec: TeacherSpec, objective: str, protocol: str, seed: int, dataset: Dataset) -> str:
@@ -254,7 +279,7 @@ def tune(
     spec: TeacherSpec,
     dataset: Dataset,
     n_trials: int,
-    objective: str = "macro_f1",
+    objective: str | None = None,
     protocol: str = "grouped",
     storage: str | None = None,
     out_dir: str | Path = DEFAULT_OUT,
@@ -268,6 +293,7 @@ def tune(
     import optuna
     from optuna.study import MaxTrialsCallback
 
+    objective = objective or default_objective()
     obj = get_objective(objective)
     check_protocol(protocol)
     resolve_params(spec, None, seed)  # learned, and its defaults fit the factory
