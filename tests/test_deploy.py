@@ -9,7 +9,8 @@ import pandas as pd
 import pytest
 
 from hirlbench import Demonstration, Feedback
-from hirlbench.deploy import ContentPolicy, DeployedTeacher, HumanRateTeacher, answer
+from hirlbench.deploy import ContentPolicy, DeployedTeacher, answer
+from hirlbench_teachers.human_rate import HumanRateTeacher
 from hirlbench.plugins import get_registry
 from hirlbench.session import SessionConfig, run_session
 from hirlbench.teaching import DEMONSTRATION, FEEDBACK, NONE

@@ -4,7 +4,7 @@ from hirlbench import TeacherSpec, hookimpl
 
 HUMAN_RATE = TeacherSpec(
     name="human_rate",
-    factory="hirlbench.deploy:HumanRateTeacher",
+    factory="hirlbench_teachers.human_rate:HumanRateTeacher",
     family="scripted",
     description="Intervenes at random with the dataset's decision-point label rates, content policy answers (baseline).",
     version=2,

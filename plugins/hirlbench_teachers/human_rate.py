@@ -1,0 +1,48 @@
+"""The ``human_rate`` baseline: intervenes at random with the dataset's label rates, answering
+with the paper's content policy (:mod:`hirlbench.deploy`)."""
+
+from __future__ import annotations
+
+from collections import Counter
+from typing import Any
+
+import numpy as np
+
+from hirlbench.deploy import answer
+from hirlbench.teaching import SessionContext, StepContext
+
+
+class HumanRateTeacher:
+    """Intervenes at random with the dataset's label frequencies, answering with the content policy.
+
+    The baseline a learned decision model must beat: same content, no model of *when*.
+    Needs the run's content policy (``session_context.extra["content_policy"]``).
+    """
+
+    def reset(self, session_context: SessionContext) -> None:
+        policy = session_context.extra.get("content_policy")
+        if policy is None:
+            raise ValueError("teacher 'human_rate' needs a dataset: run it through `hirlbench run`")
+        self.policy = policy
+        self.rng = session_context.rng
+        share = policy.label_share
+        self.p = np.array([share["none"], share["demonstration"], share["feedback"]], dtype=float)
+        self.p /= self.p.sum()
+        self.sources = Counter()
+
+    def decide(self, ctx: StepContext):
+        label = int(self.rng.choice(3, p=self.p))
+        return answer(label, ctx, self.policy, self.rng, self.sources)
+
+    @staticmethod
+    def decide_batch(teachers: "list[HumanRateTeacher]", batch: Any) -> dict[int, Any]:
+        """:meth:`decide` for many sessions: the label draws as one inverse-CDF step."""
+        from hirlbench.batch_rng import inverse_cdf
+
+        p = np.stack([t.p for t in teachers])
+        labels = inverse_cdf(p, np.array([t.rng.random() for t in teachers]))
+        out = {}
+        for w in np.flatnonzero(labels != 0).tolist():
+            t = teachers[w]
+            out[w] = answer(int(labels[w]), batch.context(w), t.policy, t.rng, t.sources)
+        return out
