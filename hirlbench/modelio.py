@@ -12,8 +12,6 @@ file's content. XGBoost models round-trip through skops as their own serialised 
 from __future__ import annotations
 
 import importlib
-import os
-import tempfile
 from pathlib import Path
 from typing import Any, Iterable
 
@@ -57,16 +55,11 @@ def save_model(model: Any, path: str | Path) -> Path:
     """Write ``model`` to ``path`` in the skops format (temp file + rename: never half-written)."""
     import skops.io as sio
 
+    from hirlbench.results import atomic_open
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        sio.dump(model, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_open(path) as fh:
+        sio.dump(model, fh)
     return path
 
 
@@ -82,11 +75,6 @@ def _is_allowed_class(type_name: str, trusted: frozenset[str] | set[str] = froze
     except (ImportError, AttributeError):
         return False
     return isinstance(obj, type) and f"{obj.__module__}.{obj.__qualname__}" == type_name
-
-
-def untrusted_types(path: str | Path, trusted: Iterable[str] = ()) -> list[str]:
-    """The types in the file at ``path`` that neither skops nor the allow-list trusts."""
-    return _refused(Path(path).read_bytes(), set(trusted))
 
 
 def _refused(data: bytes, trusted: set[str]) -> list[str]:

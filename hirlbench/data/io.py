@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import hashlib
 import os
-import tempfile
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Literal
+from typing import Iterator, Literal
 
 import pandas as pd
 import pyarrow as pa
@@ -35,6 +35,9 @@ FORMAT_ATTR = "hirlbench_format"
 #: schema columns read from CSV as text, so ids such as "007" or "1" stay strings
 _TEXT_COLUMNS = {name: "str" for name, kind in COLUMNS.items() if kind in ("str", "label", "optional-str")}
 _SNIFF_BYTES = 64 * 1024
+#: how every CSV dataset file is read (whole or in chunks)
+CSV_OPTIONS = {"encoding": "utf-8-sig", "dtype": _TEXT_COLUMNS, "keep_default_na": False, "na_values": [""],
+               "low_memory": False}
 
 
 def table_format(path: str | os.PathLike[str]) -> TableFormat:
@@ -80,28 +83,14 @@ def write_table(df: pd.DataFrame, path: str | os.PathLike[str]) -> Path:
         raise DatasetError(
             f"Cannot write {p}: the file name must end in .parquet, .pq or .csv to choose the format."
         )
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
-    tmp = Path(tmp_name)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            if suffix in PARQUET_SUFFIXES:
-                table = pa.Table.from_pandas(_plain(df), preserve_index=False)
-                pq.write_table(
-                    table,
-                    fh,
-                    compression=PARQUET_COMPRESSION,
-                    compression_level=PARQUET_COMPRESSION_LEVEL,
-                )
-            else:
-                df.to_csv(fh, index=False, encoding="utf-8", lineterminator="\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; a dataset is meant to be read by others
-        os.replace(tmp, p)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    from hirlbench.results import atomic_open
+
+    with atomic_open(p) as fh:
+        if suffix in PARQUET_SUFFIXES:
+            table = pa.Table.from_pandas(_plain(df), preserve_index=False)
+            pq.write_table(table, fh, compression=PARQUET_COMPRESSION, compression_level=PARQUET_COMPRESSION_LEVEL)
+        else:
+            df.to_csv(fh, index=False, encoding="utf-8", lineterminator="\n")
     return p
 
 
@@ -154,20 +143,24 @@ def _read_csv(p: Path) -> pd.DataFrame:
             head = fh.read(_SNIFF_BYTES)
     except OSError as exc:
         raise DatasetError(f"Dataset file {p} cannot be read: {exc.strerror or exc}.") from exc
+    refuse_binary(p, head)
+    with csv_errors(p):
+        return pd.read_csv(p, **CSV_OPTIONS)
+
+
+def refuse_binary(p: Path, head: bytes) -> None:
+    """A file whose first bytes hold a NUL is no CSV text: one sentence naming it."""
     if b"\x00" in head:
         raise DatasetError(
-            f"Dataset file {p} is not a table: it holds binary data (NUL bytes), "
-            "neither Parquet nor UTF-8 CSV."
+            f"Dataset file {p} is not a table: it holds binary data (NUL bytes), neither Parquet nor UTF-8 CSV."
         )
+
+
+@contextmanager
+def csv_errors(p: Path) -> Iterator[None]:
+    """Turn what pandas raises on a bad CSV file into one :class:`DatasetError` sentence naming it."""
     try:
-        return pd.read_csv(
-            p,
-            encoding="utf-8-sig",
-            dtype=_TEXT_COLUMNS,
-            keep_default_na=False,
-            na_values=[""],
-            low_memory=False,
-        )
+        yield
     except UnicodeDecodeError as exc:
         raise DatasetError(f"Dataset file {p} is not UTF-8 text: {_first_bad_byte(p)}.") from exc
     except pd.errors.EmptyDataError as exc:

@@ -19,7 +19,7 @@ from typing import Any, Callable, Iterable, Iterator
 import pandas as pd
 
 from hirlbench.data.errors import DatasetError
-from hirlbench.data.io import _TEXT_COLUMNS, _check_file, _one_line, table_format
+from hirlbench.data.io import _SNIFF_BYTES, CSV_OPTIONS, _check_file, _one_line, csv_errors, refuse_binary, table_format
 
 CHUNK_ROWS = 100_000
 SESSION = "session_id"
@@ -45,25 +45,12 @@ def _parquet_chunks(path: Path, rows: int, progress: Callable[[int, int], None])
 def _csv_chunks(path: Path, rows: int, progress: Callable[[int, int], None]) -> Iterator[pd.DataFrame]:
     total = path.stat().st_size
     with path.open("rb") as fh:
-        if b"\x00" in fh.read(64 * 1024):
-            raise DatasetError(
-                f"Dataset file {path} is not a table: it holds binary data (NUL bytes), neither Parquet nor UTF-8 CSV."
-            )
+        refuse_binary(path, fh.read(_SNIFF_BYTES))
         fh.seek(0)
-        try:
-            reader = pd.read_csv(
-                fh, encoding="utf-8-sig", dtype=_TEXT_COLUMNS, keep_default_na=False, na_values=[""],
-                chunksize=rows, low_memory=False,
-            )
-            for frame in reader:
+        with csv_errors(path):
+            for frame in pd.read_csv(fh, chunksize=rows, **CSV_OPTIONS):
                 progress(min(fh.tell(), total), total)
                 yield frame
-        except UnicodeDecodeError as exc:
-            raise DatasetError(f"Dataset file {path} is not UTF-8 text ({_one_line(exc)}).") from exc
-        except pd.errors.EmptyDataError as exc:
-            raise DatasetError(f"Dataset file {path} has no header line: expected a CSV table with a header.") from exc
-        except (pd.errors.ParserError, ValueError, OSError) as exc:
-            raise DatasetError(f"Dataset file {path} is not a well-formed CSV table ({_one_line(exc)}).") from exc
 
 
 class _NotContiguous(Exception):

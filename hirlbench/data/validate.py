@@ -443,28 +443,26 @@ def _check_gaps(d, ctx: _Context, sessions, episodes, steps, prev_episode: pd.Se
     A gap (episode 1 then 7) would inflate the attempts derived from the rows; a missing step
     would shorten an episode's time.
     """
-    first_row = prev_episode.isna().to_numpy()
-    pe = prev_episode.to_numpy(dtype=float, na_value=np.nan)
-    bad = (first_row & (episodes != 1)) | (~first_row & (episodes > pe + 1))
+    _check_counting(
+        ctx, "episode", "must count 1, 2, 3 ... within a session_id without gaps", episodes, prev_episode,
+        lambda i: f"session {_show(sessions[i])} starts at episode {episodes[i]}",
+        lambda i, before: f"episode {episodes[i]} after episode {before} in session {_show(sessions[i])}",
+    )
+    _check_counting(
+        ctx, "step", "must count 1, 2, 3 ... within each (session_id, episode) without missing steps", steps, prev_step,
+        lambda i: f"episode {episodes[i]} of session {_show(sessions[i])} starts at step {steps[i]}",
+        lambda i, before: f"step {steps[i]} after step {before} in session {_show(sessions[i])}, episode {episodes[i]}",
+    )
+
+
+def _check_counting(ctx: _Context, column: str, rule: str, values: np.ndarray, previous: pd.Series,
+                    starts_wrong: Callable[[int], str], skips: Callable[[int, int], str]) -> None:
+    """``values`` start at 1 where ``previous`` is missing and otherwise grow by at most 1 from it."""
+    first = previous.isna().to_numpy()
+    before = previous.to_numpy(dtype=float, na_value=np.nan)
+    bad = (first & (values != 1)) | (~first & (values > before + 1))
     if bad.any():
-        ctx.fail(
-            "episode",
-            "must count 1, 2, 3 ... within a session_id without gaps",
-            np.flatnonzero(bad),
-            lambda i: (f"session {_show(sessions[i])} starts at episode {episodes[i]}" if first_row[i]
-                       else f"episode {episodes[i]} after episode {int(pe[i])} in session {_show(sessions[i])}"),
-        )
-    first_step = prev_step.isna().to_numpy()
-    ps = prev_step.to_numpy(dtype=float, na_value=np.nan)
-    bad = (first_step & (steps != 1)) | (~first_step & (steps > ps + 1))
-    if bad.any():
-        ctx.fail(
-            "step",
-            "must count 1, 2, 3 ... within each (session_id, episode) without missing steps",
-            np.flatnonzero(bad),
-            lambda i: (f"episode {episodes[i]} of session {_show(sessions[i])} starts at step {steps[i]}" if first_step[i]
-                       else f"step {steps[i]} after step {int(ps[i])} in session {_show(sessions[i])}, episode {episodes[i]}"),
-        )
+        ctx.fail(column, rule, np.flatnonzero(bad), lambda i: starts_wrong(i) if first[i] else skips(i, int(before[i])))
 
 
 def _check_budgets(d: pd.DataFrame, ctx: _Context, is_demo: np.ndarray, is_fb: np.ndarray) -> None:
