@@ -57,13 +57,20 @@ def raw_panda_steps_per_second(steps: int = 2000) -> float:
     return steps / dt
 
 
-def loop_moves_per_second(task: str = "reach", sessions: int = 3) -> float:
+def _task(tag: str | None = None) -> str:
+    """The task a measurement runs on when none is given: the first registered one (with ``tag``)."""
+    from hirlbench.plugins import get_registry
+
+    return get_registry().task_with(tag)
+
+
+def loop_moves_per_second(task: str | None = None, sessions: int = 3) -> float:
     """Teaching-loop moves/s on the pybullet backend with the `none` teacher (learner included)."""
     from hirlbench.plugins import get_registry
     from hirlbench.session import run_session
 
     reg = get_registry()
-    env = reg.task(task).make(backend="pybullet")
+    env = reg.task(task or _task()).make(backend="pybullet")
     moves = 0
     t = time.perf_counter()
     for s in range(sessions):
@@ -160,8 +167,9 @@ def _timed_chunk(task: str, teacher: str, indices) -> float:
     return time.perf_counter() - started
 
 
-def parallel_speedup(workers: int = 2, sessions: int = 60, teacher: str = "huang", task: str = "sequential") -> dict[str, float]:
-    """Sessions/s of the pybullet backend with ``workers`` loky processes vs one.
+def parallel_speedup(workers: int = 2, sessions: int = 60, teacher: str = "huang", task: str | None = None) -> dict[str, float]:
+    """Sessions/s of the pybullet backend with ``workers`` loky processes vs one (default task: a
+    ``multi_target`` one, whose sessions are the longest).
 
     Also where the missing speed-up goes: ``busy_share`` is the workers' summed busy time over
     ``workers`` x wall time (low: dispatch, pickling, idle workers); ``worker_slowdown`` is
@@ -170,6 +178,7 @@ def parallel_speedup(workers: int = 2, sessions: int = 60, teacher: str = "huang
     """
     from joblib import Parallel, delayed
 
+    task = task or _task("multi_target")
     n_chunks = workers * 6  # several chunks per worker, so unequal sessions even out
     chunks = [list(range(i, sessions, n_chunks)) for i in range(n_chunks)]
     with Parallel(n_jobs=workers) as pool:
@@ -202,7 +211,7 @@ def _vector_chunk(plan_file: str, task: str, seeds: list, batch_size: int) -> tu
 
 
 def sessions_per_hour(
-    teacher: str = "layered_rf", task: str = "reach_obstacle", sessions: int = 4000,
+    teacher: str = "layered_rf", task: str | None = None, sessions: int = 4000,
     workers: int | None = None, batch_size: int = 250,
 ) -> dict[str, Any]:
     """Steady-state sessions per hour of the vectorised kinematic loop on ``workers`` processes (default: all cores).
@@ -218,6 +227,7 @@ def sessions_per_hour(
     from hirlbench.run import session_seed
 
     workers = workers or os.cpu_count() or 1
+    task = task or _task("obstacle")
     plan = learned_plan(teacher)
     with tempfile.TemporaryDirectory() as tmp:
         plan_file = os.path.join(tmp, "plan.pkl")
@@ -246,8 +256,9 @@ def run_bench(quick: bool = False) -> dict[str, Any]:
     from hirlbench.session import run_sessions as run_sessions_vectorised
 
     n_kin = 200 if quick else 1000
-    kin = measure_throughput("reach_obstacle", "layered_rf", n_kin)
-    kin_s = measure_throughput("reach_obstacle", "oracle", n_kin)
+    detour = _task("obstacle")
+    kin = measure_throughput(detour, "layered_rf", n_kin)
+    kin_s = measure_throughput(detour, "oracle", n_kin)
     par = parallel_speedup(workers=min(2, os.cpu_count() or 1), sessions=24 if quick else 60)
     sph = sessions_per_hour(sessions=1000 if quick else 4000)
     rf = {k: v for k, v in latency.items() if k.endswith("rf")} or latency
@@ -259,13 +270,13 @@ def run_bench(quick: bool = False) -> dict[str, Any]:
     def pybullet_loop():
         from hirlbench.plugins import get_registry
 
-        env = get_registry().task("reach").make(backend="pybullet")
+        env = get_registry().task(_task()).make(backend="pybullet")
         run_session(env, get_registry().teacher("none").build(), seed=0, record_rows=True)
         env.close()
 
     from hirlbench.run import session_seed
 
-    seeds = [session_seed(0, "reach_obstacle", i) for i in range(250)]
+    seeds = [session_seed(0, detour, i) for i in range(250)]
     plan = learned_plan("layered_rf")
     w = latency[worst]
     walk = w.get("first_stage_us")
@@ -276,8 +287,8 @@ def run_bench(quick: bool = False) -> dict[str, Any]:
             + (f", of which {walk:.1f} us is the first stage's kernel call (walk + its Python wrapper)" if walk else "")
             + f"; backends {'/'.join(w['backends'])}; the unpruned forests' node loads (memory latency)"
         ),
-        "kinematic_speedup": "vectorised layered_rf loop: " + _describe(profile_shares(lambda: run_sessions_vectorised("reach_obstacle", plan, seeds, batch_size=250))),
-        "kinematic_speedup_scripted": "vectorised oracle loop: " + _describe(profile_shares(lambda: run_sessions_vectorised("reach_obstacle", "oracle", seeds, batch_size=250))),
+        "kinematic_speedup": "vectorised layered_rf loop: " + _describe(profile_shares(lambda: run_sessions_vectorised(detour, plan, seeds, batch_size=250))),
+        "kinematic_speedup_scripted": "vectorised oracle loop: " + _describe(profile_shares(lambda: run_sessions_vectorised(detour, "oracle", seeds, batch_size=250))),
         "parallel_speedup": (
             f"{par['workers']} workers over {par['sessions']} pybullet sessions: {par['one_worker_s']:.2f} s -> "
             f"{par['n_workers_s']:.2f} s; workers busy {par['busy_share']:.0%} of the wall time (the rest: dispatch, "
@@ -377,7 +388,7 @@ def _is_learned(teacher: Any) -> bool:
 
 
 def measure_throughput(
-    task: str = "reach",
+    task: str | None = None,
     teacher: Any = "none",
     n_sessions: int = 1000,
     *,
@@ -403,6 +414,7 @@ def measure_throughput(
     from hirlbench.session import SessionConfig, run_session, run_sessions
 
     config = config or SessionConfig()
+    task = task or _task()
     learned = _is_learned(teacher)
     name = teacher if isinstance(teacher, str) else type(teacher).__name__
     plan = (learned_plan(teacher) if isinstance(teacher, str) else teacher) if learned else None
@@ -455,7 +467,7 @@ def measure_throughput(
 
 
 def measure_scaling(
-    task: str = "reach",
+    task: str | None = None,
     teacher: Any = "none",
     sizes: Sequence[int] = (250, 500, 1000),
     time_limits: Sequence[float] = (150.0, 300.0, 600.0),
@@ -470,6 +482,7 @@ def measure_scaling(
     from hirlbench.run import session_seed
     from hirlbench.session import SessionConfig, run_sessions
 
+    task = task or _task()
     plan = learned_plan(teacher) if _is_learned(teacher) and isinstance(teacher, str) else teacher
     runs = [(n, None) for n in sizes] + [(max(sizes), float(t)) for t in time_limits]
     rows = []

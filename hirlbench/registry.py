@@ -101,6 +101,9 @@ class TaskSpec:
         returns a list of dicts, one per self-check of the task's backends, each with ``check``
         (what is checked, a short sentence), ``ok`` (bool) and any measured numbers
         (``hirlbench tasks check`` prints them and exits 1 when one is not ok).
+    tags: snake_case features of the task (e.g. ``obstacle``, ``multi_target``); tools that need
+        a task of some kind pick the first registered task with the tag (``Registry.task_with``),
+        so the core names none.
     """
 
     name: str
@@ -114,10 +117,13 @@ class TaskSpec:
     batch_backends: tuple[str, ...] = ()
     check: Callable[..., Any] | str | None = None
     plugin: str = ""
+    tags: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         _check_name("task", self.name)
         _check_version("task", self.name, self.version)
+        for tag in self.tags:
+            _check_name(f"task {self.name!r} tag", tag)
 
     def check_capabilities(self, plugin: str) -> None:
         """Refuse, in one sentence naming ``plugin``, capabilities the spec declares but cannot serve.
@@ -387,6 +393,13 @@ class Registry:
         if not ranked:
             raise UnknownNameError(f"no {kind} metric is registered with rank=1 (is the hirlbench_metrics plugin disabled?)")
         return ranked[0]
+
+    def task_with(self, tag: str | None = None) -> str:
+        """The first registered task tagged ``tag`` (``TaskSpec.tags``), else the first registered task."""
+        tasks = self.in_registration_order("tasks")
+        if not tasks:
+            raise UnknownNameError("no task is registered (is the hirlbench_panda plugin disabled?)")
+        return next((t.name for t in tasks if tag in t.tags), tasks[0].name)
 
     def default_learner(self) -> str:
         """The learner sessions use when none is named: the first one registered."""

@@ -15,19 +15,22 @@ from hirlbench_panda.grid import GEOMETRIES
 FACTORY = "hirlbench_panda.envs:make_task"
 BACKENDS = ("pybullet", "kinematic")
 
-#: name -> (gymnasium id, one-line description)
-TASKS: dict[str, tuple[str, str]] = {
+#: name -> (gymnasium id, one-line description, tags)
+TASKS: dict[str, tuple[str, str, tuple[str, ...]]] = {
     "reach": (
         "hirlbench/Reach-v1",
         "Reach one fixed target with the Panda end effector on a 7x7x5 grid of 5 cm cells.",
+        (),
     ),
     "reach_obstacle": (
         "hirlbench/ReachObstacle-v1",
         "Reach a target behind a wall on the table: bumping into it is blocked and costs -2.",
+        ("obstacle",),
     ),
     "sequential": (
         "hirlbench/Sequential-v1",
         "Reach target A, then target B; the state includes which target is next.",
+        ("multi_target",),
     ),
 }
 
@@ -35,7 +38,7 @@ TASKS: dict[str, tuple[str, str]] = {
 @hookimpl
 def register_tasks(register):
     """Register the three Panda grid tasks."""
-    for name, (gym_id, description) in TASKS.items():
+    for name, (gym_id, description, tags) in TASKS.items():
         register(
             TaskSpec(
                 name=name,
@@ -48,12 +51,13 @@ def register_tasks(register):
                 batch_factory="hirlbench_panda.batch:BatchGridEnv",
                 batch_backends=("kinematic",),
                 check="hirlbench_panda.checks:check_task",
+                tags=tags,
             )
         )
 
 
 def _register_with_gymnasium() -> None:
-    for name, (gym_id, _) in TASKS.items():
+    for name, (gym_id, *_) in TASKS.items():
         if gym_id not in gymnasium.registry:  # importing twice (or reloading) must not warn
             # no max_episode_steps here: the env truncates itself, TimeLimit would only repeat it
             gymnasium.register(id=gym_id, entry_point=FACTORY, kwargs={"task": name})
