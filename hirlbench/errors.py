@@ -1,4 +1,4 @@
-"""The one root of user-facing errors, and the errors of the safety rules (DESIGN section 10).
+"""The one root of user-facing errors, and the errors of the safety rules (docs/benchmark.md).
 
 Every mistake a user can make (a bad option, file, dataset, parameter, output folder) raises a
 subclass of :class:`HirlbenchError` whose ``str()`` is one readable sentence; ``hirlbench``'s

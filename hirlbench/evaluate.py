@@ -1,6 +1,6 @@
 """Predictive evaluation of learned teachers: protocols, fitting, and the paper's Table I scores.
 
-Protocols (DESIGN section 5):
+Protocols (docs/teachers-learned.md):
 
 - ``paper``: random stratified 80/20 split over timesteps, as in the paper. Neighbouring steps
   of one session land on both sides, so it rewards memorising sessions.

@@ -87,7 +87,7 @@ class TeacherSpec:
 
 @dataclass(frozen=True)
 class TaskSpec:
-    """A task: a gymnasium environment with 6 discrete grid moves (see DESIGN section 2).
+    """A task: a gymnasium environment with 6 discrete grid moves (docs/tasks.md, ``hirlbench.contracts.Task``).
 
     factory: callable or lazy ``"module:attr"``; ``factory(backend=..., **params)`` returns the env.
     backends: the backends the factory accepts; the first is the default.

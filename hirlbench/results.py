@@ -1,4 +1,4 @@
-"""Run records: JSON lines, written atomically, resumable (DESIGN section 6).
+"""Run records: JSON lines, written atomically, resumable (docs/records.md).
 
 A run folder holds ``records.jsonl``: one ``session`` record per (teacher, task, session index),
 one ``predictive`` record per (teacher, protocol) and one ``human`` record per (dataset, task)

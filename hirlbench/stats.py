@@ -1,4 +1,4 @@
-"""Interval estimates and teacher-vs-human tests (DESIGN section 5).
+"""Interval estimates and teacher-vs-human tests (docs/metrics-and-leaderboard.md).
 
 Every aggregate is reported with a percentile bootstrap CI from a fixed seed; the seed, the number
 of resamples and the method travel with the numbers. Tests follow the paper: Mann–Whitney U for

@@ -1,7 +1,7 @@
 """The one feature function, shared by dataset generation, training and deployment.
 
 Every feature describes the moment of decision, before the step's action is executed
-(DESIGN section 2 — the paper's six features):
+(docs/dataset-schema.md — the paper's six features):
 
 =====================  =======================================================
 ``demo_followed``      cumulative demonstration steps so far / demonstration budget

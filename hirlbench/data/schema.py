@@ -1,4 +1,4 @@
-"""Dataset schema v1 (DESIGN section 4): one row per timestep of a teaching session."""
+"""Dataset schema v1 (docs/dataset-schema.md): one row per timestep of a teaching session."""
 
 from __future__ import annotations
 

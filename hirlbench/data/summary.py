@@ -1,6 +1,6 @@
 """Dataset summaries: label balance, budget use and session outcomes derived from the rows.
 
-Session outcomes follow DESIGN section 2 and :mod:`hirlbench.session`:
+Session outcomes follow docs/engine.md and :mod:`hirlbench.session`:
 
 - **Done** when some episode ended with ``episode_success`` true on a row whose label is not
   ``demonstration`` (the goal was reached by a learner-chosen action); otherwise **Time**.

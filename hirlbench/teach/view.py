@@ -74,6 +74,6 @@ def overlay(env: Any, geometry: dict[str, Any]) -> dict[str, Any] | None:
     }
 
 
-#: unit moves of the six actions (+x, -x, +y, -y, +z, -z), DESIGN section 2
+#: unit moves of the six actions (+x, -x, +y, -y, +z, -z), docs/tasks.md
 MOVES = ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))
 ACTION_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z")

@@ -1,4 +1,4 @@
-"""Realism: how close a simulated teacher's sessions are to held-out human sessions (DESIGN 5).
+"""Realism: how close a simulated teacher's sessions are to held-out human sessions (docs/metrics-and-leaderboard.md).
 
 Both arguments of every function here are lists of session dicts as they appear in records
 (docs/records.md): a ``session`` record, or one entry of a ``human`` record's ``sessions``. Each has

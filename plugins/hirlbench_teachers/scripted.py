@@ -138,7 +138,7 @@ def learner_importance(ctx: StepContext) -> float:
 def expert_rollout(env: Any, n: int) -> list[int]:
     """Up to ``n`` expert moves from the env's current state (planned on the grid, env unchanged).
 
-    Tasks without ``expert_path`` (DESIGN only requires ``expert_action()``) get a one-move plan.
+    Tasks without ``expert_path`` (the task contract only requires ``expert_action()``) get a one-move plan.
     """
     if n <= 0:
         return []
