@@ -269,16 +269,10 @@ def _as_dataset(dataset: Dataset | pd.DataFrame) -> Dataset:
     return Dataset(name="frame", path="", sha256="", frame=dataset)
 
 
-def evaluate_teacher(
-    spec: TeacherSpec,
-    dataset: Dataset | pd.DataFrame,
-    protocol: str,
-    seed: int,
-    params: Mapping[str, Any] | None = None,
-    folds: int = DEFAULT_FOLDS,
-) -> dict:
-    """Fit ``spec`` on the protocol's training rows and score it on its test rows: one record."""
-    return fit_and_score(spec, dataset, protocol, seed, params, folds)[0]
+def evaluate_teacher(spec: TeacherSpec, dataset: Dataset | pd.DataFrame, protocol: str, seed: int, **options: Any) -> dict:
+    """Fit ``spec`` on the protocol's training rows and score it on its test rows: one record
+    (``options``: ``params``, ``folds``, as :func:`fit_and_score`)."""
+    return fit_and_score(spec, dataset, protocol, seed, **options)[0]
 
 
 def fit_and_score(

@@ -404,26 +404,14 @@ def _check_order(d: pd.DataFrame, ctx: _Context) -> None:
             f"repeats {ctx.row(int(firsts[i]))}",
         )
     prev_episode = d.groupby(SESSION, sort=False)["episode"].shift()
-    bad = (d["episode"] < prev_episode).fillna(False)
-    if bad.any():
-        prev = prev_episode.to_numpy(dtype=object)
-        ctx.fail(
-            "episode",
-            "must never decrease within a session_id (rows in time order)",
-            _where(bad),
-            lambda i: f"episode {episodes[i]} after episode {_show(prev[i])} in session {_show(sessions[i])}",
-        )
+    _fail_after(ctx, "episode", "must never decrease within a session_id (rows in time order)",
+                (d["episode"] < prev_episode).fillna(False), prev_episode,
+                lambda i, before: f"episode {episodes[i]} after episode {before} in session {_show(sessions[i])}")
     prev_step = d.groupby([SESSION, "episode"], sort=False)["step"].shift()
-    bad = (d["step"] <= prev_step).fillna(False)
-    if bad.any():
-        prev = prev_step.to_numpy(dtype=object)
-        ctx.fail(
-            "step",
-            "must strictly increase within each (session_id, episode) in file order",
-            _where(bad),
-            lambda i: f"step {steps[i]} after step {_show(prev[i])} in session {_show(sessions[i])}, "
-            f"episode {episodes[i]}",
-        )
+    _fail_after(ctx, "step", "must strictly increase within each (session_id, episode) in file order",
+                (d["step"] <= prev_step).fillna(False), prev_step,
+                lambda i, before: f"step {steps[i]} after step {before} in session {_show(sessions[i])}, "
+                f"episode {episodes[i]}")
     _check_gaps(d, ctx, sessions, episodes, steps, prev_episode, prev_step)
     last_of_episode = ~d.duplicated([SESSION, "episode"], keep="last")
     bad = d["episode_success"] & ~last_of_episode
@@ -453,6 +441,14 @@ def _check_gaps(d, ctx: _Context, sessions, episodes, steps, prev_episode: pd.Se
         lambda i: f"episode {episodes[i]} of session {_show(sessions[i])} starts at step {steps[i]}",
         lambda i, before: f"step {steps[i]} after step {before} in session {_show(sessions[i])}, episode {episodes[i]}",
     )
+
+
+def _fail_after(ctx: _Context, column: str, rule: str, bad: pd.Series, previous: pd.Series,
+                describe: Callable[[int, str], str]) -> None:
+    """Fail ``column`` at the ``bad`` rows, each described with the previous row's value."""
+    if bad.any():
+        before = previous.to_numpy(dtype=object)
+        ctx.fail(column, rule, _where(bad), lambda i: describe(i, _show(before[i])))
 
 
 def _check_counting(ctx: _Context, column: str, rule: str, values: np.ndarray, previous: pd.Series,
