@@ -23,6 +23,7 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
+from hirlbench.registry import resolve
 from hirlbench.results import RecordStore, atomic_write_bytes, atomic_write_text, json_number
 from hirlbench.stats import bootstrap_ci, bootstrap_ci_two_sample, fisher_success, mann_whitney
 
@@ -154,8 +155,6 @@ def _registry(registry: Any = None) -> Any:
 
 
 def _metric_fns(registry: Any, kind: str) -> dict[str, Callable[..., float]]:
-    from hirlbench.registry import resolve
-
     return {spec.name: resolve(spec.fn) for spec in registry.metrics_of(kind)}
 
 
@@ -300,10 +299,10 @@ def score_groups(
         return {**row, **recorded}
 
     def human_row(ref: Group, n_sim: int) -> dict:
-        from hirlbench_metrics.realism import human_ceiling
-
         row = _identity(ref, None, len(ref.human))
-        ceiling = human_ceiling(ref.human, n_sim, n_splits=realism_resamples, seed=seed)
+        ceiling = {"estimate": None, "low": None, "high": None}
+        if score.ceiling is not None:
+            ceiling = resolve(score.ceiling)(ref.human, n_sim, n_splits=realism_resamples, seed=seed)
         row.update(_ci_columns(realism, ceiling))
         row.update(reference=CEILING_REFERENCE, ceiling_n_sim=n_sim, realism_components=None)
         row.update(_downstream(ref.human, down_fns, columns, seed, n_resamples))
@@ -322,10 +321,8 @@ def score_groups(
         ranked_groups = sorted((g for g in members if not g.row["reference"]), key=lambda g: rank_order(g.row))
         for i, g in enumerate(ranked_groups, start=1):
             g.row["rank"] = i
-        if ranked_groups and ranked_groups[0].human and realism_resamples:
-            from hirlbench_metrics.realism import rank_confidence
-
-            conf = rank_confidence([g.sessions for g in ranked_groups], ranked_groups[0].human,
+        if ranked_groups and ranked_groups[0].human and realism_resamples and score.rank_confidence is not None:
+            conf = resolve(score.rank_confidence)([g.sessions for g in ranked_groups], ranked_groups[0].human,
                                    n_resamples=realism_resamples, seed=seed)
             for g, c in zip(ranked_groups, conf):
                 low, high = c["rank_low"], c["rank_high"]

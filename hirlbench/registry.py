@@ -249,6 +249,11 @@ class MetricSpec:
         (a 0/1 outcome) or ``"mann_whitney"``; None: no test.
     test_label: the header of that p-value column.
     figure: ``(panel title, y axis label)`` of its panel in the teacher-vs-human figure (fig4).
+    ceiling: the leaderboard's rank-1 realism metric: callable or lazy string
+        ``f(human_sessions, n_sim, *, n_splits, seed) -> {"estimate", "low", "high"}``, the score
+        people reach against other people at a teacher's sample sizes (the human row's value).
+    rank_confidence: the same metric: callable or lazy string ``f(teachers_sessions, human_sessions,
+        *, n_resamples, seed) -> [{"rank_low", "rank_high", "p_rank"}, ...]`` per ranked teacher.
     """
 
     name: str
@@ -266,6 +271,8 @@ class MetricSpec:
     human_test: Literal["fisher", "mann_whitney"] | None = None
     test_label: str = ""
     figure: tuple[str, str] | None = None
+    ceiling: Callable[..., dict] | str | None = None
+    rank_confidence: Callable[..., list] | str | None = None
 
     def __post_init__(self) -> None:
         _check_name("metric", self.name)

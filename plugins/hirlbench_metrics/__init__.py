@@ -3,7 +3,8 @@
 Functions are lazy ``"module:attr"`` strings, so scipy and scikit-learn load only when a metric is
 computed. Definitions, directions and the realism formula: docs/metrics-and-leaderboard.md.
 Each metric also declares how the leaderboard lays it out (``MetricSpec``'s rank, column, label,
-digits, terminal, human_test, test_label, figure): the core names none of them. Columns appear in
+digits, terminal, human_test, test_label, figure; the realism score's ceiling and rank
+confidence): the core names none of them. Columns appear in
 the order registered here.
 """
 
@@ -43,7 +44,8 @@ _DOWNSTREAM = (
 )
 _REALISM = (
     ("realism_score", True, "1 - mean of the defined KS components (1 = indistinguishable from humans)",
-     dict(rank=1, column="realism", label="realism", terminal=True)),
+     dict(rank=1, column="realism", label="realism", terminal=True, ceiling=_PREFIX["realism"] + "human_ceiling",
+          rank_confidence=_PREFIX["realism"] + "rank_confidence")),
     ("ks_count_demonstration", False, "KS statistic, demonstrations per session, simulated vs human", {}),
     ("ks_count_feedback", False, "KS statistic, feedback signals per session, simulated vs human", {}),
     ("ks_timing_demonstration", False, "KS statistic, normalised progress of demonstration starts (pooled)", {}),
