@@ -237,20 +237,18 @@ class Study:
         if rows.empty:
             return {"valid": True, "rows": 0}
         s = session_table(rows).iloc[0]
-
+        done = s["outcome"] == "Done"  # attempts and time to completion exist for Done sessions only
         return {
             "valid": True,
             "rows": int(len(rows)),
             "outcome": str(s["outcome"]),
-            "attempts": _num(s["attempts"]) if s["outcome"] == "Done" else None,
-            "time_to_completion": _num(s["time_to_completion"]) if s["outcome"] == "Done" else None,
-            "episodes": _num(s["episodes"]),
-            "interventions": _num(s["interventions"]),
-            "demonstrations": _num(s["demonstrations"]),
-            "demo_steps": _num(s["demo_steps"]),
-            "feedback": _num(s["feedback"]),
-            "feedback_positive": _num(s["feedback_positive"]),
+            **{k: _num(s[k]) if done else None for k in ("attempts", "time_to_completion")},
+            **{k: _num(s[k]) for k in _SUMMARY_COUNTS},
         }
+
+
+#: the session-table counts the summary reports
+_SUMMARY_COUNTS = ("episodes", "interventions", "demonstrations", "demo_steps", "feedback", "feedback_positive")
 
 
 def _num(v: Any) -> int | float | None:
