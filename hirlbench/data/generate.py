@@ -20,15 +20,6 @@ import pandas as pd
 DATA_FILE = "sessions.parquet"
 
 
-def __getattr__(name: str) -> Any:
-    # ``DEFAULT_TASKS`` was a hard-coded tuple; it is now the registry's (read when asked for)
-    if name == "DEFAULT_TASKS":
-        from hirlbench.plugins import get_registry
-
-        return tuple(get_registry().default_tasks())
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
 @dataclass(frozen=True)
 class SessionJob:
     """One (participant, task) session of the generator."""
