@@ -70,7 +70,7 @@ def _task_throughput(task, teachers, sessions, batch_size, *, throughput: bool, 
     from hirlbench.ui import registry
 
     reg = registry()
-    task = reg.task(task).name if task else reg.names("tasks")[0]
+    task = reg.task(task).name if task else reg.default_tasks()[0]
     names = [reg.teacher(t).name for t in teachers] or [next(s.name for s in reg.items("teachers") if s.family == "scripted")]
     rows = []
     with progress(transient=True) as bar:

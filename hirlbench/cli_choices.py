@@ -41,10 +41,9 @@ def _enum(name: str, values) -> type[Enum]:
     return Enum(name, {v: v for v in values}, type=str)  # type: ignore[return-value]
 
 
-#: :data:`hirlbench.evaluate.PROTOCOLS` and :data:`hirlbench.tune.OBJECTIVES`, written out so that
-#: building the command line does not import pandas (tests/test_cli.py checks they agree)
+#: :data:`hirlbench.evaluate.PROTOCOLS`, written out so that building the command line does not
+#: import pandas (tests/test_cli.py checks they agree)
 PROTOCOLS: tuple[str, ...] = ("paper", "grouped", "decision")
-OBJECTIVES: tuple[str, ...] = ("macro_f1", "realism")
 
 #: ``hirlbench evaluate --protocol`` (``all`` = every protocol) and ``hirlbench tune --protocol``
 Protocol = _enum("Protocol", PROTOCOLS + ("all",))
@@ -62,7 +61,7 @@ def _registry():
 
 def task_names() -> list[str]:
     """Every registered task, in registration order (the default task list of every command)."""
-    return _registry().names("tasks")
+    return _registry().default_tasks()
 
 
 def backend_names() -> list[str]:
@@ -80,7 +79,15 @@ def default_backend() -> str | None:
 
 
 Backend = _enum("Backend", backend_names())
-Objective = _enum("Objective", OBJECTIVES)
+def objective_names() -> list[str]:
+    """``hirlbench tune --objective``: one per registered predictive metric (ranking ones first) and
+    the realism objective; the names of :func:`hirlbench.tune.objectives` (tests/test_cli.py checks)."""
+    reg = _registry()
+    predictive = reg.ranking("predictive") + [m for m in reg.metrics_of("predictive") if m.rank is None]
+    return [m.name for m in predictive] + ["realism"]
+
+
+Objective = _enum("Objective", objective_names())
 
 
 def tasks_help(what: str = "Comma-separated tasks") -> str:

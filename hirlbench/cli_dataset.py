@@ -134,8 +134,7 @@ def generate(
     backend = backend.value
     for t in task_list:
         spec = reg.task(t)  # unknown names raise with a suggestion
-        if backend not in spec.backends:
-            fail(f"task {t!r} has no backend {backend!r}; it has: {', '.join(spec.backends)}")
+        spec.check_backend(backend)
     reg.teacher(teacher)
     n = participants * len(task_list)
     with progress() as bar:

@@ -74,6 +74,17 @@ def _params_by_teacher(files: list[Path], specs: list[Any]) -> dict[str, dict]:
     return out
 
 
+def predictive_metrics() -> list[Any]:
+    """The registered predictive metrics, the ranking ones first (the columns of every Table I)."""
+    reg = registry()
+    return reg.ranking("predictive") + [m for m in reg.metrics_of("predictive") if m.rank is None]
+
+
+def short_label(metric: Any) -> str:
+    """A metric's name in Table I: its column label without the parenthesis, else its name in words."""
+    return metric.label.split(" (")[0] if metric.label else metric.name.replace("_", " ")
+
+
 def _table(records: list[dict], protocol: str) -> Table:
     """The paper's Table I for one protocol; macro-F1 and balanced accuracy under each model name."""
     first = records[0]
@@ -98,12 +109,10 @@ def _table(records: list[dict], protocol: str) -> Table:
         if i:
             table.add_section()
         name = f"{rec['teacher']} (ceiling)" if rec.get("reference") else rec["teacher"]
-        model = [
-            f"[bold]{name}[/]",
-            f"[dim]macro-F1 {rec['macro_f1']:.2f}[/]",
-            f"[dim]bal. acc {rec['balanced_accuracy']:.2f}[/]"
-            + (f"[dim]; folds sd {rec['fold_macro_f1_sd']:.2f}[/]" if rec.get("fold_macro_f1_sd") is not None else ""),
-        ]
+        scores = [f"{short_label(m)} {rec[m.name]:.{m.digits}f}" for m in predictive_metrics() if m.name in rec]
+        if rec.get("fold_macro_f1_sd") is not None and scores:
+            scores[0] += f"; folds sd {rec['fold_macro_f1_sd']:.2f}"
+        model = [f"[bold]{name}[/]", *(f"[dim]{line}[/]" for line in scores)]
         for label, (cls, row) in zip(model, rec["per_class"].items()):
             table.add_row(
                 label, cls, f"{row['precision']:.2f}", f"{row['recall']:.2f}", f"{row['f1']:.2f}", f"{row['support']:,}"

@@ -36,7 +36,7 @@ def run(
     teacher: List[str] = typer.Option([], "--teacher", "-t", help="Teacher to run (repeatable)."),
     all_teachers: bool = typer.Option(False, "--all", help="Run every registered teacher."),
     exclude: List[str] = typer.Option([], "--exclude", help="With --all: leave this teacher out (repeatable)."),
-    learner: List[str] = typer.Option([], "--learner", "-l", help="Learner every teacher teaches (repeatable; default advise; `hirlbench list learners`)."),
+    learner: List[str] = typer.Option([], "--learner", "-l", help="Learner every teacher teaches (repeatable; default: the first registered learner, `hirlbench list learners`)."),
     all_learners: bool = typer.Option(False, "--all-learners", help="Every registered learner."),
     tasks: Optional[str] = typer.Option(None, "--tasks", metavar="TASK[,TASK...]", help=tasks_help()),
     sessions: int = typer.Option(30, "--sessions", min=1, help="Sessions per teacher and task."),
@@ -75,7 +75,7 @@ def run(
         fail("name at least one --teacher (or --all); `hirlbench list teachers` shows them")
     for name in names:
         reg.teacher(name)
-    learners = reg.names("learners") if all_learners else list(dict.fromkeys(learner or ["advise"]))
+    learners = reg.names("learners") if all_learners else list(dict.fromkeys(learner or [reg.default_learner()]))
     for name in learners:
         reg.learner(name)
     task_list = split_tasks(tasks)
@@ -153,12 +153,15 @@ def _print_table_one(records: list[dict]) -> None:
         table.add_column(col, justify="left" if col in ("model", "class") else "right")
     from hirlbench.teaching import LABELS
 
+    from hirlbench.cli_evaluate import short_label
+
+    headline = registry().headline("predictive")
     for rec in preds:
         for i, cls in enumerate(LABELS):  # the paper's order: nothing, demonstration, feedback
             m = rec["per_class"][cls]
             table.add_row(rec["teacher"] if i == 0 else "", cls, f"{m['precision']:.2f}", f"{m['recall']:.2f}", f"{m['f1']:.2f}")
         sd = rec.get("fold_macro_f1_sd")
-        table.add_row("", "macro-F1" + (f" (sd over folds {sd:.2f})" if sd is not None else ""), "", "",
-                      f"{rec['macro_f1']:.2f}", end_section=True)
+        table.add_row("", short_label(headline) + (f" (sd over folds {sd:.2f})" if sd is not None else ""), "", "",
+                      f"{rec[headline.name]:.{headline.digits}f}", end_section=True)
     console.print(table)
 

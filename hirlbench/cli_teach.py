@@ -32,7 +32,7 @@ def teach(
     time_limit: Optional[float] = typer.Option(None, "--time-limit", help="Session time limit in simulated seconds (default: the task's own)."),
     demo_budget: int = typer.Option(150, "--demo-budget", min=0, help="Demonstration steps per session."),
     feedback_budget: int = typer.Option(75, "--feedback-budget", min=0, help="Feedback signals per session."),
-    learner: str = typer.Option("advise", "--learner", help="The learning robot: any registered learner (`hirlbench list learners`); default advise, Q-learning + Advise."),
+    learner: Optional[str] = typer.Option(None, "--learner", help="The learning robot: any registered learner (default: the first registered, `hirlbench list learners`)."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Root seed (default: a fresh seed per session; always recorded)."),
     token: Optional[str] = typer.Option(None, "--token", help="The study token (default: generated when --host is not loopback)."),
     abandon_after: float = typer.Option(300.0, "--abandon-after", help="End a session whose page has been closed this many seconds."),
@@ -45,14 +45,14 @@ def teach(
     from hirlbench.ui import registry
 
     reg = registry()
-    tasks = tuple(t.strip() for item in task for t in item.split(",") if t.strip()) or tuple(reg.names("tasks")[:1])
+    tasks = tuple(t.strip() for item in task for t in item.split(",") if t.strip()) or tuple(reg.default_tasks()[:1])
     if not tasks:
         fail("no task is registered; `hirlbench plugins` shows what loaded")
     for name in tasks:
         spec = reg.task(name)  # an unknown name raises with a suggestion
         if BACKEND not in spec.backends:
             fail(f"task {name!r} has no {BACKEND} backend, which the teaching page shows; it has: {', '.join(spec.backends)}")
-    reg.learner(learner)  # an unknown name raises with a suggestion
+    learner = reg.learner(learner).name if learner else reg.default_learner()  # an unknown name raises with a suggestion
     if not pace > 0:
         fail(f"--pace must be a positive number of seconds, got {pace}")
     if time_limit is not None and not time_limit > 0:

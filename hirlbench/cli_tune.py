@@ -17,7 +17,7 @@ from hirlbench.ui import console, fail, progress
 def tune(
     teacher: str = typer.Option(..., "--teacher", "-t", help="The learned teacher to tune."),
     trials: int = typer.Option(50, "--trials", help="Total finished trials of the study (a rerun adds only the missing ones)."),
-    objective: Objective = typer.Option(Objective("macro_f1"), "--objective", help="What to maximise (a registered objective)."),
+    objective: Optional[Objective] = typer.Option(None, "--objective", help="What to optimise (default: the headline predictive metric)."),
     protocol: TuneProtocol = typer.Option(TuneProtocol("grouped"), "--protocol", help="Whose training rows are tuned on (the test rows of `hirlbench evaluate` never are)."),
     storage: Optional[str] = typer.Option(None, "--storage", help="Optuna storage: an RDB URL (sqlite:///...) or a journal file path (default OUT/optuna-journal.log)."),
     out: Path = typer.Option(Path("hirlbench-results") / "tune", "--out", help="Folder for best-params-<teacher>.json and the default journal."),
@@ -30,13 +30,16 @@ def tune(
         from hirlbench.data.catalog import open_dataset
         from hirlbench.tune import get_objective, tune as run_tune
 
-        get_objective(objective.value)
+        from hirlbench.tune import default_objective
+
+        objective_name = objective.value if objective is not None else default_objective()
+        get_objective(objective_name)
         spec = _learned_specs([teacher], False)[0]
         data = open_dataset(dataset)
         with progress(transient=True) as bar:
             task = bar.add_task(f"tuning {spec.name}", total=trials)
             result = run_tune(
-                spec, data, trials, objective=objective.value, protocol=protocol.value, storage=storage,
+                spec, data, trials, objective=objective_name, protocol=protocol.value, storage=storage,
                 out_dir=out, seed=seed, on_trial=lambda done, total: bar.update(task, completed=done),
             )
     except _user_errors() as exc:

@@ -33,7 +33,7 @@ def test_run_help_shows_the_allowed_values_of_every_choice_option():
 @pytest.mark.parametrize("args, shown", [
     (("evaluate",), "paper|grouped|decision|all"),
     (("tune",), "paper|grouped|decision"),
-    (("tune",), "<macro_f1"),
+    (("tune",), "realism>"),
     (("dataset", "generate"), "<pybullet|kinematic>"),
     (("list",), "teachers|learners|tasks|metrics|datasets"),
 ])
@@ -45,7 +45,7 @@ def test_the_written_out_choices_agree_with_the_code_that_uses_them():
     from hirlbench import cli_choices, evaluate, tune
 
     assert cli_choices.PROTOCOLS == evaluate.PROTOCOLS
-    assert cli_choices.OBJECTIVES == tuple(tune.OBJECTIVES)
+    assert cli_choices.objective_names() == list(tune.objectives())
 
 
 def test_building_the_command_line_does_not_import_pandas():

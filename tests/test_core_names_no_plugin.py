@@ -115,8 +115,6 @@ def test_no_registered_task_or_metric_name_appears_in_the_core():
     assert not hits, "the core names plugins (use the registry or the spec):\n" + "\n".join(hits)
 
 
-@pytest.mark.xfail(reason="the CLI modules are being split; their defaults move to Registry.default_tasks() "
-                          "and the metric specs there (drop this marker once they pass)", strict=False)
 def test_no_registered_task_or_metric_name_appears_in_the_cli():
     hits = _hits(_plugin_names(), _core_files(cli=True))
     assert not hits, "the CLI names plugins (use the registry or the spec):\n" + "\n".join(hits)

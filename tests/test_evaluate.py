@@ -170,7 +170,7 @@ def test_cli_evaluate_prints_table_one(dataset_file):
     result = runner.invoke(app, ["evaluate", "-t", "logistic", "--dataset", str(dataset_file)], env={"COLUMNS": "120"})
     assert result.exit_code == 0, result.output
     assert "Table I - protocol grouped" in result.stdout
-    for word in ("Precision", "Recall", "F1", "logistic", "demonstration", "feedback", "macro-F1", "bal. acc"):
+    for word in ("Precision", "Recall", "F1", "logistic", "demonstration", "feedback", "macro-F1", "balanced accuracy"):
         assert word in result.stdout
 
 
