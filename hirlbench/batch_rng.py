@@ -29,16 +29,47 @@ class BlockUniforms:
         self.buf = np.empty((len(rngs), block))
         self.pos = np.full(len(rngs), block)
 
-    def draw(self, idx: np.ndarray) -> np.ndarray:
-        """One uniform for each session in ``idx``."""
+    def draw(self, idx: np.ndarray, k: int = 1) -> np.ndarray:
+        """One uniform for each session in ``idx`` (shape (m,)); with ``k > 1`` the next k, as ``random(k)`` (m, k)."""
         pos = self.pos[idx]
-        empty = pos >= self.block
-        if empty.any():
-            for i in idx[empty].tolist():
-                self.rngs[i].random(out=self.buf[i])
-            pos = np.where(empty, 0, pos)
-        self.pos[idx] = pos + 1
-        return self.buf[idx, pos]
+        short = pos + k > self.block
+        if short.any():
+            for i in idx[short].tolist():
+                self._refill(i)
+            pos = self.pos[idx]
+        self.pos[idx] = pos + k
+        if k == 1:
+            return self.buf[idx, pos]
+        return self.buf[idx[:, None], pos[:, None] + np.arange(k)]
+
+    def _refill(self, i: int) -> None:
+        """Keep session ``i``'s unread numbers, then fill the rest of its buffer from its stream."""
+        p = int(self.pos[i])
+        rest = max(self.block - p, 0)
+        if rest:
+            self.buf[i, :rest] = self.buf[i, p:].copy()
+        self.rngs[i].random(out=self.buf[i, rest:])
+        self.pos[i] = 0
+
+    def sync(self, i: int) -> np.random.Generator:
+        """Session ``i``'s generator, put where one draw at a time would have left it; the buffer is emptied.
+
+        For draws other than uniforms (``normal``, ``integers``, ...) in between: the stream
+        continues exactly as in the scalar teacher. Needs a bit generator with ``advance``
+        (PCG64, NumPy's default); the buffered doubles are one 64-bit output each.
+        """
+        unread = self.block - int(self.pos[i])
+        rng = self.rngs[i]
+        if unread > 0:
+            bg = rng.bit_generator
+            before = bg.state
+            bg.advance((1 << 128) - unread)  # back by the unread outputs
+            if before.get("has_uint32"):  # advance drops the buffered half of a 64-bit output: keep it
+                after = bg.state
+                after["has_uint32"], after["uinteger"] = before["has_uint32"], before["uinteger"]
+                bg.state = after
+        self.pos[i] = self.block
+        return rng
 
 
 def inverse_cdf(p: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -58,7 +89,8 @@ class TieBreaker:
 
     def __init__(self, rngs: Sequence[np.random.Generator], block: int = 64):
         self.rngs = rngs
-        self.exact_vectorised = lemire_is_exact() and all(type(r.bit_generator).__name__ == "PCG64" for r in rngs)
+        self.exact_vectorised = lemire_is_exact() and (
+            getattr(rngs, "all_pcg64", False) or all(type(r.bit_generator).__name__ == "PCG64" for r in rngs))
         self.block = 2 * block
         self.buf = np.empty((len(rngs), self.block), dtype=np.uint64)
         self.pos = np.full(len(rngs), self.block)
@@ -116,3 +148,38 @@ def lemire_is_exact() -> bool:
         got = np.concatenate([tb.integers(np.zeros(1, np.int64), ks[j : j + 1]) for j in range(len(ks))])
         _LEMIRE_EXACT = bool(np.array_equal(want, got))
     return _LEMIRE_EXACT
+
+
+_BITS = 1 << np.arange(6)
+#: per 6-bit action set: how many actions, and the r-th action of the set (-1 past the end)
+_SET_COUNT = np.array([bin(c).count("1") for c in range(64)], dtype=np.int64)
+_SET_NTH = np.array([[a for a in range(6) if c >> a & 1] + [-1] * (6 - bin(c).count("1")) for c in range(64)],
+                    dtype=np.int64)
+
+
+class GreedyCache:
+    """Greedy actions of n sessions' fixed policies (the post-session evaluation), each state's set of
+    best actions computed once per session.
+
+    ``best_of(idx, s)`` gives the (m, 6) boolean best-action rows of sessions ``idx`` in states
+    ``s`` (the learner's own tie rule); it is asked only for (session, state) pairs not seen
+    before, as the policies do not change while they are evaluated. Ties are drawn every time
+    from the sessions' evaluation streams, exactly as :meth:`TieBreaker.argmax` draws them.
+    """
+
+    def __init__(self, n: int, n_states: int, ties: TieBreaker, best_of):
+        self.sets = np.full((n, n_states), -1, dtype=np.int16)
+        self.ties, self.best_of = ties, best_of
+
+    def greedy(self, idx: np.ndarray, s: np.ndarray) -> np.ndarray:
+        code = self.sets[idx, s].astype(np.int64)
+        new = np.flatnonzero(code < 0)
+        if new.size:
+            code[new] = self.best_of(idx[new], s[new]) @ _BITS
+            self.sets[idx[new], s[new]] = code[new]
+        count = _SET_COUNT[code]
+        actions = _SET_NTH[code, 0]
+        tied = np.flatnonzero(count > 1)
+        if tied.size:
+            actions[tied] = _SET_NTH[code[tied], self.ties.integers(idx[tied], count[tied])]
+        return actions

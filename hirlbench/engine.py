@@ -40,6 +40,24 @@ _any = np.count_nonzero  # a C call: ndarray.any() goes through Python, per step
 
 
 @dataclass
+class BatchAnswers:
+    """A ``decide_batch`` answer as arrays, for the m deciding positions of a :class:`StepBatch`.
+
+    ``kind[w]``: ``NONE`` (0), ``DEMONSTRATION`` (1) or ``FEEDBACK`` (2); ``value[w]``: +1 / -1
+    where ``kind`` is feedback (anything elsewhere); ``demo_moves`` (k, L) and ``demo_lengths``
+    (k,): the k demonstrations' moves in position order, row r's first ``demo_lengths[r]``
+    entries (the rest is padding). The engine applies them as it applies the equivalent
+    ``Feedback`` / ``Demonstration`` objects (the same checks, the same budgets), in array
+    operations.
+    """
+
+    kind: np.ndarray
+    value: np.ndarray | None = None
+    demo_moves: np.ndarray | None = None
+    demo_lengths: np.ndarray | None = None
+
+
+@dataclass
 class Engine:
     """Everything one lock-step run needs (built by :func:`hirlbench.session.run_sessions`)."""
 
@@ -58,6 +76,7 @@ class Engine:
     record_rows: bool = False
     on_row: Callable[[dict[str, Any]], None] | None = None  #: called with each schema row as its step runs
     decide_batch: Any = None  #: set by run_engine: the teachers' common ``decide_batch``, if any
+    teacher_state: dict | None = None  #: per-run state of batched teachers (:meth:`StepBatch.run_state`)
 
 
 class _Book:
@@ -77,7 +96,7 @@ class _Book:
         self.n_active = int(self.active.sum())
         self.any_reset = bool(self.n_active)  # some running session starts an episode this step
         self.any_demo = False  # some session has had a demonstration (queues to look at)
-        self.demo_events: list[tuple[int, float]] = []
+        self.demo_events: list[tuple[np.ndarray, np.ndarray]] = []  # (sessions, t_session) per chunk
         self.fb_events: list[tuple[np.ndarray, np.ndarray]] = []
         self.chunks: list[dict[str, np.ndarray]] = []
 
@@ -110,6 +129,7 @@ class StepBatch:
     def __init__(self, eng: "Engine", book: "_Book", sessions: np.ndarray, **columns: np.ndarray):
         self._eng, self._book = eng, book
         self._env, self._views, self._lviews = eng.env, eng.env_views, eng.learner_views
+        self.batch_env = eng.env  #: the env of all n sessions (state numbers are its ``state_ids``)
         self.sessions = sessions
         self.state_keys = eng.env.state_keys
         self._lists: dict[str, list] = {}
@@ -149,6 +169,20 @@ class StepBatch:
 
     def context(self, w: int) -> StepContext:
         return _LazyStepContext(self, w)
+
+    def run_state(self, key: Any, make: Callable[[int], Any]) -> Any:
+        """A batched teacher's state for the whole run: ``make(n)`` (n = the run's sessions) on the first call.
+
+        Rows are indexed by ``sessions`` (the positions in the run), so a teacher keeps arrays of
+        per-session state across steps while the deciding subset changes.
+        """
+        store = self._eng.teacher_state
+        if store is None:
+            store = self._eng.teacher_state = {}
+        state = store.get(key)
+        if state is None:
+            state = store[key] = make(self._env.n)
+        return state
 
     def optimal_mask(self) -> np.ndarray:
         """(m, 6) booleans: the moves on a shortest path from each position's state."""
@@ -236,14 +270,20 @@ def _batched_decide(teachers: Sequence[Any]) -> Any:
     return getattr(next(iter(kinds)), "decide_batch", None) if len(kinds) == 1 else None
 
 
-def _decisions(eng: Engine, batch: StepBatch) -> Iterator[tuple[int, Any]]:
-    """(position, decision) for every deciding session: one ``decide_batch`` call, else ``decide`` per session."""
+def _decisions(eng: Engine, batch: StepBatch) -> Any:
+    """A :class:`BatchAnswers`, or an iterator of (position, decision) for every deciding session:
+    one ``decide_batch`` call, else ``decide`` per session."""
     group = [eng.teachers[i] for i in batch.col("sessions")]
     if eng.decide_batch is not None:
         answers = eng.decide_batch(group, batch)
+        if isinstance(answers, BatchAnswers):
+            return answers
         items = answers.items() if isinstance(answers, dict) else enumerate(answers)
-        yield from ((w, d) for w, d in items if d is not None)
-        return
+        return ((w, d) for w, d in items if d is not None)
+    return _one_by_one(group, batch)
+
+
+def _one_by_one(group: list, batch: StepBatch) -> Iterator[tuple[int, Any]]:
     for w, t in enumerate(group):
         decision = t.decide(_LazyStepContext(batch, w))
         if decision is not None:
@@ -318,10 +358,16 @@ def _advance(eng: Engine, book: _Book, act: np.ndarray, sel) -> None:
             action[kk] = learner_action
             batch = StepBatch(eng, book, d, state=s[kk], learner_action=learner_action, step=st[kk],
                               session_step=sst[kk], distance_to_goal=dist[kk])
-        for w, decision in _decisions(eng, batch):
-            if kk is None and action is learner_action:
+        answers = _decisions(eng, batch)
+        if isinstance(answers, BatchAnswers):
+            if kk is None and _any(answers.kind == DEMONSTRATION):
                 action = learner_action.copy()  # keep what the learner chose for the batch's readers
-            _apply(eng, book, int(d[w]), w if kk is None else int(kk[w]), w, decision, batch, action, label, fbval, sst)
+            _apply_answers(eng, book, d, kk, answers, batch, action, label, fbval, sst)
+        else:
+            for w, decision in answers:
+                if kk is None and action is learner_action:
+                    action = learner_action.copy()  # keep what the learner chose for the batch's readers
+                _apply(eng, book, int(d[w]), w if kk is None else int(kk[w]), w, decision, batch, action, label, fbval, sst)
     rew, term, trunc = env.step_index(act, action)[:3]
     s2 = env.state_ids(act)
     eng.learner.observe(act, s, action, rew, s2, term)
@@ -356,7 +402,7 @@ def _apply(eng: Engine, book: _Book, i: int, j: int, w: int, decision: Any, batc
             action[j] = acts[0]
             book.enqueue(i, acts[1:])
             label[j] = DEMONSTRATION
-            book.demo_events.append((i, float((sst[j] - 1) * eng.env.seconds_per_step)))
+            book.demo_events.append((np.array([i]), np.array([(sst[j] - 1) * float(eng.env.seconds_per_step)])))
         else:
             book.ign_demo[i] += 1
     elif isinstance(decision, Feedback):
@@ -365,6 +411,58 @@ def _apply(eng: Engine, book: _Book, i: int, j: int, w: int, decision: Any, batc
             fbval[j] = decision.value
         else:
             book.ign_fb[i] += 1
+
+
+def _check_answers(ans: BatchAnswers, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The positions answering feedback and demonstrations, after :func:`validate_decision`'s checks in array form."""
+    from hirlbench.guard import InvalidDecision
+
+    kind = np.asarray(ans.kind)
+    if kind.shape != (m,) or not np.isin(kind, (0, DEMONSTRATION, FEEDBACK)).all():
+        raise InvalidDecision(f"decide_batch returned BatchAnswers with kinds {kind!r}; expected {m} codes 0, 1 or 2")
+    fw, dw = np.flatnonzero(kind == FEEDBACK), np.flatnonzero(kind == DEMONSTRATION)
+    if fw.size and not np.isin(np.asarray(ans.value)[fw], (1, -1)).all():
+        raise InvalidDecision("decide_batch returned feedback values other than +1/-1")
+    if dw.size:
+        moves, lengths = np.asarray(ans.demo_moves), np.asarray(ans.demo_lengths)
+        if moves.ndim != 2 or len(moves) != dw.size or lengths.shape != (dw.size,) or (lengths < 1).any() \
+                or (lengths > moves.shape[1]).any():
+            raise InvalidDecision("decide_batch returned demonstrations without one row of at least one move each")
+        inside = np.arange(moves.shape[1]) < lengths[:, None]
+        if ((moves < 0) | (moves >= 6))[inside].any():
+            raise InvalidDecision("decide_batch returned demonstration moves outside 0..5")
+    return kind, fw, dw
+
+
+def _apply_answers(eng: Engine, book: _Book, d: np.ndarray, kk, ans: BatchAnswers, batch: StepBatch,
+                   action: np.ndarray, label: np.ndarray, fbval: np.ndarray, sst: np.ndarray) -> None:
+    """:func:`_apply` for every position of a :class:`BatchAnswers` at once."""
+    _, fw, dw = _check_answers(ans, len(d))
+    if fw.size:
+        ok = batch.feedback_budget_left[fw] > 0
+        j = fw if kk is None else kk[fw]
+        label[j[ok]] = FEEDBACK
+        fbval[j[ok]] = np.asarray(ans.value)[fw[ok]]
+        book.ign_fb[d[fw[~ok]]] += 1
+    if dw.size:
+        left = batch.demo_budget_left[dw]
+        ok = left > 0
+        book.ign_demo[d[dw[~ok]]] += 1
+        if not _any(ok):
+            return
+        moves, use = np.asarray(ans.demo_moves, I64)[ok], np.minimum(np.asarray(ans.demo_lengths)[ok], left[ok])
+        dw = dw[ok]
+        i, j = d[dw], (dw if kk is None else kk[dw])
+        book.n_demos[i] += 1
+        action[j] = moves[:, 0]
+        rest = moves[:, 1:]
+        if rest.shape[1] > book.queue.shape[1]:
+            book.queue = np.concatenate([book.queue, np.zeros((len(book.queue), rest.shape[1]), I64)], axis=1)
+        book.queue[i, : rest.shape[1]] = rest
+        book.qpos[i] = 0
+        book.qlen[i] = use - 1
+        label[j] = DEMONSTRATION
+        book.demo_events.append((i, (sst[j] - 1) * float(eng.env.seconds_per_step)))
 
 
 def _account(eng: Engine, book: _Book, act, sel, s, action, rew, term, trunc, sst, label, fbval) -> None:
@@ -467,18 +565,7 @@ def _results(eng: Engine, book: _Book, greedy) -> list[dict[str, Any]]:
 
 def _traces(n, session_step, sps, demo_events, fb_events) -> list[dict[str, Any]]:
     """:func:`hirlbench.results.session_trace` from the loop's events (no rows needed)."""
-    demo_t: list[list[float]] = [[] for _ in range(n)]
-    fb_t: list[Any] = [[] for _ in range(n)]
-    for i, t in demo_events:
-        demo_t[i].append(t)
-    if fb_events:
-        who = np.concatenate([e[0] for e in fb_events])
-        when = np.concatenate([e[1] for e in fb_events])
-        order = np.argsort(who, kind="stable")
-        who, when = who[order], when[order]
-        cuts = np.searchsorted(who, np.arange(n + 1))
-        for i in range(n):
-            fb_t[i] = when[cuts[i] : cuts[i + 1]]
+    demo_t, fb_t = _by_session(n, demo_events), _by_session(n, fb_events)
     out = []
     for i in range(n):
         steps = int(session_step[i])
@@ -495,6 +582,18 @@ def _traces(n, session_step, sps, demo_events, fb_events) -> list[dict[str, Any]
             "feedback": len(fb_t[i]),
         })
     return out
+
+
+def _by_session(n: int, events: list[tuple[np.ndarray, np.ndarray]]) -> list[Any]:
+    """Event times per session from (sessions, times) chunks, in the order they happened."""
+    if not events:
+        return [()] * n
+    who = np.concatenate([e[0] for e in events])
+    when = np.concatenate([e[1] for e in events])
+    order = np.argsort(who, kind="stable")
+    who, when = who[order], when[order]
+    cuts = np.searchsorted(who, np.arange(n + 1))
+    return [when[cuts[i] : cuts[i + 1]] for i in range(n)]
 
 
 def _emit_rows(eng: Engine, c: dict[str, np.ndarray]) -> None:
