@@ -32,11 +32,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 
 from hirlbench import Demonstration, Feedback, SessionContext, StepContext
-from hirlbench_teachers.scripted import move_improvements
+from hirlbench.batch_rng import BlockUniforms
+from hirlbench.teaching import DEMONSTRATION, FEEDBACK
+from hirlbench_teachers.scripted import expert_tables, move_improvements
 
 #: Loftin et al.'s trainer strategies plus a demonstration-leaning style
 STYLES: tuple[str, ...] = ("reward_focused", "punishment_focused", "balanced", "inactive", "demonstration_leaning")
@@ -187,8 +190,15 @@ class PersonaTeacher:
         self.good_run = 0
         self.burst = 0.0  # excess of the burst multiplier over 1
         self.busy_until = 0  # first session step at which the person can react again
-        #: session step -> (p_none, p_demonstration, p_feedback, reaction delay or None)
-        self.trace: dict[int, tuple[float, float, float, float | None]] = {}
+        self._trace: dict[int, tuple[float, float, float, float | None]] = {}
+        self._batch = None  # the run's _PersonaRows once the engine decides in batches
+
+    @property
+    def trace(self) -> dict[int, tuple[float, float, float, float | None]]:
+        """Session step -> (p_none, p_demonstration, p_feedback, reaction delay or None)."""
+        if self._batch is not None and self._batch.chunks:
+            self._batch.flush()
+        return self._trace
 
     def _new_episode(self, ctx: StepContext) -> None:
         self.episode = ctx.episode
@@ -254,8 +264,23 @@ class PersonaTeacher:
             # a press that lands k moves later: the person could not judge those k moves
             self.busy_until = ctx.session_step + 1 + int(delay // self.sps)
             self.burst = p.burst_gain - 1.0
-        self.trace[ctx.session_step] = (1.0 - p_demo - p_fb, p_demo, p_fb, delay)
+        self._trace[ctx.session_step] = (1.0 - p_demo - p_fb, p_demo, p_fb, delay)
         return answer
+
+    @staticmethod
+    def decide_batch(teachers: "list[PersonaTeacher]", batch: Any) -> Any:
+        """:meth:`decide` for many sessions in array operations (per session on a non-grid env).
+
+        The teacher objects' own state fields (``burst``, ``recent_good``, ...) stay at their reset
+        values meanwhile; ``trace`` is complete.
+        """
+        tables = expert_tables(batch)
+        if tables is None:
+            return [t.decide(batch.context(w)) for w, t in enumerate(teachers)]
+        st = batch.run_state(PersonaTeacher, _PersonaRows)
+        rows = batch.sessions
+        st.admit(teachers, rows)
+        return st.decide(batch, tables, rows)
 
     def _rates(self, good: bool, t: float) -> tuple[float, float]:
         """(reaction multiplier of the move's true valence, of the other), the valence drifting down."""
@@ -286,3 +311,160 @@ class PersonaTeacher:
             if self.rng.random() < p.demo_noise:
                 plan[i] = int(self.rng.integers(6))
         return plan or [int(self.env.expert_action())]
+
+
+# --- batched decisions (docs/engine.md) -------------------------------------------------------
+
+
+class _PersonaRows:
+    """The run's :class:`PersonaTeacher` s as arrays: every formula of :meth:`PersonaTeacher.decide`
+    applied to rows in the scalar order of operations (IEEE-identical), the transcendental
+    functions (``math.exp``, ``**``) called per element as the scalar code calls them. The one
+    uniform of each decision comes from a block buffer of the session's stream; the rare draws
+    after it (a reaction's valence and delay, a demonstration) are the teacher's own methods on
+    its generator, put back where one draw at a time would have left it (``BlockUniforms.sync``).
+    """
+
+    FIELDS = ("accuracy", "feedback_rate", "demo_rate", "burst_gain", "burst_decay", "salience_gain", "thinning",
+              "stuck_gain", "fail_gain", "budget_awareness", "value_drift")
+
+    def __init__(self, n: int):
+        self.n = n
+        self.ready = np.zeros(n, bool)
+        self.rngs: list = [None] * n
+        self.uniforms = BlockUniforms(self.rngs)
+        self.teachers: list = [None] * n
+        for name in self.FIELDS + ("logit_pos", "warmup_s", "time_limit", "sps", "recent_good", "burst"):
+            setattr(self, name, np.zeros(n))
+        for name in ("demo_budget", "feedback_budget", "optimal", "episode", "best", "since_progress", "good_run",
+                     "busy_until"):
+            setattr(self, name, np.zeros(n, np.int64))
+        self.chunks: list[tuple] = []
+
+    def admit(self, teachers: list, rows: np.ndarray) -> None:
+        for w in np.flatnonzero(~self.ready[rows]).tolist():
+            i, t = int(rows[w]), teachers[w]
+            p = t.persona
+            self.teachers[i], self.rngs[i] = t, t.rng
+            for name in self.FIELDS:
+                getattr(self, name)[i] = getattr(p, name)
+            self.logit_pos[i] = _logit(p.positive_share)
+            self.warmup_s[i], self.time_limit[i], self.sps[i] = t.warmup_s, t.time_limit, t.sps
+            self.demo_budget[i], self.feedback_budget[i] = max(t.demo_budget, 1), max(t.feedback_budget, 1)
+            self.optimal[i] = max(t.env.optimal_path_length(), 1)
+            self.episode[i], self.recent_good[i], self.good_run[i] = t.episode, t.recent_good, t.good_run
+            self.burst[i], self.busy_until[i] = t.burst, t.busy_until
+            t._batch = self
+            self.ready[i] = True
+
+    def decide(self, batch: Any, tables: Any, rows: np.ndarray) -> Any:
+        from hirlbench.engine import BatchAnswers
+
+        m = len(rows)
+        s, a = batch.state, batch.learner_action
+        remaining = tables.value[s]
+        ep = batch.episode
+        fresh = ep != self.episode[rows]
+        if fresh.any():  # _new_episode
+            f = rows[fresh]
+            self.episode[f], self.best[f] = ep[fresh], remaining[fresh]
+            self.since_progress[f] = 0
+            self.good_run[f] = 0
+        progress = remaining < self.best[rows]
+        self.best[rows] = np.where(progress, remaining, self.best[rows])
+        self.since_progress[rows] = np.where(progress, 0, self.since_progress[rows] + 1)
+        improvement = tables.improvement[s, a]
+        good = improvement > 0
+        good_run = self.good_run[rows]
+        salient = (improvement < 0) | (~good & (good_run >= 3))
+        self.good_run[rows] = np.where(good, good_run + 1, 0)
+        recent = self.recent_good[rows]
+        recent = recent + 0.15 * (good.astype(float) - recent)
+        self.recent_good[rows] = recent
+        t = batch.t_session
+        p_demo, p_fb = self._probabilities(batch, rows, t, good, salient, recent, remaining)
+        burst = self.burst[rows]
+        self.burst[rows] = burst * self.burst_decay[rows]
+        u = self.uniforms.draw(rows)
+        kind = np.zeros(m, np.int8)
+        value = np.ones(m, np.int64)
+        delay = np.full(m, np.nan)
+        demo = u < p_demo
+        react = ~demo & (u < p_demo + p_fb)
+        moves = lengths = None
+        if react.any():
+            for w in np.flatnonzero(react).tolist():
+                i = int(rows[w])
+                teacher, _ = self.teachers[i], self.uniforms.sync(i)
+                tw = float(t[w])
+                value[w] = teacher._valence(bool(good[w]), tw)
+                delay[w] = d = teacher._delay(tw)
+                self.busy_until[i] = int(batch.session_step[w]) + 1 + int(d // teacher.sps)
+                self.burst[i] = teacher.persona.burst_gain - 1.0
+            kind[react] = FEEDBACK
+        if demo.any():
+            plans = []
+            for w in np.flatnonzero(demo).tolist():
+                i = int(rows[w])
+                teacher, _ = self.teachers[i], self.uniforms.sync(i)
+                plans.append(teacher._demonstration(int(batch.demo_budget_left[w])))
+            kind[demo] = DEMONSTRATION
+            lengths = np.array([len(p) for p in plans], dtype=np.int64)
+            moves = np.zeros((len(plans), int(lengths.max())), dtype=np.int64)
+            for r, plan in enumerate(plans):
+                moves[r, : len(plan)] = plan
+        self.chunks.append((rows, batch.session_step, 1.0 - p_demo - p_fb, p_demo, p_fb, delay))
+        return BatchAnswers(kind, value, moves, lengths)
+
+    def _probabilities(self, batch, rows, t, good, salient, recent, remaining) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`PersonaTeacher.probabilities` for every row."""
+        m = len(rows)
+        activity = 0.2 + 0.8 * np.minimum(1.0, t / self.warmup_s[rows])
+        aware = self.budget_awareness[rows]
+        p_fb = np.zeros(m)
+        fb_left = batch.feedback_budget_left
+        w = np.flatnonzero((fb_left > 0) & (batch.session_step >= self.busy_until[rows]))
+        if w.size:
+            i = rows[w]
+            x = self.logit_pos[i] - self.value_drift[i] * t[w] / self.time_limit[i]
+            aim = np.array([1.0 / (1.0 + math.exp(-v)) for v in x.tolist()])  # _sigmoid
+            rho = aim * (1.0 - Q_REF) / ((1.0 - aim) * Q_REF)  # reaction_rates
+            r_good, r_bad = 2.0 * rho / (1.0 + rho), 2.0 / (1.0 + rho)
+            g = good[w]
+            r_true, r_other = np.where(g, r_good, r_bad), np.where(g, r_bad, r_good)
+            acc = self.accuracy[i]
+            react = acc * r_true + (1.0 - acc) * r_other
+            p = self.feedback_rate[i] * activity[w] * (1.0 - self.thinning[i] * recent[w]) * react
+            p = p * (np.where(salient[w], self.salience_gain[i], 1.0) * (1.0 + self.burst[i]))
+            p = p * _powers(fb_left[w] / self.feedback_budget[i], aware[w])
+            p_fb[w] = np.minimum(p, MAX_P_FEEDBACK)
+        p_demo = np.zeros(m)
+        demo_left = batch.demo_budget_left
+        w = np.flatnonzero(demo_left > 0)
+        if w.size:
+            i = rows[w]
+            far = np.minimum(remaining[w] / self.optimal[i], 2.0)
+            stuck = np.minimum(self.since_progress[i] / 5.0, 4.0)
+            lost = np.minimum(batch.episode[w] - 1, 4)
+            p = self.demo_rate[i] * (0.4 + 0.6 * activity[w]) * (1.0 + self.stuck_gain[i] * stuck)
+            p = p * ((1.0 + self.fail_gain[i] * lost) * (0.5 + 0.5 * far))
+            p = p * _powers(demo_left[w] / self.demo_budget[i], aware[w])
+            p_demo[w] = np.minimum(p, 0.5)
+        return p_demo, np.minimum(p_fb, 1.0 - p_demo)
+
+    def flush(self) -> None:
+        """Write the recorded probabilities into each teacher's ``trace`` (when someone reads it)."""
+        chunks, self.chunks = self.chunks, []
+        for rows, steps, p_none, p_demo, p_fb, delay in chunks:
+            for i, k, pn, pd, pf, d in zip(rows.tolist(), steps.tolist(), p_none.tolist(), p_demo.tolist(),
+                                           p_fb.tolist(), delay.tolist()):
+                self.teachers[i]._trace[k] = (pn, pd, pf, None if d != d else d)
+
+
+def _powers(base: np.ndarray, exponent: np.ndarray) -> np.ndarray:
+    """``base ** exponent`` per element as Python computes it (``x ** 0.0`` is 1.0 without a call)."""
+    out = np.ones(len(base))
+    k = np.flatnonzero(exponent != 0.0)
+    if k.size:
+        out[k] = [b ** e for b, e in zip(base[k].tolist(), exponent[k].tolist())]
+    return out

@@ -26,6 +26,9 @@ from typing import Any
 import numpy as np
 
 from hirlbench import Demonstration, Feedback, SessionContext, StepContext, TeacherSpec
+from hirlbench.batch_rng import BlockUniforms
+from hirlbench.engine import BatchAnswers
+from hirlbench.teaching import DEMONSTRATION, FEEDBACK
 
 N_ACTIONS = 6
 
@@ -67,16 +70,20 @@ def successor_outcomes(env: Any) -> tuple[list[float], list[int]]:
     """
     gs = _grid_state(env)
     if gs is not None:
-        mdp, c, g = gs
-        rewards, lengths = [], []
-        for a in range(N_ACTIONS):
-            c2, g2, r, _kind, _reached, terminated = mdp.step(c, g, a)
-            rewards.append(float(r))
-            lengths.append(0 if terminated else int(mdp.value_list[g2][c2]))
-        return rewards, lengths
+        return _grid_outcomes(*gs)
     here = int(env.shortest_path_length())
     optimal = set(env.optimal_actions())
     return [-1.0] * N_ACTIONS, [here - 1 if a in optimal else here for a in range(N_ACTIONS)]
+
+
+def _grid_outcomes(mdp: Any, c: int, g: int) -> tuple[list[float], list[int]]:
+    """:func:`successor_outcomes` on the grid: per action (reward, moves left afterwards) from (cell, sub-goal)."""
+    rewards, lengths = [], []
+    for a in range(N_ACTIONS):
+        c2, g2, r, _kind, _reached, terminated = mdp.step(c, g, a)
+        rewards.append(float(r))
+        lengths.append(0 if terminated else int(mdp.value_list[g2][c2]))
+    return rewards, lengths
 
 
 def move_improvements(env: Any) -> np.ndarray:
@@ -100,7 +107,10 @@ def expert_advantages(env: Any) -> np.ndarray:
 
 def expert_q_values(env: Any, gamma: float) -> np.ndarray:
     """The expert's discounted ``Q*(s,a) = r(s,a) + gamma * V*(s')``, ``V*(s) = -(1 - gamma**L(s)) / (1 - gamma)``."""
-    rewards, lengths = successor_outcomes(env)
+    return _expert_q(*successor_outcomes(env), gamma)
+
+
+def _expert_q(rewards: list[float], lengths: list[int], gamma: float) -> np.ndarray:
     v_next = -(1.0 - gamma ** np.asarray(lengths, dtype=float)) / (1.0 - gamma)
     return np.asarray(rewards) + gamma * v_next
 
@@ -160,6 +170,116 @@ def _check_demo_length(demo_length: int) -> int:
     if int(demo_length) != demo_length or demo_length < 1:
         raise ValueError(f"demo_length must be an int >= 1, got {demo_length!r}")
     return int(demo_length)
+
+
+# ---------------------------------------------------------------------------------------------
+# Batched decisions (docs/engine.md): the expert's view of every grid state, as arrays
+# ---------------------------------------------------------------------------------------------
+
+
+class ExpertTables:
+    """The expert's view of every state of a grid MDP, indexed by the batch env's state numbers.
+
+    State ``s = cell + subgoal * n_cells`` (:meth:`hirlbench_panda.batch.BatchGridEnv.state_ids`).
+    Every entry is computed by the per-session functions above from the same numbers
+    (:func:`_grid_outcomes`, :func:`_expert_q`), so a batched teacher reading these tables
+    decides exactly as the same teacher calling :func:`move_improvements`,
+    :func:`expert_advantages`, :func:`expert_importance` and :func:`expert_rollout` per session.
+    """
+
+    def __init__(self, mdp: Any):
+        n_c, n_g = mdp.n_cells, mdp.n_subgoals
+        self.mdp, self.n_cells = mdp, n_c
+        self.outcomes = [_grid_outcomes(mdp, s % n_c, s // n_c) for s in range(n_c * n_g)]
+        self.value = np.array([mdp.value_list[s // n_c][s % n_c] for s in range(n_c * n_g)], dtype=np.int64)
+        rewards = np.array([o[0] for o in self.outcomes], dtype=float)
+        lengths = np.array([o[1] for o in self.outcomes], dtype=float)
+        here = self.value[:, None]
+        #: Δ(s, a) = L(s) - L(s'), as :func:`move_improvements`
+        self.improvement = here - lengths
+        #: A(s, a) = r(s, a) + L(s) - L(s'), as :func:`expert_advantages`
+        self.advantage = rewards + here - lengths
+        self._importance: dict[float, np.ndarray] = {}
+        paths = [mdp.expert_path(s % n_c, s // n_c) for s in range(n_c * n_g)]
+        self.path_length = np.array([len(p) for p in paths], dtype=np.int64)
+        self.paths = np.zeros((len(paths), max(1, int(self.path_length.max(initial=1)))), dtype=np.int64)
+        for s, p in enumerate(paths):
+            self.paths[s, : len(p)] = p
+
+    def importance(self, gamma: float) -> np.ndarray:
+        """``I*(s)`` of every state for discount ``gamma``, as :func:`expert_importance`."""
+        gamma = float(gamma)
+        out = self._importance.get(gamma)
+        if out is None:
+            qs = [_expert_q(r, ln, gamma) for r, ln in self.outcomes]
+            out = self._importance[gamma] = np.array([float(q.max() - q.min()) for q in qs])
+        return out
+
+
+_TABLES: "weakref.WeakKeyDictionary[Any, ExpertTables]" = weakref.WeakKeyDictionary()
+
+
+def expert_tables(batch: Any) -> ExpertTables | None:
+    """The :class:`ExpertTables` of a step batch's grid env, or None when its env is not a grid batch.
+
+    A grid batch env has ``mdp`` (hirlbench's grid MDP) and numbers states ``cell + subgoal *
+    n_cells``; one env per session (n = 1 on a gymnasium env) is not one, and its teachers
+    decide per session.
+    """
+    env = getattr(batch, "batch_env", None)
+    mdp = getattr(env, "mdp", None)
+    if mdp is None or getattr(env, "n_cells", None) != getattr(mdp, "n_cells", -1):
+        return None
+    tables = _TABLES.get(mdp)
+    if tables is None:
+        tables = _TABLES[mdp] = ExpertTables(mdp)
+    return tables
+
+
+def advise_answers(batch: Any, tables: ExpertTables, positions: np.ndarray, demo_length: int) -> BatchAnswers:
+    """:func:`advise` at the positions ``positions`` of a step batch (elsewhere nothing), as arrays."""
+    m = len(batch)
+    kind = np.zeros(m, np.int8)
+    value = np.ones(m, np.int64)
+    s = batch.state[positions]
+    good = batch.optimal_mask()[positions, batch.learner_action[positions]]  # the env's optimal_actions()
+    fb_left = batch.feedback_budget_left[positions] > 0
+    demo_left = batch.demo_budget_left[positions]
+    kind[positions[good & fb_left]] = FEEDBACK
+    n_plan = np.minimum(np.minimum(demo_length, demo_left), tables.path_length[s])
+    demo = ~good & (demo_left > 0) & (n_plan > 0)
+    bad = ~good & ~demo & fb_left
+    kind[positions[bad]] = FEEDBACK
+    value[positions[bad]] = -1
+    moves = lengths = None
+    if demo.any():
+        kind[positions[demo]] = DEMONSTRATION
+        lengths = n_plan[demo]
+        moves = tables.paths[s[demo], : max(1, int(lengths.max()))]
+    return BatchAnswers(kind, value, moves, lengths)
+
+
+class _Rows:
+    """Per-session arrays of a batched teacher for one run, filled as sessions are first seen."""
+
+    def __init__(self, n: int):
+        self.n = n
+        self.ready = np.zeros(n, bool)
+        self.rngs: list[Any] = [None] * n
+        self.uniforms = BlockUniforms(self.rngs)
+
+    def admit(self, teachers: list, rows: np.ndarray) -> None:
+        """Register the sessions ``rows`` not seen before (their teachers are ``teachers[w]``)."""
+        new = np.flatnonzero(~self.ready[rows])
+        for w in new.tolist():
+            i = int(rows[w])
+            self.rngs[i] = teachers[w].rng
+            self.init(i, teachers[w])
+        self.ready[rows[new]] = True
+
+    def init(self, i: int, teacher: Any) -> None:  # pragma: no cover - overridden
+        pass
+
 
 
 # ---------------------------------------------------------------------------------------------
@@ -244,6 +364,9 @@ class EarlyAdvisingOracle:
         lengths = {t.demo_length for t in teachers}
         if len(lengths) > 1:
             return {w: t.decide(batch.context(w)) for w, t in enumerate(teachers)}
+        tables = expert_tables(batch)
+        if tables is not None:
+            return advise_answers(batch, tables, np.arange(len(teachers)), lengths.pop())
         return advise_batch(batch, np.arange(len(teachers)), lengths.pop())
 
 
@@ -281,6 +404,10 @@ class _ImportanceOracle:
         if cls.only_mistakes:
             opt = batch.optimal_mask()
             candidates = candidates[~opt[candidates, batch.learner_action[candidates]]]
+        tables = expert_tables(batch)
+        if tables is not None and first.q_source == "expert":
+            keep = candidates[tables.importance(first.gamma)[batch.state[candidates]] > first.threshold]
+            return advise_answers(batch, tables, keep, first.demo_length)
         keep = [w for w in candidates.tolist() if teachers[w].importance(batch.context(w)) > first.threshold]
         return advise_batch(batch, np.asarray(keep, dtype=np.int64), first.demo_length)
 
@@ -375,6 +502,73 @@ class HuangTeacher:
                 return Feedback(value)
         return None
 
+    @staticmethod
+    def decide_batch(teachers: "list[HuangTeacher]", batch: Any) -> Any:
+        """:meth:`decide` for many sessions in array operations (per session on a non-grid env)."""
+        tables = expert_tables(batch)
+        if tables is None:
+            return [t.decide(batch.context(w)) for w, t in enumerate(teachers)]
+        st = batch.run_state(HuangTeacher, _HuangRows)
+        rows = batch.sessions
+        st.admit(teachers, rows)
+        return st.decide(batch, tables, rows)
+
+
+class _HuangRows(_Rows):
+    """The run's :class:`HuangTeacher` s as arrays: parameters, the pending labels as ring buffers."""
+
+    def __init__(self, n: int):
+        super().__init__(n)
+        for name in ("frequency", "strictness", "bias", "accuracy"):
+            setattr(self, name, np.zeros(n))
+        self.delay = np.zeros(n, np.int64)
+        self.cap = 4
+        self.due = np.zeros((n, self.cap), np.int64)
+        self.val = np.zeros((n, self.cap), np.int64)
+        self.head = np.zeros(n, np.int64)
+        self.size = np.zeros(n, np.int64)
+
+    def init(self, i: int, t: HuangTeacher) -> None:
+        self.frequency[i], self.strictness[i], self.bias[i], self.accuracy[i] = t.frequency, t.strictness, t.bias, t.accuracy
+        self.delay[i] = t.delay
+
+    def _grow(self) -> None:
+        order = (self.head[:, None] + np.arange(self.cap)) % self.cap
+        rows = np.arange(self.n)[:, None]
+        pad = np.zeros((self.n, self.cap), np.int64)
+        self.due = np.concatenate([self.due[rows, order], pad], axis=1)
+        self.val = np.concatenate([self.val[rows, order], pad], axis=1)
+        self.head[:] = 0
+        self.cap *= 2
+
+    def decide(self, batch: Any, tables: ExpertTables, rows: np.ndarray) -> BatchAnswers:
+        u = self.uniforms.draw(rows, 3)  # u_f, u_a, u_b: drawn at every decision point
+        step = batch.session_step
+        fb_left = batch.feedback_budget_left > 0
+        w = np.flatnonzero((u[:, 0] < self.frequency[rows]) & fb_left)
+        if w.size:
+            i = rows[w]
+            value = np.where(tables.improvement[batch.state[w], batch.learner_action[w]] >= self.strictness[i], 1, -1)
+            value = np.where(u[w, 1] >= self.accuracy[i], -value, value)
+            value = np.where((value < 0) & (u[w, 2] < self.bias[i]), 1, value)
+            if (self.size[i] >= self.cap).any():
+                self._grow()
+            slot = (self.head[i] + self.size[i]) % self.cap
+            self.due[i, slot] = step[w] + self.delay[i]
+            self.val[i, slot] = value
+            self.size[i] += 1
+        kind = np.zeros(len(rows), np.int8)
+        value = np.zeros(len(rows), np.int64)
+        head = self.head[rows]
+        w = np.flatnonzero((self.size[rows] > 0) & (self.due[rows, head] <= step))
+        if w.size:
+            i = rows[w]
+            value[w] = self.val[i, head[w]]
+            self.head[i] = (head[w] + 1) % self.cap
+            self.size[i] -= 1
+            kind[w[fb_left[w]]] = FEEDBACK
+        return BatchAnswers(kind, value)
+
 
 # ---------------------------------------------------------------------------------------------
 # B-Pref (Lee et al. 2021) teachers, applied to evaluative feedback
@@ -466,6 +660,108 @@ class BPrefTeacher:
         if u_m < self.eps_mistake:
             value = -value
         return Feedback(value)
+
+    @staticmethod
+    def decide_batch(teachers: "list[BPrefTeacher]", batch: Any) -> Any:
+        """:meth:`decide` for many sessions in array operations (per session on a non-grid env)."""
+        tables = expert_tables(batch)
+        if tables is None:
+            return [t.decide(batch.context(w)) for w, t in enumerate(teachers)]
+        st = batch.run_state(BPrefTeacher, _BPrefRows)
+        rows = batch.sessions
+        st.admit(teachers, rows)
+        return st.decide(batch, tables, rows)
+
+
+#: margins closer than this to a decision boundary are recomputed exactly as :meth:`BPrefTeacher.margin` does
+_MARGIN_GUARD = 1e-9
+
+
+class _BPrefRows(_Rows):
+    """The run's :class:`BPrefTeacher` s as arrays; the advantage histories as ring buffers."""
+
+    def __init__(self, n: int):
+        super().__init__(n)
+        for name in ("beta", "eps_mistake", "frequency", "skip_threshold", "skip_discount"):
+            setattr(self, name, np.zeros(n))
+        self.segment = np.ones(n, np.int64)
+        self.teachers: list[Any] = [None] * n
+        self.width = 1
+        self.weights = np.zeros((n, 1))
+        self.hist = np.zeros((n, 1))
+        self.pos = np.zeros(n, np.int64)
+        self.count = np.zeros(n, np.int64)
+        self.episode = np.full(n, np.iinfo(np.int64).min, np.int64)  # the scalar teacher's ``None``
+
+    def init(self, i: int, t: BPrefTeacher) -> None:
+        self.teachers[i] = t
+        self.beta[i] = np.nan if t.beta is None else t.beta
+        self.eps_mistake[i], self.frequency[i] = t.eps_mistake, t.frequency
+        self.skip_threshold[i], self.skip_discount[i] = t.skip_threshold, t.skip_discount
+        self.segment[i] = t.segment
+        if t.segment > self.width:
+            extra = np.zeros((self.n, t.segment - self.width))
+            self.weights = np.concatenate([self.weights, extra], axis=1)
+            self.hist = np.concatenate([self.hist, extra], axis=1)
+            self.width = t.segment
+        self.weights[i] = 0.0
+        self.weights[i, : t.segment] = t._weights
+
+    def decide(self, batch: Any, tables: ExpertTables, rows: np.ndarray) -> BatchAnswers:
+        m = len(rows)
+        fresh = batch.episode != self.episode[rows]
+        if fresh.any():
+            self.count[rows[fresh]] = 0
+            self.episode[rows] = batch.episode
+        seg = self.segment[rows]
+        self.hist[rows, self.pos[rows]] = tables.advantage[batch.state, batch.learner_action]
+        self.pos[rows] = (self.pos[rows] + 1) % seg
+        self.count[rows] = np.minimum(self.count[rows] + 1, seg)
+        u = self.uniforms.draw(rows, 3)  # u_f, u_l, u_m
+        judge = (batch.feedback_budget_left > 0) & (u[:, 0] < self.frequency[rows])
+        skip = self.skip_threshold[rows] > 0
+        if (judge & skip).any():
+            for discount in np.unique(self.skip_discount[rows[judge & skip]]).tolist():
+                w = np.flatnonzero(judge & skip & (self.skip_discount[rows] == discount))
+                judge[w[tables.importance(discount)[batch.state[w]] <= self.skip_threshold[rows[w]]]] = False
+        w = np.flatnonzero(judge)
+        kind = np.zeros(m, np.int8)
+        value = np.zeros(m, np.int64)
+        if not w.size:
+            return BatchAnswers(kind, value)
+        i = rows[w]
+        margin = self._margins(i)
+        beta = self.beta[i]
+        rational = np.isnan(beta)
+        with np.errstate(invalid="ignore"):
+            p_good = 0.5 * (1.0 + np.tanh(0.5 * (beta * margin)))
+        good = np.where(rational, margin >= 0, u[w, 1] < p_good)
+        close = np.where(rational, np.abs(margin) < _MARGIN_GUARD,
+                         np.abs(u[w, 1] - p_good) < _MARGIN_GUARD * (1.0 + np.where(rational, 0.0, beta)))
+        for k in np.flatnonzero(close).tolist():  # decided exactly as the scalar teacher does
+            exact = self._exact_margin(int(i[k]))
+            good[k] = exact >= 0 if rational[k] else u[w[k], 1] < _sigmoid(float(beta[k]) * exact)
+        v = np.where(good, 1, -1)
+        v = np.where(u[w, 2] < self.eps_mistake[i], -v, v)
+        kind[w] = FEEDBACK
+        value[w] = v
+        return BatchAnswers(kind, value)
+
+    def _recent(self, i: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(len(i), width) histories most recent first, and which entries are recorded."""
+        k = np.arange(self.width)
+        seg = self.segment[i][:, None]
+        order = (self.pos[i][:, None] - 1 - k) % seg
+        return self.hist[i[:, None], order], k < self.count[i][:, None]
+
+    def _margins(self, i: np.ndarray) -> np.ndarray:
+        recent, recorded = self._recent(i)
+        return np.where(recorded, self.weights[i] * (recent - A_REF), 0.0).sum(axis=1)
+
+    def _exact_margin(self, i: int) -> float:
+        recent, recorded = self._recent(np.array([i]))
+        values = recent[0, recorded[0]]
+        return float(np.dot(self.teachers[i]._weights[: len(values)], values - A_REF))
 
 
 _BPREF_DEFAULTS: dict[str, Any] = {
