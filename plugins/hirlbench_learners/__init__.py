@@ -22,6 +22,7 @@ LEARNERS = (
         description="Q-learning from the task reward alone: feedback ignored, demonstrated moves observed.",
         version=1,
         params=dict(_Q),
+        batch_factory="hirlbench_learners.human_reward:batch_q_learning",
     ),
     LearnerSpec(
         name="reward_shaping",
@@ -30,6 +31,7 @@ LEARNERS = (
         description="Knox & Stone 2012 reward shaping: Q learns from r + beta*H, H a tabular model of the feedback.",
         version=1,
         params=dict(_H),
+        batch_factory="hirlbench_learners.human_reward:batch_reward_shaping",
     ),
     LearnerSpec(
         name="action_biasing",
@@ -38,6 +40,7 @@ LEARNERS = (
         description="Knox & Stone 2012 action biasing: acts on Q + beta*H at selection only.",
         version=1,
         params=dict(_H),
+        batch_factory="hirlbench_learners.human_reward:batch_action_biasing",
     ),
     LearnerSpec(
         name="control_sharing",
@@ -46,6 +49,7 @@ LEARNERS = (
         description="Knox & Stone 2012 control sharing: takes argmax H with probability beta, else its Q policy.",
         version=1,
         params=dict(_H),
+        batch_factory="hirlbench_learners.human_reward:batch_control_sharing",
     ),
 )
 

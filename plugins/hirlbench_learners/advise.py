@@ -17,7 +17,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from hirlbench.batch_rng import BlockUniforms, TieBreaker, inverse_cdf
+from hirlbench.batch_rng import BlockUniforms, GreedyCache, TieBreaker, inverse_cdf
 from hirlbench.learner import GREEDY_TIE, N_ACTIONS
 
 
@@ -179,7 +179,7 @@ class BatchAdvise:
         with np.errstate(over="ignore"):  # P_F is 0 or 1 to double precision out there
             self._advise = advise_probabilities(np.arange(-self._offset, self._offset + 1, dtype=float), self.params.consistency)
         self._uniforms = BlockUniforms(rngs)
-        self._ties: TieBreaker | None = None
+        self._ties: GreedyCache | None = None
 
     def policy(self, idx: np.ndarray, s: np.ndarray) -> np.ndarray:
         """(m, 6) shaped policies ``pi(.|s)`` of sessions ``idx`` in states ``s`` (see ``shaped_policy``)."""
@@ -215,12 +215,15 @@ class BatchAdvise:
         """Demonstrated moves are ordinary transitions (``observe``); nothing more."""
 
     def begin_evaluation(self, rngs: Sequence[np.random.Generator]) -> None:
-        self._ties = TieBreaker(rngs)
+        self._ties = GreedyCache(self.n, self.n_states, TieBreaker(rngs), self._best)
+
+    def _best(self, idx: np.ndarray, s: np.ndarray) -> np.ndarray:
+        p = self.policy(idx, s)
+        return p >= p.max(axis=1, keepdims=True) - GREEDY_TIE
 
     def greedy(self, idx: np.ndarray, s: np.ndarray) -> np.ndarray:
-        """argmax of the shaped policy; ties broken from each session's evaluation stream."""
-        p = self.policy(idx, s)
-        return self._ties.argmax(idx, p >= p.max(axis=1, keepdims=True) - GREEDY_TIE)
+        """argmax of the acting policy; ties broken from each session's evaluation stream."""
+        return self._ties.greedy(idx, s)
 
     def end_evaluation(self) -> None:
         self._ties = None

@@ -27,6 +27,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from hirlbench.batch_rng import BlockUniforms, GreedyCache, TieBreaker, inverse_cdf
 from hirlbench.learner import GREEDY_TIE, N_ACTIONS
 from hirlbench_learners.advise import boltzmann
 
@@ -174,3 +175,146 @@ make_q_learning = _factory(QLearner)
 make_reward_shaping = _factory(RewardShapingLearner)
 make_action_biasing = _factory(ActionBiasingLearner)
 make_control_sharing = _factory(ControlSharingLearner)
+
+
+# --- batched ------------------------------------------------------------------------------------
+
+#: the combination technique of each learner above (``None``: plain Q-learning)
+TECHNIQUES = (None, "reward_shaping", "action_biasing", "control_sharing")
+
+
+class _Row:
+    """Session i of a :class:`BatchHumanReward`, read through the scalar learner's API (views of the tables)."""
+
+    __slots__ = ("_b", "_i", "_index", "params")
+
+    def __init__(self, batch: "BatchHumanReward", i: int):
+        self._b, self._i, self._index, self.params = batch, int(i), batch.state_index, batch.params
+
+    def q_values(self, state: str) -> np.ndarray:
+        return self._b.q[self._i, self._index[state]]
+
+    def human_reward(self, state: str) -> np.ndarray:
+        return self._b.h[self._i, self._index[state]]
+
+    @property
+    def beta_now(self) -> float:
+        return self._b.beta_now(np.array([self._i]))[0]
+
+    def action_probabilities(self, state: str) -> np.ndarray:
+        return self._b.policy(np.array([self._i]), np.array([self._index[state]]))[0]
+
+
+class BatchHumanReward:
+    """n sessions of :class:`QLearner` or one of its human-reward combinations, as ``(n, n_states, 6)`` arrays.
+
+    ``technique``: None (``q_learning``), ``"reward_shaping"``, ``"action_biasing"`` or
+    ``"control_sharing"``. Every formula is the scalar learner's, applied to rows in the same
+    order of operations; ``beta_t`` comes from a table of ``beta * beta_decay ** t`` computed
+    with Python's float power, as the scalar ``beta_now``. Actions are drawn by inverse CDF with
+    one uniform per decision from each session's stream (``Generator.choice(6, p=p)``), greedy
+    ties as ``Generator.choice(candidates)``.
+    """
+
+    def __init__(self, n: int, state_index, rngs, technique: str | None = None, **params):
+        if technique not in TECHNIQUES:
+            raise ValueError(f"technique must be one of {TECHNIQUES}, got {technique!r}")
+        self.params = HumanRewardParams(**params)
+        self.technique = technique
+        self.state_index = state_index
+        self.n, self.n_states = n, len(state_index)
+        self.q = np.full((n, self.n_states, N_ACTIONS), self.params.initial_q)
+        self.h = np.zeros((n, self.n_states, N_ACTIONS))
+        self._q2 = self.q.reshape(n * self.n_states, N_ACTIONS)
+        self._h2 = self.h.reshape(n * self.n_states, N_ACTIONS)
+        self.transitions = np.zeros(n, np.int64)
+        self._beta: np.ndarray = np.zeros(0)
+        self._uniforms = BlockUniforms(rngs)
+        self._ties: GreedyCache | None = None
+
+    def beta_now(self, idx: np.ndarray) -> np.ndarray:
+        """``beta * beta_decay ** t`` of sessions ``idx`` (t: their observed transitions)."""
+        t = self.transitions[idx]
+        top = int(t.max(initial=0))
+        if top >= len(self._beta):
+            p = self.params
+            self._beta = np.array([p.beta * p.beta_decay ** k for k in range(max(2 * top, 1024))])
+        return self._beta[t]
+
+    def policy(self, idx: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """(m, 6) acting policies of sessions ``idx`` in states ``s``."""
+        rows = idx * self.n_states + s
+        q = self._q2[rows]
+        if self.technique == "action_biasing":
+            q = q + self.beta_now(idx)[:, None] * self._h2[rows]
+        z = (q - q.max(axis=1, keepdims=True)) / self.params.tau
+        p = np.exp(z)
+        p /= p.sum(axis=1, keepdims=True)
+        if self.technique == "control_sharing":
+            h = self._h2[rows]
+            k = np.flatnonzero((h != 0).any(axis=1))
+            if k.size:
+                h = h[k]
+                share = np.minimum(self.beta_now(idx[k]), 1.0)[:, None]
+                best = h >= h.max(axis=1, keepdims=True) - GREEDY_TIE
+                p[k] = (1.0 - share) * p[k] + share * best / best.sum(axis=1, keepdims=True)
+        return p
+
+    def act(self, idx: np.ndarray, s: np.ndarray) -> np.ndarray:
+        return inverse_cdf(self.policy(idx, s), self._uniforms.draw(idx))
+
+    def observe(self, idx, s, a, r, s2, done) -> None:
+        """One Q-learning update per session (reward shaping: from ``r + beta_t H[s, a]``)."""
+        rows = idx * self.n_states + s
+        if self.technique == "reward_shaping":
+            r = r + self.beta_now(idx) * self._h2[rows, a]
+        target = np.where(done, r, r + self.params.gamma * self._q2[idx * self.n_states + s2].max(axis=1))
+        qa = self._q2[rows, a]
+        self._q2[rows, a] = qa + self.params.alpha * (target - qa)
+        self.transitions[idx] += 1
+
+    def receive_feedback(self, idx, s, a, values) -> None:
+        """``H[s, a] += alpha_h (h - H[s, a])``; plain Q-learning ignores feedback."""
+        if self.technique is None:
+            return
+        rows = idx * self.n_states + s
+        ha = self._h2[rows, a]
+        self._h2[rows, a] = ha + self.params.alpha_h * (values - ha)
+
+    def receive_demonstration(self, idx, s, a) -> None:
+        """Demonstrated moves are ordinary transitions (``observe``); nothing more."""
+
+    def begin_evaluation(self, rngs) -> None:
+        self._ties = GreedyCache(self.n, self.n_states, TieBreaker(rngs), self._best)
+
+    def _best(self, idx: np.ndarray, s: np.ndarray) -> np.ndarray:
+        p = self.policy(idx, s)
+        return p >= p.max(axis=1, keepdims=True) - GREEDY_TIE
+
+    def greedy(self, idx: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """argmax of the acting policy; ties broken from each session's evaluation stream."""
+        return self._ties.greedy(idx, s)
+
+    def end_evaluation(self) -> None:
+        self._ties = None
+
+    def source(self, i: int) -> _Row:
+        return _Row(self, i)
+
+    def params_of(self, i: int) -> HumanRewardParams:
+        return self.params
+
+
+def _batch_factory(technique: str | None):
+    def make(n: int, state_index, rngs, **params) -> BatchHumanReward:
+        return BatchHumanReward(n, state_index, rngs, technique, **params)
+
+    make.__name__ = f"batch_{technique or 'q_learning'}"
+    make.__doc__ = f"``batch_factory(n=, state_index=, rngs=, **params)`` of {technique or 'q_learning'}."
+    return make
+
+
+batch_q_learning = _batch_factory(None)
+batch_reward_shaping = _batch_factory("reward_shaping")
+batch_action_biasing = _batch_factory("action_biasing")
+batch_control_sharing = _batch_factory("control_sharing")
