@@ -171,6 +171,46 @@ class GuardedTeacher:
             raise self.fail(f"{exc} (call {self.calls})") from None
 
 
+    @staticmethod
+    def decide_batch(teachers: "list[GuardedTeacher]", batch: Any) -> Any:
+        """The wrapped teachers' own ``decide_batch`` under the same guard (its time limit x the sessions served),
+        when they are all of one class that has one; else the guarded ``decide`` per session."""
+        inner = [t.teacher for t in teachers]
+        kinds = {type(t) for t in inner}
+        fn = getattr(next(iter(kinds)), "decide_batch", None) if len(kinds) == 1 else None
+        if fn is None:
+            return [t.decide(batch.context(w)) for w, t in enumerate(teachers)]
+        first = teachers[0]
+        first.calls += 1
+        started = time.monotonic()
+        limit = None if first.limit is None else first.limit * len(teachers)
+        try:
+            if first._watch and limit is not None:
+                _WATCHDOG.call += 1
+                _WATCHDOG.deadline = started + limit
+            try:
+                answers = fn(inner, batch)
+            finally:
+                _WATCHDOG.deadline = None
+        except _DecisionTimeout:
+            raise first.fail(f"decide_batch took longer than the time limit of {limit:g} s") from None
+        except Exception as exc:
+            raise first.fail(f"decide_batch raised {type(exc).__name__}: {_one_line(exc)}") from exc
+        if limit is not None and time.monotonic() - started > limit:
+            raise first.fail(f"decide_batch took {time.monotonic() - started:.3g} s, over the time limit of {limit:g} s")
+        from hirlbench.engine import BatchAnswers, _check_answers
+
+        try:
+            if isinstance(answers, BatchAnswers):
+                _check_answers(answers, len(teachers))
+            else:
+                for d in (answers.values() if isinstance(answers, dict) else answers):
+                    validate_decision(d)
+        except InvalidDecision as exc:
+            raise first.fail(f"decide_batch: {exc}") from None
+        return answers
+
+
 class GuardedPredictor:
     """A learned teacher's fitted (or compiled) decision model whose failures name the plugin.
 
