@@ -93,6 +93,65 @@ def session_seeds(seed: int | np.random.SeedSequence) -> dict[str, np.random.See
     return {"env": env_ss, "learner": learner_ss, "teacher": teacher_ss, "eval": eval_ss, "view": view_ss}
 
 
+_STREAMS = ("env", "learner", "teacher", "eval", "view")  # session_seeds' spawn order
+
+
+class _SessionStreams(Mapping):
+    """:func:`session_seeds` of one seed, each stream's SeedSequence made only when asked for.
+
+    The same SeedSequences (``spawn`` makes child k as ``SeedSequence(entropy, spawn_key=key +
+    (n_children_spawned + k,), pool_size=pool_size)``); a batch env without randomness never
+    asks for ``env``, and most sessions never need ``view`` or ``eval`` (see :class:`_LazyRng`).
+    """
+
+    def __init__(self, seed: int | np.random.SeedSequence):
+        ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+        self._entropy, self._key, self._pool, self._base = ss.entropy, tuple(ss.spawn_key), ss.pool_size, ss.n_children_spawned
+
+    def __getitem__(self, name: str) -> np.random.SeedSequence:
+        k = _STREAMS.index(name)
+        return np.random.SeedSequence(self._entropy, spawn_key=self._key + (self._base + k,), pool_size=self._pool)
+
+    def __iter__(self):
+        return iter(_STREAMS)
+
+    def __len__(self) -> int:
+        return len(_STREAMS)
+
+
+class _LazyRng:
+    """``default_rng(streams[name])``, made on first use (a learner view's tie-breaks)."""
+
+    def __init__(self, streams: _SessionStreams, name: str):
+        self._streams, self._name, self._rng = streams, name, None
+
+    def __getattr__(self, attr: str) -> Any:
+        if self._rng is None:
+            self._rng = np.random.default_rng(self._streams[self._name])
+        return getattr(self._rng, attr)
+
+
+class _LazyRngs(Sequence):
+    """The sessions' ``default_rng(streams[i][name])``, each made on first use (evaluation tie-breaks)."""
+
+    all_pcg64 = True  #: every generator is NumPy's default (PCG64), without making them to check
+
+    def __init__(self, streams: list, name: str):
+        self._streams, self._name = streams, name
+        self._made: list[Any] = [None] * len(streams)
+
+    def __len__(self) -> int:
+        return len(self._made)
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [self[k] for k in range(*i.indices(len(self)))]
+        rng = self._made[i]
+        if rng is None:
+            rng = self._made[i] = np.random.default_rng(self._streams[i][self._name])
+        return rng
+
+
 def _seed_int(ss: np.random.SeedSequence) -> int:
     return int(ss.generate_state(1, dtype=np.uint32)[0])
 
@@ -150,15 +209,6 @@ class SingleEnvBatch:
 
     def view(self, i: int) -> Any:
         return self.env
-
-
-def _fresh(seed: int | np.random.SeedSequence) -> int | np.random.SeedSequence:
-    """A copy of a SeedSequence (spawning children mutates it; the caller's stays untouched)."""
-    if isinstance(seed, np.random.SeedSequence):
-        return np.random.SeedSequence(
-            seed.entropy, spawn_key=seed.spawn_key, pool_size=seed.pool_size, n_children_spawned=seed.n_children_spawned
-        )
-    return seed
 
 
 def _learners(spec, params: Mapping[str, Any], env: Any, streams: list[dict]) -> Any:
@@ -221,7 +271,7 @@ def _engine(env, teacher_of, ks, streams, config: SessionConfig, ids, participan
     n = env.n
     learner = _learners(spec, config.learner_params, env, streams)
     views = [env.view(i) for i in range(n)]
-    lviews = [LearnerView(learner.source(i), learner.params_of(i), np.random.default_rng(ss["view"]), spec.name)
+    lviews = [LearnerView(learner.source(i), learner.params_of(i), _LazyRng(ss, "view"), spec.name)
               for i, ss in enumerate(streams)]
     sps = float(env.seconds_per_step)
     time_limit = config.time_limit_s if config.time_limit_s is not None else env.session_time_limit
@@ -237,7 +287,7 @@ def _engine(env, teacher_of, ks, streams, config: SessionConfig, ids, participan
         teachers.append(t)
     return Engine(
         env=env, learner=learner, env_views=views, teachers=teachers, learner_views=lviews,
-        eval_rngs=[np.random.default_rng(ss["eval"]) for ss in streams], ids=list(ids), participant_id=participant_id,
+        eval_rngs=_LazyRngs(streams, "eval"), ids=list(ids), participant_id=participant_id,
         demo_budget=int(config.demo_budget), feedback_budget=int(config.feedback_budget),
         eval_episodes=int(config.eval_episodes), max_steps=int(round(time_limit / sps)), record_rows=record_rows,
         on_row=on_row,
@@ -284,7 +334,7 @@ def run_sessions(
     out: list[dict[str, Any]] = []
     for start in range(0, n, max(size, 1) if make_batch is not None else 1):
         stop = min(start + (size if make_batch is not None else 1), n)
-        streams = [session_seeds(_fresh(s)) for s in seeds[start:stop]]
+        streams = [_SessionStreams(s) for s in seeds[start:stop]]  # the caller's seeds are not spawned from
         if make_batch is not None:
             batch_env = make_batch(stop - start)
         else:
