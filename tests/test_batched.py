@@ -1,0 +1,170 @@
+"""Batched teachers and learners: the array path gives each session exactly the per-session numbers.
+
+Every run below is made twice with the same seeds: batched (the kinematic batch env; the
+teachers' ``decide_batch`` and the learners' batch implementation) and per session (each seed
+alone on the single ``GridEnv``, where teachers decide with ``decide`` and the learner is the
+scalar one). Rows, outcomes, traces and content sources must be equal.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hirlbench import LearnerSpec
+from hirlbench.batch_rng import BlockUniforms
+from hirlbench.engine import BatchAnswers
+from hirlbench.plugins import get_registry
+from hirlbench.results import session_trace
+from hirlbench.session import SessionConfig, run_session, run_sessions
+from hirlbench_panda.envs import GridEnv
+from hirlbench_teachers.persona import PersonaTeacher
+from hirlbench_teachers.scripted import BPrefTeacher, HuangTeacher
+
+REG = get_registry()
+TASKS = ("reach", "reach_obstacle", "sequential")
+BATCHED_TEACHERS = ("oracle", "oracle_importance", "oracle_mistake", "huang", "bpref_stoc", "bpref_mistake",
+                    "bpref_skip", "bpref_myopic", "persona")
+LEARNERS = ("advise", "q_learning", "reward_shaping", "action_biasing", "control_sharing")
+
+
+def _same(batched, scalar_of, seeds, config):
+    for seed, b in zip(seeds, batched):
+        one = run_session(GridEnv(b["rows"]["task"].iloc[0] if len(b["rows"]) else "reach"), scalar_of(seed), seed,
+                          config, session_id=b["session_id"])
+        assert b["outcome"] == one.outcome
+        assert b["trace"] == session_trace(one.rows)
+        assert b["rows"].equals(one.rows)
+
+
+def _no_scalar_decide(monkeypatch, cls):
+    def refuse(self, ctx):
+        raise AssertionError(f"{cls.__name__}.decide called in a batched run")
+
+    monkeypatch.setattr(cls, "decide", refuse)
+
+
+@pytest.mark.parametrize("task", TASKS)
+@pytest.mark.parametrize("teacher", BATCHED_TEACHERS)
+def test_a_batched_teacher_gives_the_per_session_records(task, teacher, monkeypatch):
+    """Full-length sessions (budgets run out), batched vs one at a time through ``decide``."""
+    seeds = list(range(6))
+    config = SessionConfig(feedback_budget=40, demo_budget=30)
+    spec = REG.teacher(teacher)
+    cls = type(spec.build())
+    with monkeypatch.context() as mp:
+        _no_scalar_decide(mp, cls)
+        batched = run_sessions(task, teacher, seeds, config, record_rows=True, batch_size=4)
+    for seed, b in zip(seeds, batched):
+        one = run_session(GridEnv(task), spec.build(), seed, config, task_name=task, session_id=b["session_id"])
+        assert b["outcome"] == one.outcome
+        assert b["trace"] == session_trace(one.rows)
+        assert b["rows"].equals(one.rows)
+    assert sum(r["outcome"]["feedback"] + r["outcome"]["demonstrations"] for r in batched) > 0
+
+
+def test_sessions_with_different_parameters_in_one_batch():
+    """One teacher object per session, each with its own parameters (delays, segments, ...)."""
+    config = SessionConfig(time_limit_s=300)
+    kinds = [
+        lambda: [HuangTeacher(frequency=f, delay=d, strictness=st, bias=b, accuracy=a)
+                 for f, d, st, b, a in [(0.5, 1, 1.0, 0.2, 0.9), (0.9, 0, 0.0, 0.0, 1.0), (1.0, 7, 1.0, 0.5, 0.6),
+                                        (0.3, 3, -1.0, 0.1, 0.8)]],
+        lambda: [BPrefTeacher(beta=b, eps_mistake=e, eps_skip=k, gamma=g, segment=s, frequency=f, discount=dc)
+                 for b, e, k, g, s, f, dc in [(None, 0.0, 0.0, 1.0, 1, 1.0, None), (2.0, 0.1, 0.0, 0.9, 20, 0.7, None),
+                                              (None, 0.0, 0.1, 0.8, 50, 1.0, 0.95), (0.5, 0.2, 0.05, 1.0, 3, 0.5, 0.5)]],
+        lambda: [PersonaTeacher(participant_seed=k) for k in (0, 1, 2)] + [PersonaTeacher(None, budget_awareness=1.3)],
+    ]
+    for make in kinds:
+        batched = run_sessions("sequential", make(), range(4), config, record_rows=True)
+        for seed, (b, t) in enumerate(zip(batched, make())):
+            one = run_session(GridEnv("sequential"), t, seed, config, session_id=b["session_id"])
+            assert b["outcome"] == one.outcome and b["rows"].equals(one.rows)
+
+
+def test_the_batched_persona_keeps_the_per_session_trace():
+    config = SessionConfig(time_limit_s=400)
+    teachers = [PersonaTeacher(None) for _ in range(5)]
+    run_sessions("reach_obstacle", teachers, range(5), config)
+    for seed, t in enumerate(teachers):
+        alone = PersonaTeacher(None)
+        run_session(GridEnv("reach_obstacle"), alone, seed, config, record_rows=False)
+        assert t.trace == alone.trace and len(t.trace) > 100
+    assert any(d is not None for t in teachers for *_, d in t.trace.values())  # reactions were drawn
+
+
+@pytest.mark.parametrize("name", LEARNERS)
+@pytest.mark.parametrize("teacher", ["oracle", "huang", "persona"])
+def test_a_batched_learner_gives_the_scalar_learner_records(name, teacher):
+    """The batch implementation vs the same learner spec without one, both in the engine on the batch env."""
+    spec = REG.learner(name)
+    assert spec.batch_factory is not None
+    scalar_only = LearnerSpec(name=f"{name}_scalar", factory=spec.factory, family=spec.family, description="d",
+                              params=spec.params, version=spec.version)
+    seeds = list(range(5))
+    a = run_sessions("sequential", teacher, seeds, SessionConfig(learner=name, time_limit_s=300), record_rows=True)
+    b = run_sessions("sequential", teacher, seeds, SessionConfig(learner=scalar_only, time_limit_s=300),
+                     record_rows=True)
+    for x, y in zip(a, b):
+        assert x["outcome"] == y["outcome"] and x["rows"].equals(y["rows"])
+
+
+@pytest.mark.parametrize("name", ["reward_shaping", "control_sharing"])
+def test_a_batched_learner_equals_the_scalar_learner_alone_on_the_single_env(name):
+    config = SessionConfig(learner=name, time_limit_s=250, learner_params={"beta_decay": 0.99})
+    batched = run_sessions("reach_obstacle", "bpref_stoc", range(3), config, record_rows=True)
+    for seed, b in enumerate(batched):
+        one = run_session(GridEnv("reach_obstacle"), REG.teacher("bpref_stoc").build(), seed, config,
+                          session_id=b["session_id"])
+        assert b["outcome"] == one.outcome and b["rows"].equals(one.rows)
+
+
+def test_the_learner_view_reads_a_batched_learner_as_the_scalar_one():
+    from hirlbench_learners.human_reward import BatchHumanReward, make_action_biasing
+
+    index = {"s": 0, "t": 1}
+    batch = BatchHumanReward(2, index, [np.random.default_rng(1), np.random.default_rng(2)], "action_biasing")
+    scalar = make_action_biasing(rng=np.random.default_rng(1))
+    for lr, i in ((scalar, None), (batch, 0)):
+        if i is None:
+            lr.observe("s", 2, -1.0, "t", False)
+            lr.receive_feedback("s", 2, +1)
+        else:
+            lr.observe(np.array([0]), np.array([0]), np.array([2]), np.array([-1.0]), np.array([1]), np.array([False]))
+            lr.receive_feedback(np.array([0]), np.array([0]), np.array([2]), np.array([1]))
+    row = batch.source(0)
+    np.testing.assert_array_equal(row.action_probabilities("s"), scalar.action_probabilities("s"))
+    np.testing.assert_array_equal(row.q_values("s"), scalar.q_values("s"))
+    np.testing.assert_array_equal(row.human_reward("s"), scalar.human_reward("s"))
+    assert row.beta_now == scalar.beta_now
+
+
+def test_block_uniforms_keep_the_stream_across_blocks_and_syncs():
+    ref = np.random.default_rng(7)
+    rng = np.random.default_rng(7)
+    u = BlockUniforms([rng], block=10)
+    got, want = [], []
+    for step in range(40):
+        got.extend(u.draw(np.array([0]), 3)[0].tolist())
+        want.extend(ref.random(3).tolist())
+        if step % 7 == 3:  # other kinds of draw in between, from the synced generator
+            assert u.sync(0).normal() == ref.normal()
+            assert u.sync(0).integers(6) == ref.integers(6)  # a 32-bit draw: half an output kept for the next
+        if step % 7 == 5:
+            assert u.sync(0).integers(6) == ref.integers(6)  # the kept half
+    assert got == want
+
+
+def test_malformed_batch_answers_are_refused():
+    from hirlbench.guard import InvalidDecision
+
+    class Bad:
+        def reset(self, ctx):
+            pass
+
+        @staticmethod
+        def decide_batch(teachers, batch):
+            return BatchAnswers(np.full(len(teachers), 2), np.full(len(teachers), 5))
+
+    with pytest.raises(InvalidDecision, match="feedback values"):
+        run_sessions("reach", [Bad(), Bad()], range(2), SessionConfig(time_limit_s=10))
