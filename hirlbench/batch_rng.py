@@ -13,7 +13,7 @@ stream alone, whatever batch it runs in, and equal those of the scalar learner:
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -183,3 +183,126 @@ class GreedyCache:
         if tied.size:
             actions[tied] = _SET_NTH[code[tied], self.ties.integers(idx[tied], count[tied])]
         return actions
+
+
+# --- NumPy's SeedSequence for many sessions at once ------------------------------------------
+
+_INIT_A, _MULT_A, _INIT_B, _MULT_B = 0x43B0D7E5, 0x931E8875, 0x8B51F9DD, 0x58F38DED
+_MIX_L, _MIX_R, _M32 = 0xCA01F9DD, 0x4973F715, 0xFFFFFFFF
+_SHIFT = np.uint32(16)
+
+
+def _words(x: int) -> list[int]:
+    """``numpy.random.bit_generator._int_to_uint32_array``: 32-bit words, least significant first."""
+    out = [x & _M32]
+    x >>= 32
+    while x > 0:
+        out.append(x & _M32)
+        x >>= 32
+    return out
+
+
+def _assembled(entropy: int, spawn_key: tuple, pool_size: int) -> list[int]:
+    """``SeedSequence.get_assembled_entropy`` for an int entropy and int spawn key."""
+    run = _words(entropy)
+    spawn = [w for k in spawn_key for w in _words(k)]
+    if spawn and len(run) < pool_size:
+        run = run + [0] * (pool_size - len(run))
+    return run + spawn
+
+
+def seed_states(entropy: np.ndarray, pool_size: int = 4) -> np.ndarray:
+    """``SeedSequence(...).generate_state(4, np.uint64)`` for rows of assembled entropy words (m, L), as (m, 4) uint64.
+
+    NumPy's ``mix_entropy`` and ``generate_state`` (O'Neill's seed_seq hash) in uint32 array
+    arithmetic, one column operation for all rows; checked against NumPy in ``tests/test_batched.py``.
+    """
+    m, n = entropy.shape
+    hc = _INIT_A
+
+    def hashmix(v: np.ndarray) -> np.ndarray:
+        nonlocal hc
+        v = v ^ np.uint32(hc)
+        hc = (hc * _MULT_A) & _M32
+        v = v * np.uint32(hc)
+        return v ^ (v >> _SHIFT)
+
+    def mix(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        r = np.uint32(_MIX_L) * x - np.uint32(_MIX_R) * y
+        return r ^ (r >> _SHIFT)
+
+    zero = np.zeros(m, np.uint32)
+    mixer = [hashmix(entropy[:, i] if i < n else zero) for i in range(pool_size)]
+    for src in range(pool_size):
+        for dst in range(pool_size):
+            if src != dst:
+                mixer[dst] = mix(mixer[dst], hashmix(mixer[src]))
+    for src in range(pool_size, n):
+        for dst in range(pool_size):
+            mixer[dst] = mix(mixer[dst], hashmix(entropy[:, src]))
+    hb, out = _INIT_B, []
+    for i in range(8):
+        v = mixer[i % pool_size] ^ np.uint32(hb)
+        hb = (hb * _MULT_B) & _M32
+        v = v * np.uint32(hb)
+        out.append(v ^ (v >> _SHIFT))
+    return np.ascontiguousarray(np.stack(out, axis=1)).view("<u8")
+
+
+class PrecomputedSeed(np.random.bit_generator.ISpawnableSeedSequence):
+    """A SeedSequence whose ``generate_state(4, uint64)`` was computed in a batch (:func:`seed_states`).
+
+    For NumPy's bit generators it is the SeedSequence ``SeedSequence(entropy, spawn_key=...,
+    pool_size=...)``: anything else asked of it (``spawn``, other state sizes, ``entropy``...)
+    goes to that SeedSequence, made then.
+    """
+
+    def __init__(self, state: np.ndarray, entropy: int, spawn_key: tuple, pool_size: int = 4):
+        self._state, self.entropy, self.spawn_key, self.pool_size = state, entropy, spawn_key, pool_size
+        self._real: np.random.SeedSequence | None = None
+
+    def real(self) -> np.random.SeedSequence:
+        if self._real is None:
+            self._real = np.random.SeedSequence(self.entropy, spawn_key=self.spawn_key, pool_size=self.pool_size)
+        return self._real
+
+    @property
+    def n_children_spawned(self) -> int:
+        return self.real().n_children_spawned
+
+    def generate_state(self, n_words: int, dtype=np.uint32) -> np.ndarray:
+        if n_words == 4 and np.dtype(dtype) == np.uint64:
+            return self._state.copy()
+        return self.real().generate_state(n_words, dtype)
+
+    def spawn(self, n_children: int) -> list:
+        return self.real().spawn(n_children)
+
+
+def batch_generators(parents: Sequence[tuple[int, tuple, int]], children: Sequence[int]) -> list[list[np.random.Generator]]:
+    """``default_rng(SeedSequence(e, spawn_key=key + (c,), pool_size=p))`` for each child c of each parent ``(e, key, p)``.
+
+    One list per child, in parent order. The hashing for all of them in array operations
+    (:func:`seed_states`); a parent whose entropy or key is not made of non-negative ints, or
+    whose pool is not 4 words, is seeded by NumPy itself.
+    """
+    out: list[list[Any]] = [[None] * len(parents) for _ in children]
+    groups: dict[int, list[int]] = {}
+    base: list[list[int]] = []
+    for k, (entropy, key, pool) in enumerate(parents):
+        if pool == 4 and type(entropy) is int and entropy >= 0 and all(type(x) is int and x >= 0 for x in key):
+            words = _assembled(entropy, tuple(key) + (0,), pool)[:-1]  # the child's index is the last word
+            groups.setdefault(len(words), []).append(k)
+            base.append(words)
+        else:
+            for j, c in enumerate(children):
+                out[j][k] = np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=tuple(key) + (c,), pool_size=pool))
+            base.append([])
+    for ks in groups.values():
+        words = np.array([base[k] + [0] for k in ks], dtype=np.uint32)
+        for j, c in enumerate(children):
+            words[:, -1] = c
+            for k, st in zip(ks, seed_states(words)):
+                entropy, key, pool = parents[k]
+                out[j][k] = np.random.Generator(np.random.PCG64(PrecomputedSeed(st, entropy, tuple(key) + (c,), pool)))
+    return out

@@ -107,6 +107,14 @@ class _SessionStreams(Mapping):
     def __init__(self, seed: int | np.random.SeedSequence):
         ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
         self._entropy, self._key, self._pool, self._base = ss.entropy, tuple(ss.spawn_key), ss.pool_size, ss.n_children_spawned
+        self._rngs: dict[str, np.random.Generator] = {}
+
+    def rng(self, name: str) -> np.random.Generator:
+        """``default_rng(self[name])`` (made in a batch by :func:`_seed_batch` where it was)."""
+        rng = self._rngs.get(name)
+        if rng is None:
+            rng = self._rngs[name] = np.random.default_rng(self[name])
+        return rng
 
     def __getitem__(self, name: str) -> np.random.SeedSequence:
         k = _STREAMS.index(name)
@@ -117,6 +125,21 @@ class _SessionStreams(Mapping):
 
     def __len__(self) -> int:
         return len(_STREAMS)
+
+
+def _seed_batch(streams: list[_SessionStreams], names: Sequence[str] = ("learner", "teacher", "eval")) -> None:
+    """The generators of streams ``names`` of every session, seeded in one array computation
+    (:func:`hirlbench.batch_rng.batch_generators`: NumPy's SeedSequence hash, the same states)."""
+    from hirlbench.batch_rng import batch_generators
+
+    parents = [(st._entropy, st._key, st._pool) for st in streams]
+    base = {st._base for st in streams}
+    if base != {0}:  # a seed that had spawned children already: NumPy's own path
+        return
+    made = batch_generators(parents, [_STREAMS.index(name) for name in names])
+    for name, gens in zip(names, made):
+        for st, g in zip(streams, gens):
+            st._rngs[name] = g
 
 
 class _LazyRng:
@@ -148,7 +171,7 @@ class _LazyRngs(Sequence):
             return [self[k] for k in range(*i.indices(len(self)))]
         rng = self._made[i]
         if rng is None:
-            rng = self._made[i] = np.random.default_rng(self._streams[i][self._name])
+            rng = self._made[i] = self._streams[i].rng(self._name)
         return rng
 
 
@@ -213,7 +236,7 @@ class SingleEnvBatch:
 
 def _learners(spec, params: Mapping[str, Any], env: Any, streams: list[dict]) -> Any:
     """The batched implementation where the learner has one and the env has a fixed state set, else scalar ones."""
-    rngs = [np.random.default_rng(ss["learner"]) for ss in streams]
+    rngs = [ss.rng("learner") for ss in streams]
     index = getattr(env, "state_index_of", None)
     if index is not None and spec.batch_factory is not None:
         batch = spec.build_batch(len(streams), index, rngs, **dict(params))
@@ -281,7 +304,7 @@ def _engine(env, teacher_of, ks, streams, config: SessionConfig, ids, participan
         t.reset(SessionContext(
             task_name=env.task_name, env=views[i], learner=lviews[i], demo_budget=config.demo_budget,
             feedback_budget=config.feedback_budget, seconds_per_step=sps,
-            rng=np.random.default_rng(streams[i]["teacher"]), session_id=ids[i], participant_id=participant_id,
+            rng=streams[i].rng("teacher"), session_id=ids[i], participant_id=participant_id,
             extra=dict(extra),
         ))
         teachers.append(t)
@@ -335,6 +358,7 @@ def run_sessions(
     for start in range(0, n, max(size, 1) if make_batch is not None else 1):
         stop = min(start + (size if make_batch is not None else 1), n)
         streams = [_SessionStreams(s) for s in seeds[start:stop]]  # the caller's seeds are not spawned from
+        _seed_batch(streams)
         if make_batch is not None:
             batch_env = make_batch(stop - start)
         else:

@@ -168,3 +168,20 @@ def test_malformed_batch_answers_are_refused():
 
     with pytest.raises(InvalidDecision, match="feedback values"):
         run_sessions("reach", [Bad(), Bad()], range(2), SessionConfig(time_limit_s=10))
+
+
+def test_generators_seeded_in_a_batch_are_numpys_own():
+    from hirlbench.batch_rng import batch_generators
+    from hirlbench.session import session_seeds
+
+    parents = [np.random.SeedSequence(0, spawn_key=(2**32 - 5, i)) for i in range(50)]
+    parents += [np.random.SeedSequence(7), np.random.SeedSequence(2**70, spawn_key=(2**40, 3)),
+                np.random.SeedSequence([1, 2]), np.random.SeedSequence(3, pool_size=8)]
+    made = batch_generators([(p.entropy, tuple(p.spawn_key), p.pool_size) for p in parents], [1, 2, 3])
+    for k, p in enumerate(parents):
+        ref = session_seeds(p)
+        for gens, name in zip(made, ("learner", "teacher", "eval")):
+            want = np.random.default_rng(ref[name])
+            assert gens[k].bit_generator.state == want.bit_generator.state
+            assert gens[k].integers(2**62, size=3).tolist() == want.integers(2**62, size=3).tolist()
+    assert made[0][0].bit_generator.seed_seq.spawn(1)[0].entropy == 0  # the real SeedSequence behind it
