@@ -6,8 +6,9 @@ of :meth:`hirlbench_panda.grid.GridMDP.step` (blocked moves stay put, a move int
 costs ``obstacle_penalty`` on top of ``step_reward``, entering the current target advances to the
 next one, entering the last terminates, ``truncated`` on the ``max_episode_steps``-th action).
 :meth:`BatchGridEnv.view` gives a light per-copy object with the single-env task API the
-teachers use (``state_key``, ``distance_to_goal()``, ``expert_action()``, ...), so scripted
-teachers run per session unchanged.
+teachers use (``state_key``, ``distance_to_goal()``, ``expert_action()``, ...), so a teacher
+without a batched decision runs per session unchanged (the built-in ones decide for all copies
+in one call from the grid's tables: ``docs/engine.md``).
 
 ``hirlbench tasks check`` replays the
 same action sequences on the batch and on the single envs and counts the differences
