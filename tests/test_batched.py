@@ -28,15 +28,6 @@ BATCHED_TEACHERS = ("oracle", "oracle_importance", "oracle_mistake", "huang", "b
 LEARNERS = ("advise", "q_learning", "reward_shaping", "action_biasing", "control_sharing")
 
 
-def _same(batched, scalar_of, seeds, config):
-    for seed, b in zip(seeds, batched):
-        one = run_session(GridEnv(b["rows"]["task"].iloc[0] if len(b["rows"]) else "reach"), scalar_of(seed), seed,
-                          config, session_id=b["session_id"])
-        assert b["outcome"] == one.outcome
-        assert b["trace"] == session_trace(one.rows)
-        assert b["rows"].equals(one.rows)
-
-
 def _no_scalar_decide(monkeypatch, cls):
     def refuse(self, ctx):
         raise AssertionError(f"{cls.__name__}.decide called in a batched run")
