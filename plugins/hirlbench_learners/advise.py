@@ -77,14 +77,15 @@ def shaped_policy(q: np.ndarray, delta: np.ndarray, tau: float, consistency: flo
     return p / p.sum()
 
 
-class AdviseQLearner:
-    """The learning robot: tabular Q-learning + Advise, states keyed by the task's ``state_key``."""
+class TabularQLearner:
+    """What the scalar tabular learners share: Q[s] per ``state_key`` (unseen states start at
+    ``params.initial_q``), acting by sampling ``action_probabilities`` (defined by subclasses),
+    the greedy action, and the Q-learning update."""
 
-    def __init__(self, params: LearnerParams | None = None, rng: np.random.Generator | None = None):
-        self.params = params or LearnerParams()
+    def __init__(self, params, rng: np.random.Generator | None = None):
+        self.params = params
         self.rng = rng if rng is not None else np.random.default_rng()
         self._q: dict[str, np.ndarray] = {}
-        self._delta: dict[str, np.ndarray] = {}
 
     def q_values(self, state: str) -> np.ndarray:
         """Q[s] (a view; unseen states start at ``params.initial_q``)."""
@@ -92,17 +93,6 @@ class AdviseQLearner:
         if q is None:
             q = self._q[state] = np.full(N_ACTIONS, self.params.initial_q)
         return q
-
-    def feedback_delta(self, state: str) -> np.ndarray:
-        """delta[s]: net feedback (good minus bad) per action."""
-        d = self._delta.get(state)
-        return d if d is not None else np.zeros(N_ACTIONS)
-
-    def action_probabilities(self, state: str) -> np.ndarray:
-        """The shaped acting policy pi(.|s)."""
-        return shaped_policy(
-            self.q_values(state), self.feedback_delta(state), self.params.tau, self.params.consistency
-        )
 
     def act(self, state: str) -> int:
         """Sample an action from the acting policy."""
@@ -115,11 +105,34 @@ class AdviseQLearner:
         best = np.flatnonzero(p >= p.max() - GREEDY_TIE)
         return int(best[0] if len(best) == 1 else self.rng.choice(best))
 
-    def observe(self, s: str, a: int, r: float, s2: str, done: bool) -> None:
+    def _q_update(self, s: str, a: int, r: float, s2: str, done: bool) -> None:
         """One Q-learning update from the transition (s, a, r, s2)."""
         q = self.q_values(s)
         target = r if done else r + self.params.gamma * float(self.q_values(s2).max())
         q[a] += self.params.alpha * (target - q[a])
+
+
+class AdviseQLearner(TabularQLearner):
+    """The learning robot: tabular Q-learning + Advise, states keyed by the task's ``state_key``."""
+
+    def __init__(self, params: LearnerParams | None = None, rng: np.random.Generator | None = None):
+        super().__init__(params or LearnerParams(), rng)
+        self._delta: dict[str, np.ndarray] = {}
+
+    def feedback_delta(self, state: str) -> np.ndarray:
+        """delta[s]: net feedback (good minus bad) per action."""
+        d = self._delta.get(state)
+        return d if d is not None else np.zeros(N_ACTIONS)
+
+    def action_probabilities(self, state: str) -> np.ndarray:
+        """The shaped acting policy pi(.|s)."""
+        return shaped_policy(
+            self.q_values(state), self.feedback_delta(state), self.params.tau, self.params.consistency
+        )
+
+    def observe(self, s: str, a: int, r: float, s2: str, done: bool) -> None:
+        """One Q-learning update from the transition (s, a, r, s2)."""
+        self._q_update(s, a, r, s2, done)
 
     def receive_feedback(self, s: str, a: int, value: int) -> None:
         """Add +1 (good) or -1 (bad) to delta[s, a]."""
@@ -139,77 +152,45 @@ def make_advise(rng: np.random.Generator, **params) -> AdviseQLearner:
 # --- batched ------------------------------------------------------------------------------------
 
 
-class _Row:
-    """Session i of a :class:`BatchAdvise`, read through the scalar learner's API (views of the tables)."""
+class BatchRow:
+    """Session i of a batched tabular learner, read through the scalar learner's API (views of the tables)."""
 
     __slots__ = ("_b", "_i", "_index", "params")
 
-    def __init__(self, batch: "BatchAdvise", i: int):
+    def __init__(self, batch: "BatchTabular", i: int):
         self._b, self._i, self._index, self.params = batch, int(i), batch.state_index, batch.params
 
     def q_values(self, state: str) -> np.ndarray:
         return self._b.q[self._i, self._index[state]]
 
-    def feedback_delta(self, state: str) -> np.ndarray:
-        return self._b.delta[self._i, self._index[state]].astype(float)
 
-    def action_probabilities(self, state: str) -> np.ndarray:
-        return shaped_policy(self.q_values(state), self.feedback_delta(state), self.params.tau, self.params.consistency)
-
-
-class BatchAdvise:
-    """The Q and feedback-delta tables of n :class:`AdviseQLearner` s, ``(n, n_states, 6)`` arrays.
-
-    Actions are drawn by inverse CDF with one uniform per decision from each session's stream
-    (what ``Generator.choice(6, p=p)`` does); greedy ties as ``Generator.choice(candidates)``.
+class BatchTabular:
+    """What the batched tabular learners share: n sessions' Q tables as one ``(n, n_states, 6)``
+    array, the Q-learning update, actions drawn by inverse CDF with one uniform per decision
+    from each session's stream (what ``Generator.choice(6, p=p)`` does), and the greedy
+    evaluation (ties as ``Generator.choice(candidates)``). Subclasses define ``policy``.
     """
 
-    #: P_F looked up for |delta| up to this; larger deltas are computed directly
-    ADVISE_TABLE = 1024
+    row_class: type = BatchRow
 
-    def __init__(self, n: int, state_index: Mapping[str, int], rngs: Sequence[np.random.Generator], **params):
-        self.params = LearnerParams(**params)
+    def __init__(self, n: int, state_index: Mapping[str, int], rngs: Sequence[np.random.Generator], params) -> None:
+        self.params = params
         self.state_index = state_index
         self.n, self.n_states = n, len(state_index)
         self.q = np.full((n, self.n_states, N_ACTIONS), self.params.initial_q)
-        self.delta = np.zeros((n, self.n_states, N_ACTIONS), dtype=np.int32)
         self._q2 = self.q.reshape(n * self.n_states, N_ACTIONS)
-        self._d2 = self.delta.reshape(n * self.n_states, N_ACTIONS)
-        self._offset = self.ADVISE_TABLE
-        with np.errstate(over="ignore"):  # P_F is 0 or 1 to double precision out there
-            self._advise = advise_probabilities(np.arange(-self._offset, self._offset + 1, dtype=float), self.params.consistency)
         self._uniforms = BlockUniforms(rngs)
         self._ties: GreedyCache | None = None
-
-    def policy(self, idx: np.ndarray, s: np.ndarray) -> np.ndarray:
-        """(m, 6) shaped policies ``pi(.|s)`` of sessions ``idx`` in states ``s`` (see ``shaped_policy``)."""
-        rows = idx * self.n_states + s
-        q = self._q2[rows]
-        z = (q - q.max(axis=1, keepdims=True)) / self.params.tau
-        boltz = np.exp(z)
-        boltz /= boltz.sum(axis=1, keepdims=True)
-        d = self._d2[rows]
-        if d.size and np.abs(d).max() > self._offset:
-            pf = advise_probabilities(d, self.params.consistency)
-        else:
-            pf = self._advise[d + self._offset]
-        p = boltz * pf
-        p /= p.sum(axis=1, keepdims=True)
-        return p
 
     def act(self, idx: np.ndarray, s: np.ndarray) -> np.ndarray:
         return inverse_cdf(self.policy(idx, s), self._uniforms.draw(idx))
 
-    def observe(self, idx, s, a, r, s2, done) -> None:
+    def _q_update(self, idx, s, a, r, s2, done) -> None:
         """One Q-learning update per session from (s, a, r, s2)."""
         rows = idx * self.n_states + s
         target = np.where(done, r, r + self.params.gamma * self._q2[idx * self.n_states + s2].max(axis=1))
         qa = self._q2[rows, a]
         self._q2[rows, a] = qa + self.params.alpha * (target - qa)
-
-    def receive_feedback(self, idx, s, a, values) -> None:
-        """delta[i, s, a] += value (+1 / -1)."""
-        self._d2[idx * self.n_states + s, a] += values
 
     def receive_demonstration(self, idx, s, a) -> None:
         """Demonstrated moves are ordinary transitions (``observe``); nothing more."""
@@ -228,8 +209,61 @@ class BatchAdvise:
     def end_evaluation(self) -> None:
         self._ties = None
 
-    def source(self, i: int) -> _Row:
-        return _Row(self, i)
+    def source(self, i: int):
+        return self.row_class(self, i)
 
-    def params_of(self, i: int) -> LearnerParams:
+    def params_of(self, i: int):
         return self.params
+
+
+class _Row(BatchRow):
+    """Session i of a :class:`BatchAdvise`."""
+
+    __slots__ = ()
+
+    def feedback_delta(self, state: str) -> np.ndarray:
+        return self._b.delta[self._i, self._index[state]].astype(float)
+
+    def action_probabilities(self, state: str) -> np.ndarray:
+        return shaped_policy(self.q_values(state), self.feedback_delta(state), self.params.tau, self.params.consistency)
+
+
+class BatchAdvise(BatchTabular):
+    """The Q and feedback-delta tables of n :class:`AdviseQLearner` s, ``(n, n_states, 6)`` arrays."""
+
+    #: P_F looked up for |delta| up to this; larger deltas are computed directly
+    ADVISE_TABLE = 1024
+
+    row_class = _Row
+
+    def __init__(self, n: int, state_index: Mapping[str, int], rngs: Sequence[np.random.Generator], **params):
+        super().__init__(n, state_index, rngs, LearnerParams(**params))
+        self.delta = np.zeros((n, self.n_states, N_ACTIONS), dtype=np.int32)
+        self._d2 = self.delta.reshape(n * self.n_states, N_ACTIONS)
+        self._offset = self.ADVISE_TABLE
+        with np.errstate(over="ignore"):  # P_F is 0 or 1 to double precision out there
+            self._advise = advise_probabilities(np.arange(-self._offset, self._offset + 1, dtype=float), self.params.consistency)
+
+    def policy(self, idx: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """(m, 6) shaped policies ``pi(.|s)`` of sessions ``idx`` in states ``s`` (see ``shaped_policy``)."""
+        rows = idx * self.n_states + s
+        q = self._q2[rows]
+        z = (q - q.max(axis=1, keepdims=True)) / self.params.tau
+        boltz = np.exp(z)
+        boltz /= boltz.sum(axis=1, keepdims=True)
+        d = self._d2[rows]
+        if d.size and np.abs(d).max() > self._offset:
+            pf = advise_probabilities(d, self.params.consistency)
+        else:
+            pf = self._advise[d + self._offset]
+        p = boltz * pf
+        p /= p.sum(axis=1, keepdims=True)
+        return p
+
+    def observe(self, idx, s, a, r, s2, done) -> None:
+        """One Q-learning update per session from (s, a, r, s2)."""
+        self._q_update(idx, s, a, r, s2, done)
+
+    def receive_feedback(self, idx, s, a, values) -> None:
+        """delta[i, s, a] += value (+1 / -1)."""
+        self._d2[idx * self.n_states + s, a] += values

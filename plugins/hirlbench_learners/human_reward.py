@@ -27,9 +27,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from hirlbench.batch_rng import BlockUniforms, GreedyCache, TieBreaker, inverse_cdf
 from hirlbench.learner import GREEDY_TIE, N_ACTIONS
-from hirlbench_learners.advise import boltzmann
+from hirlbench_learners.advise import BatchRow, BatchTabular, TabularQLearner, boltzmann
 
 
 @dataclass(frozen=True)
@@ -71,22 +70,13 @@ class HumanRewardParams:
         return {**asdict(self), "q_init": self.initial_q}
 
 
-class QLearner:
+class QLearner(TabularQLearner):
     """Tabular Q-learning with Boltzmann exploration; feedback is ignored (``q_learning``)."""
 
     def __init__(self, params: HumanRewardParams, rng: np.random.Generator):
-        self.params = params
-        self.rng = rng
-        self._q: dict[str, np.ndarray] = {}
+        super().__init__(params, rng)
         self._h: dict[str, np.ndarray] = {}
         self.transitions = 0
-
-    def q_values(self, state: str) -> np.ndarray:
-        """Q[s] (a view; unseen states start at ``params.initial_q``)."""
-        q = self._q.get(state)
-        if q is None:
-            q = self._q[state] = np.full(N_ACTIONS, self.params.initial_q)
-        return q
 
     def human_reward(self, state: str) -> np.ndarray:
         """H[s]: the model of the human's feedback per action (0 where none was given)."""
@@ -101,22 +91,11 @@ class QLearner:
     def action_probabilities(self, state: str) -> np.ndarray:
         return boltzmann(self.q_values(state), self.params.tau)
 
-    def act(self, state: str) -> int:
-        return int(self.rng.choice(N_ACTIONS, p=self.action_probabilities(state)))
-
-    def greedy_action(self, state: str) -> int:
-        p = self.action_probabilities(state)
-        best = np.flatnonzero(p >= p.max() - GREEDY_TIE)
-        return int(best[0] if len(best) == 1 else self.rng.choice(best))
-
     def shaped_reward(self, s: str, a: int, r: float) -> float:
         return r
 
     def observe(self, s: str, a: int, r: float, s2: str, done: bool) -> None:
-        r = self.shaped_reward(s, a, r)
-        q = self.q_values(s)
-        target = r if done else r + self.params.gamma * float(self.q_values(s2).max())
-        q[a] += self.params.alpha * (target - q[a])
+        self._q_update(s, a, self.shaped_reward(s, a, r), s2, done)
         self.transitions += 1
 
     def receive_feedback(self, s: str, a: int, value: int) -> None:
@@ -183,16 +162,10 @@ make_control_sharing = _factory(ControlSharingLearner)
 TECHNIQUES = (None, "reward_shaping", "action_biasing", "control_sharing")
 
 
-class _Row:
-    """Session i of a :class:`BatchHumanReward`, read through the scalar learner's API (views of the tables)."""
+class _Row(BatchRow):
+    """Session i of a :class:`BatchHumanReward`."""
 
-    __slots__ = ("_b", "_i", "_index", "params")
-
-    def __init__(self, batch: "BatchHumanReward", i: int):
-        self._b, self._i, self._index, self.params = batch, int(i), batch.state_index, batch.params
-
-    def q_values(self, state: str) -> np.ndarray:
-        return self._b.q[self._i, self._index[state]]
+    __slots__ = ()
 
     def human_reward(self, state: str) -> np.ndarray:
         return self._b.h[self._i, self._index[state]]
@@ -205,7 +178,7 @@ class _Row:
         return self._b.policy(np.array([self._i]), np.array([self._index[state]]))[0]
 
 
-class BatchHumanReward:
+class BatchHumanReward(BatchTabular):
     """n sessions of :class:`QLearner` or one of its human-reward combinations, as ``(n, n_states, 6)`` arrays.
 
     ``technique``: None (``q_learning``), ``"reward_shaping"``, ``"action_biasing"`` or
@@ -216,21 +189,17 @@ class BatchHumanReward:
     ties as ``Generator.choice(candidates)``.
     """
 
+    row_class = _Row
+
     def __init__(self, n: int, state_index, rngs, technique: str | None = None, **params):
         if technique not in TECHNIQUES:
             raise ValueError(f"technique must be one of {TECHNIQUES}, got {technique!r}")
-        self.params = HumanRewardParams(**params)
+        super().__init__(n, state_index, rngs, HumanRewardParams(**params))
         self.technique = technique
-        self.state_index = state_index
-        self.n, self.n_states = n, len(state_index)
-        self.q = np.full((n, self.n_states, N_ACTIONS), self.params.initial_q)
         self.h = np.zeros((n, self.n_states, N_ACTIONS))
-        self._q2 = self.q.reshape(n * self.n_states, N_ACTIONS)
         self._h2 = self.h.reshape(n * self.n_states, N_ACTIONS)
         self.transitions = np.zeros(n, np.int64)
         self._beta: np.ndarray = np.zeros(0)
-        self._uniforms = BlockUniforms(rngs)
-        self._ties: GreedyCache | None = None
 
     def beta_now(self, idx: np.ndarray) -> np.ndarray:
         """``beta * beta_decay ** t`` of sessions ``idx`` (t: their observed transitions)."""
@@ -260,17 +229,11 @@ class BatchHumanReward:
                 p[k] = (1.0 - share) * p[k] + share * best / best.sum(axis=1, keepdims=True)
         return p
 
-    def act(self, idx: np.ndarray, s: np.ndarray) -> np.ndarray:
-        return inverse_cdf(self.policy(idx, s), self._uniforms.draw(idx))
-
     def observe(self, idx, s, a, r, s2, done) -> None:
         """One Q-learning update per session (reward shaping: from ``r + beta_t H[s, a]``)."""
-        rows = idx * self.n_states + s
         if self.technique == "reward_shaping":
-            r = r + self.beta_now(idx) * self._h2[rows, a]
-        target = np.where(done, r, r + self.params.gamma * self._q2[idx * self.n_states + s2].max(axis=1))
-        qa = self._q2[rows, a]
-        self._q2[rows, a] = qa + self.params.alpha * (target - qa)
+            r = r + self.beta_now(idx) * self._h2[idx * self.n_states + s, a]
+        self._q_update(idx, s, a, r, s2, done)
         self.transitions[idx] += 1
 
     def receive_feedback(self, idx, s, a, values) -> None:
@@ -280,29 +243,6 @@ class BatchHumanReward:
         rows = idx * self.n_states + s
         ha = self._h2[rows, a]
         self._h2[rows, a] = ha + self.params.alpha_h * (values - ha)
-
-    def receive_demonstration(self, idx, s, a) -> None:
-        """Demonstrated moves are ordinary transitions (``observe``); nothing more."""
-
-    def begin_evaluation(self, rngs) -> None:
-        self._ties = GreedyCache(self.n, self.n_states, TieBreaker(rngs), self._best)
-
-    def _best(self, idx: np.ndarray, s: np.ndarray) -> np.ndarray:
-        p = self.policy(idx, s)
-        return p >= p.max(axis=1, keepdims=True) - GREEDY_TIE
-
-    def greedy(self, idx: np.ndarray, s: np.ndarray) -> np.ndarray:
-        """argmax of the acting policy; ties broken from each session's evaluation stream."""
-        return self._ties.greedy(idx, s)
-
-    def end_evaluation(self) -> None:
-        self._ties = None
-
-    def source(self, i: int) -> _Row:
-        return _Row(self, i)
-
-    def params_of(self, i: int) -> HumanRewardParams:
-        return self.params
 
 
 def _batch_factory(technique: str | None):
