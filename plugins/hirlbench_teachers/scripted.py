@@ -21,13 +21,15 @@ from __future__ import annotations
 import math
 import weakref
 from collections import deque
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from hirlbench import Demonstration, Feedback, SessionContext, StepContext, TeacherSpec
 from hirlbench.batch_rng import BlockUniforms
-from hirlbench.engine import BatchAnswers
+
+if TYPE_CHECKING:  # the engine imports pandas; registering the teachers must not (the CLI's start-up)
+    from hirlbench.engine import BatchAnswers
 from hirlbench.teaching import DEMONSTRATION, FEEDBACK
 
 N_ACTIONS = 6
@@ -256,7 +258,7 @@ def advise_answers(batch: Any, tables: ExpertTables, positions: np.ndarray, demo
         kind[positions[demo]] = DEMONSTRATION
         lengths = n_plan[demo]
         moves = tables.paths[s[demo], : max(1, int(lengths.max()))]
-    return BatchAnswers(kind, value, moves, lengths)
+    return _answers(kind, value, moves, lengths)
 
 
 class _Rows:
@@ -567,7 +569,7 @@ class _HuangRows(_Rows):
             self.head[i] = (head[w] + 1) % self.cap
             self.size[i] -= 1
             kind[w[fb_left[w]]] = FEEDBACK
-        return BatchAnswers(kind, value)
+        return _answers(kind, value)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -728,7 +730,7 @@ class _BPrefRows(_Rows):
         kind = np.zeros(m, np.int8)
         value = np.zeros(m, np.int64)
         if not w.size:
-            return BatchAnswers(kind, value)
+            return _answers(kind, value)
         i = rows[w]
         margin = self._margins(i)
         beta = self.beta[i]
@@ -745,7 +747,7 @@ class _BPrefRows(_Rows):
         v = np.where(u[w, 2] < self.eps_mistake[i], -v, v)
         kind[w] = FEEDBACK
         value[w] = v
-        return BatchAnswers(kind, value)
+        return _answers(kind, value)
 
     def _recent(self, i: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(len(i), width) histories most recent first, and which entries are recorded."""
@@ -868,3 +870,10 @@ SCRIPTED_TEACHERS: tuple[TeacherSpec, ...] = (
         params={"participant_seed": 0},
     ),
 )
+
+
+def _answers(*args: Any) -> "BatchAnswers":
+    """A :class:`hirlbench.engine.BatchAnswers`, the engine imported when the first batch is answered."""
+    from hirlbench.engine import BatchAnswers
+
+    return BatchAnswers(*args)
