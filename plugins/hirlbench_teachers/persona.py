@@ -39,7 +39,7 @@ import numpy as np
 from hirlbench import Demonstration, Feedback, SessionContext, StepContext
 from hirlbench.batch_rng import BlockUniforms
 from hirlbench.teaching import DEMONSTRATION, FEEDBACK
-from hirlbench_teachers.scripted import expert_tables, move_improvements
+from hirlbench_teachers.scripted import decide_with_rows, move_improvements
 
 #: Loftin et al.'s trainer strategies plus a demonstration-leaning style
 STYLES: tuple[str, ...] = ("reward_focused", "punishment_focused", "balanced", "inactive", "demonstration_leaning")
@@ -274,13 +274,7 @@ class PersonaTeacher:
         The teacher objects' own state fields (``burst``, ``recent_good``, ...) stay at their reset
         values meanwhile; ``trace`` is complete.
         """
-        tables = expert_tables(batch)
-        if tables is None:
-            return [t.decide(batch.context(w)) for w, t in enumerate(teachers)]
-        st = batch.run_state(PersonaTeacher, _PersonaRows)
-        rows = batch.sessions
-        st.admit(teachers, rows)
-        return st.decide(batch, tables, rows)
+        return decide_with_rows(teachers, batch, PersonaTeacher, _PersonaRows)
 
     def _rates(self, good: bool, t: float) -> tuple[float, float]:
         """(reaction multiplier of the move's true valence, of the other), the valence drifting down."""

@@ -507,13 +507,7 @@ class HuangTeacher:
     @staticmethod
     def decide_batch(teachers: "list[HuangTeacher]", batch: Any) -> Any:
         """:meth:`decide` for many sessions in array operations (per session on a non-grid env)."""
-        tables = expert_tables(batch)
-        if tables is None:
-            return [t.decide(batch.context(w)) for w, t in enumerate(teachers)]
-        st = batch.run_state(HuangTeacher, _HuangRows)
-        rows = batch.sessions
-        st.admit(teachers, rows)
-        return st.decide(batch, tables, rows)
+        return decide_with_rows(teachers, batch, HuangTeacher, _HuangRows)
 
 
 class _HuangRows(_Rows):
@@ -666,13 +660,7 @@ class BPrefTeacher:
     @staticmethod
     def decide_batch(teachers: "list[BPrefTeacher]", batch: Any) -> Any:
         """:meth:`decide` for many sessions in array operations (per session on a non-grid env)."""
-        tables = expert_tables(batch)
-        if tables is None:
-            return [t.decide(batch.context(w)) for w, t in enumerate(teachers)]
-        st = batch.run_state(BPrefTeacher, _BPrefRows)
-        rows = batch.sessions
-        st.admit(teachers, rows)
-        return st.decide(batch, tables, rows)
+        return decide_with_rows(teachers, batch, BPrefTeacher, _BPrefRows)
 
 
 #: margins closer than this to a decision boundary are recomputed exactly as :meth:`BPrefTeacher.margin` does
@@ -870,6 +858,17 @@ SCRIPTED_TEACHERS: tuple[TeacherSpec, ...] = (
         params={"participant_seed": 0},
     ),
 )
+
+
+def decide_with_rows(teachers: list, batch: Any, owner: type, rows_class: type) -> Any:
+    """A batched teacher's ``decide_batch``: its per-run rows (``rows_class``, kept by the batch
+    under ``owner``) admit the sessions and decide from the expert tables; per session on a non-grid env."""
+    tables = expert_tables(batch)
+    if tables is None:
+        return [t.decide(batch.context(w)) for w, t in enumerate(teachers)]
+    st = batch.run_state(owner, rows_class)
+    st.admit(teachers, batch.sessions)
+    return st.decide(batch, tables, batch.sessions)
 
 
 def _answers(*args: Any) -> "BatchAnswers":
