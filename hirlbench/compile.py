@@ -193,10 +193,11 @@ class CompiledModel:
         self.exact = all(s is None or s.exact for s in stages)
         #: how each stage runs: "kernel", "onnx" or "constant"
         self.backends = tuple("constant" if s is None else s.backend for s in stages)
-        # both stages binary forests: decide_labels is one kernel call (no Python between the stages)
-        self._fused = self.kind == "layered" and self.backends == ("kernel", "kernel") and (
-            len(self.classes1) == len(self.classes2) == 2
-        )
+        # decide_labels is one kernel call: both stages binary forests (no Python between the
+        # stages), or a flat forest that saw all three classes (its argmax is the label)
+        self._fused = (
+            self.kind == "layered" and self.backends == ("kernel", "kernel") and len(self.classes1) == len(self.classes2) == 2
+        ) or (self.kind == "flat" and self.backends == ("kernel",) and len(self.classes) == 3)
 
     def _p1(self, X: np.ndarray) -> np.ndarray:
         return _spread(self.stage1(X) if self.stage1 else None, self.classes1, X.shape[0], 2)[:, 1]
@@ -254,6 +255,8 @@ class CompiledModel:
         """
         X = np.asarray(X, dtype=np.float64)
         if self.kind == "flat":
+            if self._fused:  # the kernel's argmax, each row's walk stopping once it is certain
+                return self.stage.kernel.decide(X)
             return self.predict_labels(self.predict_proba(X), X)
         if self._fused:
             from hirlbench.forest_kernel import layered_decide

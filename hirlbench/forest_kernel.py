@@ -9,6 +9,8 @@ right at itself below every key, so a walk step is branch-free and 8 walks advan
 lock-step until all 8 stand on leaves: 8 rows through one tree in a batch (every row through a
 tree before the next tree, which stays in cache), 8 trees for a single row. Memory latency of
 the unpruned trees (about a million nodes per 100-tree forest) is what limits the walk.
+Labels need fewer trees than probabilities: :meth:`ForestKernel.decide` stops a row's walk once
+its argmax is certain (the leading class ahead by more than the remaining trees can add), and
 :func:`layered_decide` answers a layered model's labels in one call: stage 1 stops early for a
 row once "none" is certain, stage 2 runs only on the rows stage 1 leaves open.
 
@@ -104,89 +106,68 @@ def _keys(X, n_pad):
     return xs, -1
 
 
-@numba.njit(nogil=True, boundscheck=False, error_model="numpy")
-def _walk_rows(xs, n, nodes, shift, mask, roots, val, out):
-    """``out[r] = sum over trees in order of val[leaf(tree, row r)] / n_trees`` for the first ``n`` key rows ``xs``."""
-    nc = out.shape[1]
-    n_trees = roots.shape[0]
-    n_pad = xs.shape[0]
-    for r in range(n):
-        for c in range(nc):
-            out[r, c] = 0.0
-    node = np.empty(LANES, np.int64)
-    if n >= LANES:
-        # rows interleaved: LANES rows walk one tree in lock-step; all rows through a tree before
-        # the next tree, so its nodes stay in cache (each row still adds the trees in order)
-        for t in range(n_trees):
-            root = roots[t]
-            for b in range(0, n_pad, LANES):
-                for j in range(LANES):
-                    node[j] = root
-                moved = True
-                while moved:
-                    moved = False
-                    for j in range(LANES):
-                        k = node[j]
-                        p = nodes[k, 1]
-                        nxt = (p >> shift) if xs[b + j, p & mask] > nodes[k, 0] else k + 1
-                        moved |= nxt != k
-                        node[j] = nxt
-                for j in range(min(LANES, n - b)):
-                    k = node[j]
-                    for c in range(nc):
-                        out[b + j, c] += val[k, c]
-    else:
-        # one row (or a few): LANES trees walk in lock-step, then add in tree order
-        for r in range(n):
-            for t0 in range(0, n_trees, LANES):
-                for j in range(LANES):
-                    node[j] = roots[min(t0 + j, n_trees - 1)]
-                moved = True
-                while moved:
-                    moved = False
-                    for j in range(LANES):
-                        k = node[j]
-                        p = nodes[k, 1]
-                        nxt = (p >> shift) if xs[r, p & mask] > nodes[k, 0] else k + 1
-                        moved |= nxt != k
-                        node[j] = nxt
-                for j in range(min(LANES, n_trees - t0)):
-                    k = node[j]
-                    for c in range(nc):
-                        out[r, c] += val[k, c]
-    for r in range(n):
-        for c in range(nc):
-            out[r, c] /= n_trees
-
-
-@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
-def _forest_proba(X, nodes, shift, mask, roots, val, out):
-    """scikit-learn's ``predict_proba(X)`` into ``out``; returns -1, or the first row that is not finite in float32."""
-    n = X.shape[0]
-    xs, bad = _keys(X, ((n + LANES - 1) // LANES) * LANES)
-    if bad >= 0:
-        return bad
-    _walk_rows(xs, n, nodes, shift, mask, roots, val, out)
-    return -1
-
+#: early stops of :func:`_walk`: none (every tree walked), "none" certain (a layered model's
+#: stage 1), the argmax certain (a flat forest's label)
+FULL, NONE_CERTAIN, ARGMAX_CERTAIN = 0, 1, 2
 
 #: stage 1 stops walking a row once even all remaining trees voting "intervene" would keep
 #: P(intervene) below this (far from 0.5 next to float rounding): "none" is then certain
 _NONE_CERTAIN = 0.499
 
+#: a flat forest stops walking a row once its leading class's sum exceeds every other class's
+#: by more than the trees left can add plus this (far above the sums' rounding, ~1e-13)
+_ARGMAX_MARGIN = 1e-6
+
 
 @numba.njit(nogil=True, boundscheck=False, error_model="numpy")
-def _walk_stage1(xs, n, nodes, shift, mask, roots, val, out, decided):
-    """:func:`_walk_rows` for a layered model's stage 1, leaving rows early where "none" is certain.
+def _lockstep(xs, rows, node, nodes, shift, mask):
+    """Advance the LANES walks ``node[j]`` (key row ``rows[j]``) until every one stands on a leaf."""
+    moved = True
+    while moved:
+        moved = False
+        for j in range(LANES):
+            k = node[j]
+            p = nodes[k, 1]
+            nxt = (p >> shift) if xs[rows[j], p & mask] > nodes[k, 0] else k + 1
+            moved |= nxt != k
+            node[j] = nxt
 
-    A tree adds at most 1 to a row's class-1 sum, so after ``t`` trees a sum below
-    ``_NONE_CERTAIN * n_trees - (n_trees - t)`` cannot reach P(intervene) 0.5: the row is marked
-    ``decided`` (its ``out`` is then incomplete) and walks no more trees. Checked every LANES
-    trees. The other rows' ``out`` is exactly :func:`_walk_rows`'s.
+
+@numba.njit(nogil=True, boundscheck=False, error_model="numpy")
+def _first_max(out, r):
+    """The first column of row ``r`` holding its maximum (NumPy's argmax)."""
+    a = 0
+    for c in range(1, out.shape[1]):
+        if out[r, c] > out[r, a]:
+            a = c
+    return a
+
+
+@numba.njit(nogil=True, boundscheck=False, error_model="numpy")
+def _certain(out, r, left, n_trees, stop):
+    """Whether row ``r``'s sums ``out[r]`` after all but ``left`` trees already fix its answer under ``stop``."""
+    if stop == NONE_CERTAIN:
+        # a tree adds at most 1 to the class-1 sum: below this, P(intervene) cannot reach 0.5
+        return out[r, 1] + left < _NONE_CERTAIN * n_trees
+    a = _first_max(out, r)
+    for c in range(out.shape[1]):
+        if c != a and not (out[r, a] - out[r, c] > left + _ARGMAX_MARGIN):
+            return False
+    return True
+
+
+@numba.njit(nogil=True, boundscheck=False, error_model="numpy")
+def _walk(xs, n, nodes, shift, mask, roots, val, out, decided, stop):
+    """``out[r] = sum over trees in order of val[leaf(tree, row r)] / n_trees`` for the first ``n`` key rows ``xs``.
+
+    With ``stop`` other than FULL a row walks no more trees once :func:`_certain` holds (checked
+    every LANES trees): it is marked ``decided`` and its ``out`` keeps the undivided partial
+    sums. The other rows' ``out`` is exactly the full walk's. Rows of a batch advance LANES at a
+    time through one tree (every row through a tree before the next tree, which stays in cache;
+    each row still adds the trees in order); a single row (or a few) walks LANES trees at a time.
     """
     nc = out.shape[1]
     n_trees = roots.shape[0]
-    bound = _NONE_CERTAIN * n_trees
     for r in range(n):
         decided[r] = False
         for c in range(nc):
@@ -197,29 +178,20 @@ def _walk_stage1(xs, n, nodes, shift, mask, roots, val, out, decided):
         active = np.arange(n)
         na = n
         for t in range(n_trees):
-            root = roots[t]
             for b in range(0, na, LANES):
                 for j in range(LANES):
-                    node[j] = root
+                    node[j] = roots[t]
                     rows[j] = active[min(b + j, na - 1)]
-                moved = True
-                while moved:
-                    moved = False
-                    for j in range(LANES):
-                        k = node[j]
-                        p = nodes[k, 1]
-                        nxt = (p >> shift) if xs[rows[j], p & mask] > nodes[k, 0] else k + 1
-                        moved |= nxt != k
-                        node[j] = nxt
+                _lockstep(xs, rows, node, nodes, shift, mask)
                 for j in range(min(LANES, na - b)):
                     for c in range(nc):
                         out[rows[j], c] += val[node[j], c]
             left = n_trees - 1 - t
-            if left > 0 and t % LANES == LANES - 1:
+            if stop != FULL and left > 0 and t % LANES == LANES - 1:
                 m = 0
                 for i in range(na):
                     r = active[i]
-                    if out[r, 1] + left < bound:
+                    if _certain(out, r, left, n_trees, stop):
                         decided[r] = True
                     else:
                         active[m] = r
@@ -230,31 +202,54 @@ def _walk_stage1(xs, n, nodes, shift, mask, roots, val, out, decided):
         for i in range(na):
             for c in range(nc):
                 out[active[i], c] /= n_trees
-    else:
-        last = n_trees - 1
-        for r in range(n):
-            for t0 in range(0, n_trees, LANES):
-                for j in range(LANES):
-                    node[j] = roots[min(t0 + j, last)]
-                moved = True
-                while moved:
-                    moved = False
-                    for j in range(LANES):
-                        k = node[j]
-                        p = nodes[k, 1]
-                        nxt = (p >> shift) if xs[r, p & mask] > nodes[k, 0] else k + 1
-                        moved |= nxt != k
-                        node[j] = nxt
-                for j in range(min(LANES, n_trees - t0)):
-                    for c in range(nc):
-                        out[r, c] += val[node[j], c]
-                left = n_trees - min(t0 + LANES, n_trees)
-                if left > 0 and out[r, 1] + left < bound:
-                    decided[r] = True
-                    break
-            if not decided[r]:
+        return
+    for r in range(n):
+        rows[:] = r
+        for t0 in range(0, n_trees, LANES):
+            for j in range(LANES):
+                node[j] = roots[min(t0 + j, n_trees - 1)]
+            _lockstep(xs, rows, node, nodes, shift, mask)
+            for j in range(min(LANES, n_trees - t0)):
                 for c in range(nc):
-                    out[r, c] /= n_trees
+                    out[r, c] += val[node[j], c]
+            left = n_trees - min(t0 + LANES, n_trees)
+            if stop != FULL and left > 0 and _certain(out, r, left, n_trees, stop):
+                decided[r] = True
+                break
+        if not decided[r]:
+            for c in range(nc):
+                out[r, c] /= n_trees
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def _forest_proba(X, nodes, shift, mask, roots, val, out):
+    """scikit-learn's ``predict_proba(X)`` into ``out``; returns -1, or the first row that is not finite in float32."""
+    n = X.shape[0]
+    xs, bad = _keys(X, ((n + LANES - 1) // LANES) * LANES)
+    if bad >= 0:
+        return bad
+    _walk(xs, n, nodes, shift, mask, roots, val, out, np.empty(n, np.bool_), FULL)
+    return -1
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def _forest_decide(X, nodes, shift, mask, roots, val, labels):
+    """``argmax(predict_proba(X), axis=1)`` into ``labels``, a row's walk stopping once its argmax is certain; -1 or a bad row.
+
+    A stopped row's leading partial sum exceeds every other class's by more than the trees left
+    can add (:data:`_ARGMAX_MARGIN` above it), so its full sums, and after the division by the
+    number of trees its probabilities, keep that class strictly first. The other rows take the
+    first maximum of their full probabilities, as NumPy's argmax does.
+    """
+    n = X.shape[0]
+    xs, bad = _keys(X, ((n + LANES - 1) // LANES) * LANES)
+    if bad >= 0:
+        return bad
+    out = np.empty((n, val.shape[1]))
+    _walk(xs, n, nodes, shift, mask, roots, val, out, np.empty(n, np.bool_), ARGMAX_CERTAIN)
+    for r in range(n):
+        labels[r] = _first_max(out, r)
+    return -1
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
@@ -264,6 +259,7 @@ def _layered_decide(X, nodes1, shift1, mask1, roots1, val1, nodes2, shift2, mask
     With ``p1``/``p2`` the stages' class-1 probabilities: ``staged`` is ``p1 >= 0.5`` then
     ``p2 >= 0.5``; otherwise the argmax (first maximum, as NumPy's) of
     ``[1 - p1, p1 * p2, p1 * (1 - p2)]``, where ``1 - p1 >= p1`` means "none" whatever ``p2``.
+    Stage 1 stops early for a row once "none" is certain (NONE_CERTAIN).
     """
     n, nf = X.shape
     xs, bad = _keys(X, ((n + LANES - 1) // LANES) * LANES)
@@ -271,7 +267,7 @@ def _layered_decide(X, nodes1, shift1, mask1, roots1, val1, nodes2, shift2, mask
         return bad
     p1 = np.empty((n, val1.shape[1]))
     decided = np.empty(n, np.bool_)
-    _walk_stage1(xs, n, nodes1, shift1, mask1, roots1, val1, p1, decided)
+    _walk(xs, n, nodes1, shift1, mask1, roots1, val1, p1, decided, NONE_CERTAIN)
     rows = np.empty(n, np.int64)
     m = 0
     for r in range(n):
@@ -289,7 +285,7 @@ def _layered_decide(X, nodes1, shift1, mask1, roots1, val1, nodes2, shift2, mask
     for i in range(m_pad):
         xs2[i] = xs[rows[min(i, m - 1)]]
     p2 = np.empty((m, val2.shape[1]))
-    _walk_rows(xs2, m, nodes2, shift2, mask2, roots2, val2, p2)
+    _walk(xs2, m, nodes2, shift2, mask2, roots2, val2, p2, np.empty(m, np.bool_), FULL)
     for i in range(m):
         q1, q2 = p1[rows[i], 1], p2[i, 1]
         if staged:
@@ -394,21 +390,31 @@ class ForestKernel:
         return sum(a.nbytes for a in (self.nodes, self.val, self.roots))
 
     def __call__(self, X: np.ndarray) -> np.ndarray:
-        X = np.ascontiguousarray(X, dtype=np.float64)
-        if X.ndim != 2 or X.shape[1] != self.n_features:
-            raise ValueError(f"X has shape {X.shape}, the forest expects {self.n_features} features")
+        X = self._rows(X)
         out = np.empty((X.shape[0], self.n_classes))
         if not len(X):
             return out
         _check(_timed(_forest_proba, X, *self.args, out))
         return out
 
+    def decide(self, X: np.ndarray) -> np.ndarray:
+        """``argmax(self(X), axis=1)`` (first maximum), each row's walk stopping once its argmax is certain."""
+        X = self._rows(X)
+        labels = np.empty(X.shape[0], dtype=np.int64)
+        if len(X):
+            _check(_timed(_forest_decide, X, *self.args, labels))
+        return labels
+
+    def _rows(self, X: np.ndarray) -> np.ndarray:
+        X = np.ascontiguousarray(X, dtype=np.float64)
+        if X.ndim != 2 or X.shape[1] != self.n_features:
+            raise ValueError(f"X has shape {X.shape}, the forest expects {self.n_features} features")
+        return X
+
 
 def layered_decide(stage1: ForestKernel, stage2: ForestKernel, X: np.ndarray, staged: bool) -> np.ndarray:
     """Labels of a layered model whose two stages are binary forests (see :func:`_layered_decide`), in one call."""
-    X = np.ascontiguousarray(X, dtype=np.float64)
-    if X.ndim != 2 or X.shape[1] != stage1.n_features:
-        raise ValueError(f"X has shape {X.shape}, the forest expects {stage1.n_features} features")
+    X = stage1._rows(X)
     labels = np.empty(X.shape[0], dtype=np.int64)
     if len(X):
         _check(_timed(_layered_decide, X, *stage1.args, *stage2.args, bool(staged), labels))
