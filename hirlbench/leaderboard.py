@@ -572,6 +572,16 @@ document.querySelectorAll("table.lb").forEach(function (table) {
 """
 
 
+def _one_line(source: str) -> str:
+    """``source`` (CSS, or JS whose statements all end in ``;`` or braces, no ``//`` comments) on one line.
+
+    The page inlines its style and script; on one line, the published pages do not repeat this
+    module's source (or each other) line for line, and they differ from each other only where
+    their tables do.
+    """
+    return " ".join(line.strip() for line in source.strip().splitlines())
+
+
 def _html_columns(rows: Sequence[dict], registry: Any = None) -> list[tuple[str, str, str, int]]:
     """The tables' columns, then every realism component (CSV and JSON have them too)."""
     registry = _registry(registry)
@@ -588,7 +598,7 @@ def render_html(rows: Sequence[dict], appendix: str = "", registry: Any = None) 
         "<!doctype html>",
         '<html lang="en"><head><meta charset="utf-8">',
         "<title>hirlbench leaderboard</title>",
-        f"<style>{_CSS}</style></head><body>",
+        f"<style>{_one_line(_CSS)}</style></head><body>",
         "<h1>hirlbench leaderboard</h1>",
         f'<p class="note">{esc(_caption(rows))} Click a column header to sort.</p>',
     ]
@@ -610,7 +620,7 @@ def render_html(rows: Sequence[dict], appendix: str = "", registry: Any = None) 
         out.append("</table>")
     if appendix:
         out.append(appendix.rstrip("\n"))
-    out += [f"<script>{_JS}</script>", "</body></html>"]
+    out += [f"<script>{_one_line(_JS)}</script>", "</body></html>"]
     return "\n".join(out) + "\n"
 
 

@@ -169,21 +169,29 @@ def test_kernels_are_cached_in_their_own_directory(tmp_path):
     assert list(tmp_path.rglob("*forest_proba*.nbi")) and list(tmp_path.rglob("*.nbc"))
 
 
+def _walk_in_chunks(kernel, rows, n_rows, stop):
+    """The kernel's walk with early stop ``stop`` over ``rows`` in chunks of ``n_rows``: (sums or probabilities, decided)."""
+    from hirlbench.forest_kernel import LANES, _keys, _walk
+
+    out = np.empty((len(rows), kernel.n_classes))
+    decided = np.zeros(len(rows), bool)
+    for s in range(0, len(rows), n_rows):
+        chunk = rows[s : s + n_rows]
+        xs, _ = _keys(chunk, -(-len(chunk) // LANES) * LANES)
+        _walk(xs, len(chunk), *kernel.args, out[s : s + n_rows], decided[s : s + n_rows], stop)
+    return out, decided
+
+
 @pytest.mark.parametrize("n_rows", [1, 3, 500])
 def test_stage1_stops_early_only_where_none_is_certain(bundled, n_rows):
-    from hirlbench.forest_kernel import LANES, NONE_CERTAIN, _keys, _walk
+    from hirlbench.forest_kernel import NONE_CERTAIN
 
     frame, X, _ = bundled
     model = _fit("layered_rf", frame, n_estimators=40)
     compiled = compile_model(model)
     rows = X[np.random.default_rng(2).choice(len(X), 500, replace=False)]
     p1_ref = model.stage1_.predict_proba(rows)
-    decided = np.zeros(len(rows), bool)
-    out = np.empty_like(p1_ref)
-    for s in range(0, len(rows), n_rows):
-        chunk = rows[s : s + n_rows]
-        xs, bad = _keys(chunk, -(-len(chunk) // LANES) * LANES)
-        _walk(xs, len(chunk), *compiled.stage1.kernel.args, out[s : s + n_rows], decided[s : s + n_rows], NONE_CERTAIN)
+    out, decided = _walk_in_chunks(compiled.stage1.kernel, rows, n_rows, NONE_CERTAIN)
     assert 0.2 < decided.mean() < 1.0  # it does stop early, and not everywhere
     assert (p1_ref[decided, 1] < 0.5).all()  # only where the fitted model says "none"
     np.testing.assert_array_equal(out[~decided], p1_ref[~decided])  # the rest bit for bit
@@ -192,7 +200,7 @@ def test_stage1_stops_early_only_where_none_is_certain(bundled, n_rows):
 
 @pytest.mark.parametrize("n_rows", [1, 3, 500])
 def test_a_flat_forest_stops_a_row_only_once_its_argmax_is_certain(bundled, n_rows):
-    from hirlbench.forest_kernel import ARGMAX_CERTAIN, LANES, _keys, _walk
+    from hirlbench.forest_kernel import ARGMAX_CERTAIN
 
     frame, X, _ = bundled
     model = _fit("flat_rf", frame, n_estimators=40)
@@ -200,12 +208,7 @@ def test_a_flat_forest_stops_a_row_only_once_its_argmax_is_certain(bundled, n_ro
     assert compiled._fused
     rows = X[np.random.default_rng(3).choice(len(X), 500, replace=False)]
     proba = model.estimator_.predict_proba(rows)
-    decided = np.zeros(len(rows), bool)
-    out = np.empty_like(proba)
-    for s in range(0, len(rows), n_rows):
-        chunk = rows[s : s + n_rows]
-        xs, bad = _keys(chunk, -(-len(chunk) // LANES) * LANES)
-        _walk(xs, len(chunk), *compiled.stage.kernel.args, out[s : s + n_rows], decided[s : s + n_rows], ARGMAX_CERTAIN)
+    out, decided = _walk_in_chunks(compiled.stage.kernel, rows, n_rows, ARGMAX_CERTAIN)
     assert 0.2 < decided.mean() < 1.0  # it does stop early, and not everywhere
     np.testing.assert_array_equal(out[decided].argmax(axis=1), proba[decided].argmax(axis=1))
     np.testing.assert_array_equal(out[~decided], proba[~decided])  # the rest bit for bit
