@@ -211,22 +211,25 @@ def _vector_chunk(plan_file: str, task: str, seeds: list, batch_size: int) -> tu
 
 
 def sessions_per_hour(
-    teacher: str = "layered_rf", task: str | None = None, sessions: int = 4000,
-    workers: int | None = None, batch_size: int = 250,
+    teacher: str = "layered_rf", task: str | None = None, sessions: int = 8000,
+    workers: int | None = None, batch_size: int | None = None,
 ) -> dict[str, Any]:
     """Steady-state sessions per hour of the vectorised kinematic loop on ``workers`` processes (default: all cores).
 
     The teacher is fitted and compiled once (not timed) and loaded once per worker; the pool is
     warmed with one chunk per worker before the timed ``sessions`` run in chunks of
-    ``batch_size``. ``busy_share`` is the workers' summed busy time over ``workers`` x wall time.
+    ``batch_size`` (default: the engine's lock-step batch, as ``hirlbench run`` uses).
+    ``busy_share`` is the workers' summed busy time over ``workers`` x wall time.
     """
     import pickle
 
     from joblib import Parallel, delayed
 
     from hirlbench.run import session_seed
+    from hirlbench.session import DEFAULT_BATCH_SIZE
 
     workers = workers or os.cpu_count() or 1
+    batch_size = batch_size or DEFAULT_BATCH_SIZE
     task = task or _task("obstacle")
     plan = learned_plan(teacher)
     with tempfile.TemporaryDirectory() as tmp:
@@ -260,7 +263,7 @@ def run_bench(quick: bool = False) -> dict[str, Any]:
     kin = measure_throughput(detour, "layered_rf", n_kin)
     kin_s = measure_throughput(detour, "oracle", n_kin)
     par = parallel_speedup(workers=min(2, os.cpu_count() or 1), sessions=24 if quick else 60)
-    sph = sessions_per_hour(sessions=1000 if quick else 4000)
+    sph = sessions_per_hour(sessions=2000 if quick else 8000)
     rf = {k: v for k, v in latency.items() if k.endswith("rf")} or latency
     worst = min(rf, key=lambda k: rf[k]["speedup"])
 
