@@ -218,18 +218,17 @@ def sessions_per_hour(
 
     The teacher is fitted and compiled once (not timed) and loaded once per worker; the pool is
     warmed with one chunk per worker before the timed ``sessions`` run in chunks of
-    ``batch_size`` (default: the engine's lock-step batch, as ``hirlbench run`` uses).
+    ``batch_size`` (default: ``hirlbench run``'s kinematic job size).
     ``busy_share`` is the workers' summed busy time over ``workers`` x wall time.
     """
     import pickle
 
     from joblib import Parallel, delayed
 
-    from hirlbench.run import session_seed
-    from hirlbench.session import DEFAULT_BATCH_SIZE
+    from hirlbench.run import KINEMATIC_CHUNK, session_seed
 
     workers = workers or os.cpu_count() or 1
-    batch_size = batch_size or DEFAULT_BATCH_SIZE
+    batch_size = batch_size or KINEMATIC_CHUNK
     task = task or _task("obstacle")
     plan = learned_plan(teacher)
     with tempfile.TemporaryDirectory() as tmp:

@@ -33,7 +33,7 @@ from hirlbench.results import RecordStore, human_sessions, provenance
 
 DEFAULT_SESSIONS = 30
 CHUNK = 5  # pybullet sessions per worker job: amortises sending the fitted model to a worker
-KINEMATIC_CHUNK = 250  # kinematic sessions per job: they advance together, so bigger is faster
+KINEMATIC_CHUNK = 1000  # kinematic sessions per job, the engine's lock-step batch: 1.4-1.7x the sessions/s of 250
 
 
 @dataclass
