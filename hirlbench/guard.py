@@ -146,60 +146,54 @@ class GuardedTeacher:
         except Exception as exc:
             raise self.fail(f"reset raised {type(exc).__name__}: {_one_line(exc)}") from exc
 
-    def decide(self, step_context: Any) -> Any:
-        self.calls += 1
+    def _timed(self, what: str, limit: float | None, call: Any, *args: Any, call_no: int | None = None) -> Any:
+        """``call(*args)`` within ``limit`` seconds (None: no limit).
+
+        Where the watchdog runs, a call past its deadline is interrupted; elsewhere it is measured
+        when it returns. A timeout, an exception or an over-long call raises :meth:`fail` with a
+        sentence naming ``what`` (and ``call_no``, when given).
+        """
         started = time.monotonic()
         try:
-            if self._watch:
+            if self._watch and limit is not None:
                 _WATCHDOG.call += 1
-                _WATCHDOG.deadline = started + self.limit
+                _WATCHDOG.deadline = started + limit
             try:
-                decision = self.teacher.decide(step_context)
+                result = call(*args)
             finally:
                 _WATCHDOG.deadline = None
         except _DecisionTimeout:
-            raise self.fail(f"decide took longer than the time limit of {self.limit:g} s (call {self.calls})") from None
+            raise self.fail(f"{what} took longer than the time limit of {limit:g} s{_nth(call_no)}") from None
         except Exception as exc:
-            raise self.fail(f"decide raised {type(exc).__name__}: {_one_line(exc)} (call {self.calls})") from exc
-        if self.limit is not None:
+            raise self.fail(f"{what} raised {type(exc).__name__}: {_one_line(exc)}{_nth(call_no)}") from exc
+        if limit is not None:
             elapsed = time.monotonic() - started
-            if elapsed > self.limit:
-                raise self.fail(f"decide took {elapsed:.3g} s, over the time limit of {self.limit:g} s (call {self.calls})")
+            if elapsed > limit:
+                raise self.fail(f"{what} took {elapsed:.3g} s, over the time limit of {limit:g} s{_nth(call_no)}")
+        return result
+
+    def decide(self, step_context: Any) -> Any:
+        self.calls += 1
+        decision = self._timed("decide", self.limit, self.teacher.decide, step_context, call_no=self.calls)
         try:
             return validate_decision(decision)
         except InvalidDecision as exc:
-            raise self.fail(f"{exc} (call {self.calls})") from None
-
+            raise self.fail(f"{exc}{_nth(self.calls)}") from None
 
     @staticmethod
     def decide_batch(teachers: "list[GuardedTeacher]", batch: Any) -> Any:
         """The wrapped teachers' own ``decide_batch`` under the same guard (its time limit x the sessions served),
         when they are all of one class that has one; else the guarded ``decide`` per session."""
+        from hirlbench.engine import BatchAnswers, _batched_decide, _check_answers
+
         inner = [t.teacher for t in teachers]
-        kinds = {type(t) for t in inner}
-        fn = getattr(next(iter(kinds)), "decide_batch", None) if len(kinds) == 1 else None
+        fn = _batched_decide(inner)
         if fn is None:
             return [t.decide(batch.context(w)) for w, t in enumerate(teachers)]
         first = teachers[0]
         first.calls += 1
-        started = time.monotonic()
         limit = None if first.limit is None else first.limit * len(teachers)
-        try:
-            if first._watch and limit is not None:
-                _WATCHDOG.call += 1
-                _WATCHDOG.deadline = started + limit
-            try:
-                answers = fn(inner, batch)
-            finally:
-                _WATCHDOG.deadline = None
-        except _DecisionTimeout:
-            raise first.fail(f"decide_batch took longer than the time limit of {limit:g} s") from None
-        except Exception as exc:
-            raise first.fail(f"decide_batch raised {type(exc).__name__}: {_one_line(exc)}") from exc
-        if limit is not None and time.monotonic() - started > limit:
-            raise first.fail(f"decide_batch took {time.monotonic() - started:.3g} s, over the time limit of {limit:g} s")
-        from hirlbench.engine import BatchAnswers, _check_answers
-
+        answers = first._timed("decide_batch", limit, fn, inner, batch)
         try:
             if isinstance(answers, BatchAnswers):
                 _check_answers(answers, len(teachers))
@@ -209,6 +203,11 @@ class GuardedTeacher:
         except InvalidDecision as exc:
             raise first.fail(f"decide_batch: {exc}") from None
         return answers
+
+
+def _nth(call_no: int | None) -> str:
+    """`` (call N)`` after a failure's sentence, or nothing."""
+    return "" if call_no is None else f" (call {call_no})"
 
 
 class GuardedPredictor:
