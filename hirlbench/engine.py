@@ -221,8 +221,19 @@ _LAZY_COLUMNS: dict[str, Callable[[StepBatch], Any]] = {
 }
 
 
-def _field(name: str) -> property:
-    return property(lambda self: self._d.col(name)[self._w], doc=f"StepContext.{name}")
+class _Column:
+    """A :class:`_LazyStepContext` field read on access: the step batch's column of the same name, at
+    the session's position (read-only, as a property)."""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+        self.__doc__ = f"StepContext.{name}"
+
+    def __get__(self, ctx: Any, owner: type | None = None) -> Any:
+        return self if ctx is None else ctx._d.col(self.name)[ctx._w]
+
+    def __set__(self, ctx: Any, value: Any) -> None:
+        raise AttributeError(f"StepContext.{self.name} is read-only here")
 
 
 class _LazyStepContext(StepContext):
@@ -253,15 +264,15 @@ class _LazyStepContext(StepContext):
     def env(self) -> Any:
         return self._d.env(self._w)
 
-    learner_action = _field("learner_action")
-    last_action = _field("last_action")
-    episode = _field("episode")
-    step = _field("step")
-    session_step = _field("session_step")
-    demo_budget_left = _field("demo_budget_left")
-    feedback_budget_left = _field("feedback_budget_left")
-    distance_to_goal = _field("distance_to_goal")
-    cum_reward = _field("cum_reward")
+    learner_action = _Column()
+    last_action = _Column()
+    episode = _Column()
+    step = _Column()
+    session_step = _Column()
+    demo_budget_left = _Column()
+    feedback_budget_left = _Column()
+    distance_to_goal = _Column()
+    cum_reward = _Column()
 
 
 def _batched_decide(teachers: Sequence[Any]) -> Any:
