@@ -21,8 +21,29 @@ from hirlbench.batch_rng import BlockUniforms, GreedyCache, TieBreaker, inverse_
 from hirlbench.learner import GREEDY_TIE, N_ACTIONS
 
 
+class TabularQParams:
+    """What the tabular learners' parameter dataclasses share: the checks of ``alpha``, ``gamma``
+    and ``tau``, ``initial_q`` from ``q_init`` and ``as_dict``. Each subclass declares its own
+    fields (their order is the order of the recorded dict)."""
+
+    def __post_init__(self) -> None:
+        if not 0 < self.alpha <= 1:
+            raise ValueError(f"alpha must be in (0, 1], got {self.alpha}")
+        if not 0 <= self.gamma < 1:
+            raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
+        if self.tau <= 0:
+            raise ValueError(f"tau must be > 0, got {self.tau}")
+
+    @property
+    def initial_q(self) -> float:
+        return -1.0 / (1.0 - self.gamma) if self.q_init is None else float(self.q_init)
+
+    def as_dict(self) -> dict:
+        return {**asdict(self), "q_init": self.initial_q}
+
+
 @dataclass(frozen=True)
-class LearnerParams:
+class LearnerParams(TabularQParams):
     """Learner hyper-parameters; recorded in every result.
 
     alpha: learning rate. gamma: discount. tau: Boltzmann temperature. consistency: Advise's C,
@@ -39,21 +60,9 @@ class LearnerParams:
     q_init: float | None = None
 
     def __post_init__(self) -> None:
-        if not 0 < self.alpha <= 1:
-            raise ValueError(f"alpha must be in (0, 1], got {self.alpha}")
-        if not 0 <= self.gamma < 1:
-            raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
-        if self.tau <= 0:
-            raise ValueError(f"tau must be > 0, got {self.tau}")
+        super().__post_init__()
         if not 0.5 < self.consistency < 1:
             raise ValueError(f"consistency C must be in (0.5, 1), got {self.consistency}")
-
-    @property
-    def initial_q(self) -> float:
-        return -1.0 / (1.0 - self.gamma) if self.q_init is None else float(self.q_init)
-
-    def as_dict(self) -> dict:
-        return {**asdict(self), "q_init": self.initial_q}
 
 
 def advise_probabilities(delta: np.ndarray, consistency: float) -> np.ndarray:
@@ -80,7 +89,7 @@ def shaped_policy(q: np.ndarray, delta: np.ndarray, tau: float, consistency: flo
 class TabularQLearner:
     """What the scalar tabular learners share: Q[s] per ``state_key`` (unseen states start at
     ``params.initial_q``), acting by sampling ``action_probabilities`` (defined by subclasses),
-    the greedy action, and the Q-learning update."""
+    the greedy action, the Q-learning update, and the per-state rows that feedback updates."""
 
     def __init__(self, params, rng: np.random.Generator | None = None):
         self.params = params
@@ -93,6 +102,16 @@ class TabularQLearner:
         if q is None:
             q = self._q[state] = np.full(N_ACTIONS, self.params.initial_q)
         return q
+
+    @staticmethod
+    def _feedback_row(table: dict[str, np.ndarray], s: str, value: int) -> np.ndarray:
+        """``table[s]`` (a new row of zeros for a state not seen yet), for a feedback ``value`` that must be +1 or -1."""
+        if value not in (1, -1):
+            raise ValueError(f"feedback value must be +1 or -1, got {value!r}")
+        row = table.get(s)
+        if row is None:
+            row = table[s] = np.zeros(N_ACTIONS)
+        return row
 
     def act(self, state: str) -> int:
         """Sample an action from the acting policy."""
@@ -136,12 +155,7 @@ class AdviseQLearner(TabularQLearner):
 
     def receive_feedback(self, s: str, a: int, value: int) -> None:
         """Add +1 (good) or -1 (bad) to delta[s, a]."""
-        if value not in (1, -1):
-            raise ValueError(f"feedback value must be +1 or -1, got {value!r}")
-        d = self._delta.get(s)
-        if d is None:
-            d = self._delta[s] = np.zeros(N_ACTIONS)
-        d[a] += value
+        self._feedback_row(self._delta, s, value)[a] += value
 
 
 def make_advise(rng: np.random.Generator, **params) -> AdviseQLearner:

@@ -23,16 +23,16 @@ still observed as transitions). All share ``alpha``, ``gamma``, ``tau`` and ``q_
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
 from hirlbench.learner import GREEDY_TIE, N_ACTIONS
-from hirlbench_learners.advise import BatchRow, BatchTabular, TabularQLearner, boltzmann
+from hirlbench_learners.advise import BatchRow, BatchTabular, TabularQLearner, TabularQParams, boltzmann
 
 
 @dataclass(frozen=True)
-class HumanRewardParams:
+class HumanRewardParams(TabularQParams):
     """Hyper-parameters of the Q-learners below (recorded in every result).
 
     alpha, gamma, tau, q_init: as ``advise`` (``q_init=None``: -1/(1-gamma)).
@@ -49,25 +49,13 @@ class HumanRewardParams:
     beta_decay: float = 0.998
 
     def __post_init__(self) -> None:
-        if not 0 < self.alpha <= 1:
-            raise ValueError(f"alpha must be in (0, 1], got {self.alpha}")
-        if not 0 <= self.gamma < 1:
-            raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
-        if self.tau <= 0:
-            raise ValueError(f"tau must be > 0, got {self.tau}")
+        super().__post_init__()
         if not 0 < self.alpha_h <= 1:
             raise ValueError(f"alpha_h must be in (0, 1], got {self.alpha_h}")
         if self.beta < 0:
             raise ValueError(f"beta must be >= 0, got {self.beta}")
         if not 0 < self.beta_decay <= 1:
             raise ValueError(f"beta_decay must be in (0, 1], got {self.beta_decay}")
-
-    @property
-    def initial_q(self) -> float:
-        return -1.0 / (1.0 - self.gamma) if self.q_init is None else float(self.q_init)
-
-    def as_dict(self) -> dict:
-        return {**asdict(self), "q_init": self.initial_q}
 
 
 class QLearner(TabularQLearner):
@@ -106,11 +94,7 @@ class _HumanModel(QLearner):
     """A Q-learner that keeps the tabular model H of the human's feedback."""
 
     def receive_feedback(self, s: str, a: int, value: int) -> None:
-        if value not in (1, -1):
-            raise ValueError(f"feedback value must be +1 or -1, got {value!r}")
-        h = self._h.get(s)
-        if h is None:
-            h = self._h[s] = np.zeros(N_ACTIONS)
+        h = self._feedback_row(self._h, s, value)
         h[a] += self.params.alpha_h * (value - h[a])
 
 
