@@ -13,22 +13,19 @@ from hirlbench import DatasetSpec, hookimpl
 #: this package's folder, which holds one folder per bundled dataset
 DATASETS_DIR = Path(str(files(__name__)))
 
+
+def _bundled(name: str, version: int, description: str, **extra) -> DatasetSpec:
+    """The spec of the dataset in this package's folder ``name`` (its ``sessions.parquet``)."""
+    return DatasetSpec(name=name, path=str(DATASETS_DIR / name / "sessions.parquet"), description=description,
+                       version=version, **extra)
+
+
 BUNDLED = (
-    DatasetSpec(
-        name="hirl-synth-v2",
-        path=str(DATASETS_DIR / "hirl-synth-v2" / "sessions.parquet"),
-        description="Synthetic (default): 30 persona-v2 teachers x 3 tasks, calibrated to published human statistics; `hirlbench dataset generate --seed 0`.",
-        version=2,
-        default=True,
-        generator="persona",
-    ),
-    DatasetSpec(
-        name="hirl-synth-v1",
-        path=str(DATASETS_DIR / "hirl-synth-v1" / "sessions.parquet"),
-        description="Synthetic, superseded: 30 persona-v1 teachers x 3 tasks; `hirlbench dataset generate --teacher persona_v1 --seed 0`.",
-        version=1,
-        default=False,
-    ),
+    _bundled("hirl-synth-v2", 2,
+             "Synthetic (default): 30 persona-v2 teachers x 3 tasks, calibrated to published human statistics; `hirlbench dataset generate --seed 0`.",
+             default=True, generator="persona"),
+    _bundled("hirl-synth-v1", 1,
+             "Synthetic, superseded: 30 persona-v1 teachers x 3 tasks; `hirlbench dataset generate --teacher persona_v1 --seed 0`."),
 )
 
 
