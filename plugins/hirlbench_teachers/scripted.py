@@ -763,100 +763,43 @@ _BPREF_DEFAULTS: dict[str, Any] = {
     "frequency": 1.0,
     "discount": None,
 }
+#: the built-in B-Pref critics: (name, description, the params that differ from the perfect critic's)
+_BPREF_CRITICS: tuple[tuple[str, str, dict[str, Any]], ...] = (
+    ("bpref_stoc", "B-Pref Stoc critic: Boltzmann-rational good/bad on the judged move's expert advantage (beta=1).", {"beta": 1.0}),
+    ("bpref_mistake", "B-Pref Mistake critic: the perfect good/bad label, flipped with probability 0.1.", {"eps_mistake": 0.1}),
+    ("bpref_skip", "B-Pref Skip critic: the perfect label, none where the state's expert Q-range is below 0.1 of the return scale.", {"eps_skip": 0.1}),
+    ("bpref_myopic", "B-Pref Myopic critic: good/bad on the gamma=0.9-weighted advantages of the last 50 moves, most recent first.", {"gamma": 0.9, "segment": 50}),
+)
+_IMPORTANCE_DEFAULTS: dict[str, Any] = {"threshold": 0.25, "demo_length": 1, "q_source": "expert"}
 
 
-def _bpref(**changes: Any) -> dict[str, Any]:
-    return {**_BPREF_DEFAULTS, **changes}
+def _scripted(name: str, factory: Any, description: str, params: dict[str, Any] | None = None, version: int = 1) -> TeacherSpec:
+    """A built-in scripted teacher's spec (``params``: its factory's defaults, copied)."""
+    return TeacherSpec(name=name, factory=factory, family="scripted", description=description, version=version,
+                       params=dict(params or {}))
 
 
 SCRIPTED_TEACHERS: tuple[TeacherSpec, ...] = (
-    TeacherSpec(
-        name="none",
-        factory=NoTeacher,
-        family="scripted",
-        description="No teacher: the learner explores on its own (lower bound).",
-        version=1,
-    ),
-    TeacherSpec(
-        name="oracle",
-        factory=EarlyAdvisingOracle,
-        family="scripted",
-        description="Perfect early-advising oracle (Torrey & Taylor 2013): expert demos and correct feedback until budgets run out.",
-        version=1,
-        params={"demo_length": 3},
-    ),
-    TeacherSpec(
-        name="oracle_importance",
-        factory=ImportanceAdvisingOracle,
-        family="scripted",
-        description="Importance advising (Torrey & Taylor 2013): the oracle's advice only where the learner's Q-range I(s) exceeds a threshold.",
-        version=1,
-        params={"threshold": 0.25, "demo_length": 1, "q_source": "expert"},
-    ),
-    TeacherSpec(
-        name="oracle_mistake",
-        factory=MistakeCorrectingOracle,
-        family="scripted",
-        description="Mistake correcting (Torrey & Taylor 2013): expert demo (else 'bad') where I(s) exceeds a threshold and the learner's move is not optimal.",
-        version=1,
-        params={"threshold": 0.25, "demo_length": 1, "q_source": "expert"},
-    ),
-    TeacherSpec(
-        name="huang",
-        factory=HuangTeacher,
-        family="scripted",
-        description="Perfect feedback oracle modified by frequency, delay, strictness, bias and accuracy (after Huang et al. 2024).",
-        version=1,
-        params={"frequency": 0.5, "delay": 1, "strictness": 1.0, "bias": 0.2, "accuracy": 0.9},
-    ),
-    TeacherSpec(
-        name="bpref_stoc",
-        factory=BPrefTeacher,
-        family="scripted",
-        description="B-Pref Stoc critic: Boltzmann-rational good/bad on the judged move's expert advantage (beta=1).",
-        version=1,
-        params=_bpref(beta=1.0),
-    ),
-    TeacherSpec(
-        name="bpref_mistake",
-        factory=BPrefTeacher,
-        family="scripted",
-        description="B-Pref Mistake critic: the perfect good/bad label, flipped with probability 0.1.",
-        version=1,
-        params=_bpref(eps_mistake=0.1),
-    ),
-    TeacherSpec(
-        name="bpref_skip",
-        factory=BPrefTeacher,
-        family="scripted",
-        description="B-Pref Skip critic: the perfect label, none where the state's expert Q-range is below 0.1 of the return scale.",
-        version=1,
-        params=_bpref(eps_skip=0.1),
-    ),
-    TeacherSpec(
-        name="bpref_myopic",
-        factory=BPrefTeacher,
-        family="scripted",
-        description="B-Pref Myopic critic: good/bad on the gamma=0.9-weighted advantages of the last 50 moves, most recent first.",
-        version=1,
-        params=_bpref(gamma=0.9, segment=50),
-    ),
-    TeacherSpec(
-        name="persona",
-        factory="hirlbench_teachers.persona:PersonaTeacher",
-        family="scripted",
-        description="Human-like persona v2 (generates hirl-synth-v2): a new person per session from the population, or one by participant_seed.",
-        version=2,
-        params={"participant_seed": None},
-    ),
-    TeacherSpec(
-        name="persona_v1",
-        factory="hirlbench_teachers.persona_v1:PersonaTeacher",
-        family="scripted",
-        description="Persona v1, kept to reproduce hirl-synth-v1: one person drawn by participant_seed.",
-        version=1,
-        params={"participant_seed": 0},
-    ),
+    _scripted("none", NoTeacher, "No teacher: the learner explores on its own (lower bound)."),
+    _scripted("oracle", EarlyAdvisingOracle,
+              "Perfect early-advising oracle (Torrey & Taylor 2013): expert demos and correct feedback until budgets run out.",
+              {"demo_length": 3}),
+    _scripted("oracle_importance", ImportanceAdvisingOracle,
+              "Importance advising (Torrey & Taylor 2013): the oracle's advice only where the learner's Q-range I(s) exceeds a threshold.",
+              _IMPORTANCE_DEFAULTS),
+    _scripted("oracle_mistake", MistakeCorrectingOracle,
+              "Mistake correcting (Torrey & Taylor 2013): expert demo (else 'bad') where I(s) exceeds a threshold and the learner's move is not optimal.",
+              _IMPORTANCE_DEFAULTS),
+    _scripted("huang", HuangTeacher,
+              "Perfect feedback oracle modified by frequency, delay, strictness, bias and accuracy (after Huang et al. 2024).",
+              {"frequency": 0.5, "delay": 1, "strictness": 1.0, "bias": 0.2, "accuracy": 0.9}),
+    *(_scripted(name, BPrefTeacher, description, {**_BPREF_DEFAULTS, **changes}) for name, description, changes in _BPREF_CRITICS),
+    _scripted("persona", "hirlbench_teachers.persona:PersonaTeacher",
+              "Human-like persona v2 (generates hirl-synth-v2): a new person per session from the population, or one by participant_seed.",
+              {"participant_seed": None}, version=2),
+    _scripted("persona_v1", "hirlbench_teachers.persona_v1:PersonaTeacher",
+              "Persona v1, kept to reproduce hirl-synth-v1: one person drawn by participant_seed.",
+              {"participant_seed": 0}),
 )
 
 
