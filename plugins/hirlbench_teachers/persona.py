@@ -39,6 +39,7 @@ import numpy as np
 from hirlbench import Demonstration, Feedback, SessionContext, StepContext
 from hirlbench.batch_rng import BlockUniforms
 from hirlbench.teaching import DEMONSTRATION, FEEDBACK
+from hirlbench_teachers.persona_base import PersonaBase
 from hirlbench_teachers.scripted import decide_with_rows, move_improvements
 
 #: Loftin et al.'s trainer strategies plus a demonstration-leaning style
@@ -67,7 +68,6 @@ DELAY_PRACTICE = 2.0 * math.log(1.13 / 0.88)
 #: within-person log-sd of the reaction delay (CHARM: event p10/p90 0.45/2.38 s around 1.01 s,
 #: i.e. total log-sd ~0.65, of which ~0.35 between people)
 DELAY_LOG_SD_WITHIN = 0.55
-MAX_DEMO_LENGTH = 12
 MAX_P_FEEDBACK = 0.9
 
 
@@ -151,7 +151,7 @@ def reaction_rates(positive_share: float) -> tuple[float, float]:
     return 2.0 * rho / (1.0 + rho), 2.0 / (1.0 + rho)
 
 
-class PersonaTeacher:
+class PersonaTeacher(PersonaBase):
     """A human-like scripted teacher (persona v2).
 
     ``participant_seed`` draws one person from the population; ``None`` (the default) draws a
@@ -201,9 +201,7 @@ class PersonaTeacher:
         return self._trace
 
     def _new_episode(self, ctx: StepContext) -> None:
-        self.episode = ctx.episode
-        self.best = self.env.shortest_path_length()
-        self.since_progress = 0
+        super()._new_episode(ctx)
         self.good_run = 0
 
     # -- the decision ---------------------------------------------------------------------
@@ -237,13 +235,7 @@ class PersonaTeacher:
 
     def decide(self, ctx: StepContext):
         p = self.persona
-        if ctx.episode != self.episode:
-            self._new_episode(ctx)
-        remaining = self.env.shortest_path_length()
-        if remaining < self.best:
-            self.best, self.since_progress = remaining, 0
-        else:
-            self.since_progress += 1
+        self._watch_progress(ctx)
         improvement = float(move_improvements(self.env)[ctx.learner_action])
         good = improvement > 0
         ended_run = not good and self.good_run >= 3
@@ -295,16 +287,6 @@ class PersonaTeacher:
         """One reaction delay (s): log-normal around the person's median, shorter with practice."""
         practice = math.exp(-DELAY_PRACTICE * (t / self.time_limit - 0.25))
         return float(self.persona.delay_median_s * practice * math.exp(self.rng.normal(0.0, DELAY_LOG_SD_WITHIN)))
-
-    def _demonstration(self, budget_left: int) -> list[int]:
-        p = self.persona
-        length = int(round(self.rng.normal(p.demo_mean, p.demo_sd)))
-        length = max(1, min(length, MAX_DEMO_LENGTH, budget_left))
-        plan = list(self.env.expert_path(length))
-        for i in range(len(plan)):
-            if self.rng.random() < p.demo_noise:
-                plan[i] = int(self.rng.integers(6))
-        return plan or [int(self.env.expert_action())]
 
 
 # --- batched decisions (docs/engine.md) -------------------------------------------------------

@@ -17,6 +17,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from hirlbench import Demonstration, Feedback, SessionContext, StepContext
+from hirlbench_teachers.persona_base import PersonaBase
 
 #: style -> (feedback rate, demonstration-start rate) per decision step, before modifiers
 STYLES: dict[str, tuple[float, float]] = {
@@ -80,7 +81,7 @@ def sample_persona(participant_seed: int) -> Persona:
     )
 
 
-class PersonaTeacher:
+class PersonaTeacher(PersonaBase):
     """A human-like scripted teacher with one participant's persona.
 
     ``participant_seed`` draws the persona from the population; any persona field passed as a
@@ -104,20 +105,9 @@ class PersonaTeacher:
         self.episode = -1
         self.recent_good = 0.5  # running share of the learner's moves on a shortest path
 
-    def _new_episode(self, ctx: StepContext) -> None:
-        self.episode = ctx.episode
-        self.best = self.env.shortest_path_length()
-        self.since_progress = 0
-
     def decide(self, ctx: StepContext):
         p = self.persona
-        if ctx.episode != self.episode:
-            self._new_episode(ctx)
-        remaining = self.env.shortest_path_length()
-        if remaining < self.best:
-            self.best, self.since_progress = remaining, 0
-        else:
-            self.since_progress += 1
+        remaining = self._watch_progress(ctx)
         good = ctx.learner_action in self.env.optimal_actions()
         self.recent_good += 0.1 * (float(good) - self.recent_good)
 
@@ -151,13 +141,3 @@ class PersonaTeacher:
                 return Feedback(value)
             self.pending.append((ctx.session_step + p.delay, value))
         return None
-
-    def _demonstration(self, budget_left: int) -> list[int]:
-        p = self.persona
-        length = int(round(self.rng.normal(p.demo_mean, p.demo_sd)))
-        length = max(1, min(length, 12, budget_left))
-        plan = list(self.env.expert_path(length))
-        for i in range(len(plan)):
-            if self.rng.random() < p.demo_noise:
-                plan[i] = int(self.rng.integers(6))
-        return plan or [int(self.env.expert_action())]
