@@ -19,8 +19,10 @@ run during ``fit`` only.
 
 from __future__ import annotations
 
+import functools
+import inspect
 import warnings
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 from sklearn.base import BaseEstimator, ClassifierMixin, clone
@@ -328,16 +330,24 @@ class FallbackSampler(BaseEstimator):
 # -- factories: what the teacher specs build -------------------------------------------------
 
 
-def _forest(n_estimators, max_depth, min_samples_leaf, max_features, class_weight, n_jobs):
-    from sklearn.ensemble import RandomForestClassifier
+def _forest(n_estimators, max_depth, min_samples_leaf, max_features, class_weight, n_jobs, balanced=False):
+    """A random forest with these settings; ``balanced``: imbalanced-learn's balanced random forest
+    instead, each tree on a class-balanced bootstrap (``class_weight`` is then not used)."""
+    if balanced:
+        from imblearn.ensemble import BalancedRandomForestClassifier as Forest
 
-    return RandomForestClassifier(
+        extra = {"sampling_strategy": "all", "replacement": True, "bootstrap": False}
+    else:
+        from sklearn.ensemble import RandomForestClassifier as Forest
+
+        extra = {"class_weight": class_weight}
+    return Forest(
         n_estimators=n_estimators,
         max_depth=max_depth,
         min_samples_leaf=min_samples_leaf,
         max_features=max_features,
-        class_weight=class_weight,
         n_jobs=n_jobs,
+        **extra,
     )
 
 
@@ -429,89 +439,82 @@ def smote_flat_rf(
     return FlatClassifier(_resampled(_smote(k_neighbors), forest), random_state=random_state)
 
 
-def _layered_resampled(make_sampler, rf_args, decision, random_state) -> LayeredClassifier:
-    return LayeredClassifier(
-        _resampled(make_sampler(), _forest(*rf_args)),
-        _resampled(make_sampler(), _forest(*rf_args)),
-        decision=decision,
-        random_state=random_state,
+def _resampled_stages(
+    n_estimators=100, max_depth=None, min_samples_leaf=1, max_features="sqrt", decision="staged", n_jobs=1,
+    random_state=None,
+) -> None:
+    """The parameters every layered forest with a sampler in its stages takes after its sampler's
+    (a signature only: :func:`_layered_resampled_rf` appends it to each such factory's)."""
+
+
+def _layered_resampled_rf(make_sampler: Callable[..., Any]) -> Callable[..., LayeredClassifier]:
+    """The factory of the layered forest (no class weights) with ``make_sampler``'s sampler inside each stage.
+
+    The factory takes ``make_sampler``'s parameters, then :func:`_resampled_stages`'; its signature
+    lists them all with their defaults (the parameter checks read it). ``make_sampler`` is called
+    with its own parameters (``n_jobs`` too, where it names it), once per stage.
+    """
+    own = inspect.signature(make_sampler).parameters
+    shared = inspect.signature(_resampled_stages).parameters
+    signature = inspect.Signature(
+        [*(p for name, p in own.items() if name not in shared), *shared.values()], return_annotation=LayeredClassifier
     )
 
+    @functools.wraps(make_sampler)
+    def factory(*args: Any, **kwargs: Any) -> LayeredClassifier:
+        bound = signature.bind(*args, **kwargs)
+        bound.apply_defaults()
+        p = bound.arguments
+        rf_args = (p["n_estimators"], p["max_depth"], p["min_samples_leaf"], p["max_features"], None, p["n_jobs"])
+        stages = [_resampled(make_sampler(**{name: p[name] for name in own}), _forest(*rf_args)) for _ in range(2)]
+        return LayeredClassifier(*stages, decision=p["decision"], random_state=p["random_state"])
 
-def smote_layered_rf(
-    k_neighbors=5, n_estimators=100, max_depth=None, min_samples_leaf=1, max_features="sqrt", decision="staged",
-    n_jobs=1, random_state=None,
-) -> LayeredClassifier:
+    factory.__signature__ = signature
+    return factory
+
+
+@_layered_resampled_rf
+def smote_layered_rf(k_neighbors=5):
     """The layered forest with SMOTE inside each stage."""
-    rf_args = (n_estimators, max_depth, min_samples_leaf, max_features, None, n_jobs)
-    return _layered_resampled(lambda: _smote(k_neighbors), rf_args, decision, random_state)
+    return _smote(k_neighbors)
 
 
-def borderline_smote_layered_rf(
-    k_neighbors=5, m_neighbors=10, kind="borderline-1", n_estimators=100, max_depth=None, min_samples_leaf=1,
-    max_features="sqrt", decision="staged", n_jobs=1, random_state=None,
-) -> LayeredClassifier:
+@_layered_resampled_rf
+def borderline_smote_layered_rf(k_neighbors=5, m_neighbors=10, kind="borderline-1"):
     """The layered forest with Borderline-SMOTE inside each stage."""
     from imblearn.over_sampling import BorderlineSMOTE
 
-    rf_args = (n_estimators, max_depth, min_samples_leaf, max_features, None, n_jobs)
-    make = lambda: BorderlineSMOTE(k_neighbors=k_neighbors, m_neighbors=m_neighbors, kind=kind)  # noqa: E731
-    return _layered_resampled(make, rf_args, decision, random_state)
+    return BorderlineSMOTE(k_neighbors=k_neighbors, m_neighbors=m_neighbors, kind=kind)
 
 
-def adasyn_layered_rf(
-    n_neighbors=5, n_estimators=100, max_depth=None, min_samples_leaf=1, max_features="sqrt", decision="staged",
-    n_jobs=1, random_state=None,
-) -> LayeredClassifier:
+@_layered_resampled_rf
+def adasyn_layered_rf(n_neighbors=5):
     """The layered forest with ADASYN inside each stage (SMOTE where ADASYN finds no neighbours)."""
     from imblearn.over_sampling import ADASYN
 
-    rf_args = (n_estimators, max_depth, min_samples_leaf, max_features, None, n_jobs)
-    make = lambda: FallbackSampler(ADASYN(n_neighbors=n_neighbors), _smote(n_neighbors))  # noqa: E731
-    return _layered_resampled(make, rf_args, decision, random_state)
+    return FallbackSampler(ADASYN(n_neighbors=n_neighbors), _smote(n_neighbors))
 
 
-def smote_tomek_layered_rf(
-    k_neighbors=5, n_estimators=100, max_depth=None, min_samples_leaf=1, max_features="sqrt", decision="staged",
-    n_jobs=1, random_state=None,
-) -> LayeredClassifier:
+@_layered_resampled_rf
+def smote_tomek_layered_rf(k_neighbors=5, n_jobs=1):
     """The layered forest with SMOTE + Tomek-link cleaning inside each stage."""
     from imblearn.combine import SMOTETomek
 
-    rf_args = (n_estimators, max_depth, min_samples_leaf, max_features, None, n_jobs)
-    make = lambda: SMOTETomek(smote=_smote(k_neighbors), n_jobs=n_jobs)  # noqa: E731
-    return _layered_resampled(make, rf_args, decision, random_state)
+    return SMOTETomek(smote=_smote(k_neighbors), n_jobs=n_jobs)
 
 
-def smote_enn_layered_rf(
-    k_neighbors=5, enn_n_neighbors=3, n_estimators=100, max_depth=None, min_samples_leaf=1, max_features="sqrt",
-    decision="staged", n_jobs=1, random_state=None,
-) -> LayeredClassifier:
+@_layered_resampled_rf
+def smote_enn_layered_rf(k_neighbors=5, enn_n_neighbors=3, n_jobs=1):
     """The layered forest with SMOTE + edited-nearest-neighbours cleaning inside each stage."""
     from imblearn.combine import SMOTEENN
     from imblearn.under_sampling import EditedNearestNeighbours
 
-    rf_args = (n_estimators, max_depth, min_samples_leaf, max_features, None, n_jobs)
-    make = lambda: SMOTEENN(  # noqa: E731
-        smote=_smote(k_neighbors), enn=EditedNearestNeighbours(n_neighbors=enn_n_neighbors), n_jobs=n_jobs
-    )
-    return _layered_resampled(make, rf_args, decision, random_state)
+    return SMOTEENN(smote=_smote(k_neighbors), enn=EditedNearestNeighbours(n_neighbors=enn_n_neighbors), n_jobs=n_jobs)
 
 
 def balanced_rf(
     n_estimators=100, max_depth=None, min_samples_leaf=1, max_features="sqrt", n_jobs=1, random_state=None
 ) -> FlatClassifier:
     """imbalanced-learn's balanced random forest: each tree on a class-balanced bootstrap."""
-    from imblearn.ensemble import BalancedRandomForestClassifier
-
-    forest = BalancedRandomForestClassifier(
-        n_estimators=n_estimators,
-        max_depth=max_depth,
-        min_samples_leaf=min_samples_leaf,
-        max_features=max_features,
-        sampling_strategy="all",
-        replacement=True,
-        bootstrap=False,
-        n_jobs=n_jobs,
-    )
+    forest = _forest(n_estimators, max_depth, min_samples_leaf, max_features, None, n_jobs, balanced=True)
     return FlatClassifier(forest, random_state=random_state)
