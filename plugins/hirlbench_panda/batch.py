@@ -17,6 +17,7 @@ same action sequences on the batch and on the single envs and counts the differe
 
 from __future__ import annotations
 
+from operator import attrgetter
 from typing import Any
 
 import numpy as np
@@ -246,25 +247,12 @@ class BatchEnvView:
     def unwrapped(self) -> "BatchEnvView":
         return self
 
-    @property
-    def task_name(self) -> str:
-        return self.batch.task_name
-
-    @property
-    def task_version(self) -> int:
-        return self.batch.task_version
-
-    @property
-    def seconds_per_step(self) -> float:
-        return self.batch.seconds_per_step
-
-    @property
-    def max_episode_steps(self) -> int:
-        return self.batch.max_episode_steps
-
-    @property
-    def session_time_limit(self) -> float:
-        return self.batch.session_time_limit
+    # the batch's constants, the same for every copy
+    task_name = property(attrgetter("batch.task_name"))
+    task_version = property(attrgetter("batch.task_version"))
+    seconds_per_step = property(attrgetter("batch.seconds_per_step"))
+    max_episode_steps = property(attrgetter("batch.max_episode_steps"))
+    session_time_limit = property(attrgetter("batch.session_time_limit"))
 
     def _cs(self) -> tuple[int, int]:
         return int(self.batch.cell[self.i]), int(self.batch.subgoal[self.i])
