@@ -31,7 +31,8 @@ class PersonaBase:
         self.since_progress = 0
 
     def _watch_progress(self, ctx: StepContext) -> int:
-        """The shortest path's length from here; counts the moves since it last got shorter in this episode."""
+        """The shortest path's length from here, after the step's bookkeeping: a new episode starts
+        :meth:`_new_episode`; ``since_progress`` counts the moves since that length last got shorter."""
         if ctx.episode != self.episode:
             self._new_episode(ctx)
         remaining = self.env.shortest_path_length()
