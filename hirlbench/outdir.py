@@ -35,7 +35,8 @@ OWN_NAMES = frozenset({
 })
 #: temp files of ``results.atomic_write_bytes`` (``.<name>.<random>.tmp``)
 TEMP_RE = re.compile(r"^\..+\.[A-Za-z0-9_]+\.tmp$")
-_PART_RE = re.compile(r"^[0-9a-f]{40}\.json$")
+#: the parts ``results.RecordStore`` writes (``results.PART_NAME``; kept here so the CLI starts without pandas)
+_PART_RE = re.compile(r"^[0-9a-f]{40}\.json$|^([0-9]{10})-[0-9a-f]{40}\.jsonl$")
 
 
 def _holder() -> dict[str, Any]:

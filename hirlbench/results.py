@@ -3,13 +3,16 @@
 A run folder holds ``records.jsonl``: one ``session`` record per (teacher, task, session index),
 one ``predictive`` record per (teacher, protocol) and one ``human`` record per (dataset, task)
 with the held-out participants' sessions that realism is judged against. Every record carries
-the provenance fields. Appending is atomic per record batch: the file is rewritten to a temp
-file and renamed, so an interrupted run never leaves a broken line; ``--resume`` skips records
-whose ``key`` is already present.
+the provenance fields. Writing is atomic per chunk of records (one worker job's): each chunk
+is a part file written to a temp file and renamed, so an interrupted run never leaves a broken
+line; the parts are merged into ``records.jsonl`` by a streamed merge in key order, which holds a
+block of each part, never every record. ``--resume`` skips records whose ``key`` is already present.
 """
 
 from __future__ import annotations
 
+import hashlib
+import heapq
 import json
 import math
 import os
@@ -21,7 +24,7 @@ from contextlib import contextmanager
 from functools import lru_cache
 from importlib import metadata
 from pathlib import Path
-from typing import Any, BinaryIO, Iterator
+from typing import Any, BinaryIO, Iterator, Sequence
 
 import numpy as np
 import pandas as pd
@@ -144,7 +147,11 @@ def json_number(value: Any, significant: int | None = None) -> float | None:
     return float(f"{x:.{significant}g}") if significant else x
 
 
-_PART_NAME = re.compile(r"^[0-9a-f]{40}\.json$")
+_LEGACY_PART = re.compile(r"^[0-9a-f]{40}\.json$")  #: one record per file (hirlbench before chunked parts)
+_CHUNK_PART = re.compile(r"^([0-9]{10})-[0-9a-f]{40}\.jsonl$")  #: one written chunk: JSON lines sorted by key
+#: the names of the files :class:`RecordStore` writes in ``parts/`` (``hirlbench.outdir`` recognises them)
+PART_NAME = re.compile(f"{_LEGACY_PART.pattern}|{_CHUNK_PART.pattern}")
+_BLOCK = 1 << 14  # bytes read at a time from one sorted run while merging
 
 
 class RecordFileError(HirlbenchError, ValueError):
@@ -154,70 +161,86 @@ class RecordFileError(HirlbenchError, ValueError):
 class RecordStore:
     """The records of one run folder.
 
-    Each finished record is written at once as its own file ``parts/<hash of key>.json``
-    (temp file + rename, so a kill leaves only whole records); :meth:`consolidate` merges them
-    into ``records.jsonl`` (sorted by key, written atomically). ``--resume`` skips the keys
-    already present in either.
+    Each chunk of finished records (one worker job's sessions, or a single record) is written at
+    once as its own file ``parts/<sequence>-<sha1 of its keys>.jsonl``, its records sorted by key
+    (temp file + rename, so a kill leaves only whole chunks); :meth:`consolidate` merges them into
+    ``records.jsonl`` (sorted by key, written atomically). Reading streams: the files are merged
+    in key order as sorted runs (:meth:`iter_records`), so no more than a block of each is held.
+    ``--resume`` skips the keys already present in either. Parts of the older layout, one
+    ``parts/<sha1 of key>.json`` per record, are read too.
     """
 
     def __init__(self, folder: str | Path):
         self.folder = Path(folder)
         self.path = self.folder / RECORDS_FILE
         self.parts = self.folder / "parts"
+        self._sequence: int | None = None
 
-    def _part_path(self, key: str) -> Path:
-        import hashlib
-
-        return self.parts / (hashlib.sha1(key.encode("utf-8")).hexdigest() + ".json")
-
-    def read(self) -> list[dict[str, Any]]:
-        """All records, sorted by key (an unreadable record is an error naming its file).
+    def iter_records(self) -> Iterator[dict[str, Any]]:
+        """Every record once, in key order, streamed (an unreadable record is an error naming its file).
 
         A key held by two different records is a :class:`RecordConflictError` (nothing is
-        dropped silently), except that a part replaces an ``error`` record of its key (a
-        failed session run again).
+        dropped silently), except that a later record replaces an ``error`` record of its key
+        (a failed session run again); the order is ``records.jsonl``, then the parts in the order
+        they were written.
         """
-        by_key: dict[str, dict] = {}
-        where: dict[str, str] = {}
+        return _merge_runs(self._runs(self._part_files()))
 
-        def put(rec: dict, source: str) -> None:
-            key = rec["key"]
-            old = by_key.get(key)
-            if old is not None and old != rec and old.get("kind") != "error":
-                raise RecordConflictError(
-                    f"two different records have the key {key!r} ({where[key]} and {source}); "
-                    "nothing was merged — keep the run folders apart or remove one of them"
-                )
-            by_key[key], where[key] = rec, source
+    def read(self) -> list[dict[str, Any]]:
+        """All records, sorted by key (:meth:`iter_records`, held in a list)."""
+        return list(self.iter_records())
 
-        if self.path.exists():
-            with self.path.open(encoding="utf-8") as fh:
-                for i, line in enumerate(fh, start=1):
-                    if line.strip():
-                        put(_loads(line, f"{self.path}: line {i}"), f"{self.path}: line {i}")
-        for part in self._part_files():
-            put(_loads(part.read_text(encoding="utf-8"), str(part)), str(part))
-        return [by_key[k] for k in sorted(by_key)]
+    def _runs(self, parts: list[Path]) -> list[Iterator[tuple]]:
+        """The sorted runs to merge, in precedence order: ``records.jsonl``'s (one, unless the file
+        was put together by hand), the old layout's one-record parts, then each chunk."""
+        runs = [_run_lines(self.path, start, end, line) for start, end, line in _sorted_runs(self.path)]
+        legacy = [p for p in parts if _LEGACY_PART.match(p.name)]
+        if legacy:
+            held = [_loads(p.read_bytes(), str(p)) for p in legacy]
+            ordered = sorted(zip(held, legacy), key=lambda t: t[0]["key"])
+            runs.append(iter([(r["key"], i, r, str(p)) for i, (r, p) in enumerate(ordered)]))
+        runs += [_run_lines(p, 0, None, 1) for p in parts if _CHUNK_PART.match(p.name)]
+        return runs
 
     def _part_files(self) -> list[Path]:
-        """The parts this store wrote (``<sha1>.json``; other files in ``parts/`` are left alone)."""
+        """The parts this store wrote, in the order they were written (other files in ``parts/`` are left alone)."""
         if not self.parts.is_dir():
             return []
-        return sorted(p for p in self.parts.glob("*.json") if _PART_NAME.match(p.name))
+        return sorted((p for p in self.parts.iterdir() if PART_NAME.match(p.name)),
+                      key=lambda p: (bool(_CHUNK_PART.match(p.name)), p.name))
 
     def keys(self) -> set[str]:
         """Keys of the finished records (``error`` records are not finished: a resume runs them again)."""
-        return {r["key"] for r in self.read() if r.get("kind") != "error"}
+        return {r["key"] for r in self.iter_records() if r.get("kind") != "error"}
 
     def add(self, record: dict[str, Any]) -> None:
         """Write one finished record (must have a unique ``key``) atomically."""
-        atomic_write_text(self._part_path(record["key"]), dumps(record))
+        self.add_chunk([record])
+
+    def add_chunk(self, records: Sequence[dict[str, Any]]) -> None:
+        """Write finished records (each with a unique ``key``) atomically as one part: all or none of them."""
+        if not records:
+            return
+        ordered = sorted(records, key=lambda r: r["key"])
+        digest = hashlib.sha1("\n".join(r["key"] for r in ordered).encode("utf-8")).hexdigest()
+        name = f"{self._next_sequence():010d}-{digest}.jsonl"
+        atomic_write_text(self.parts / name, "".join(dumps(r) + "\n" for r in ordered))
+
+    def _next_sequence(self) -> int:
+        """The written order of parts: one more than the last part in the folder (scanned once)."""
+        if self._sequence is None:
+            found = [int(m.group(1)) for p in self._part_files() if (m := _CHUNK_PART.match(p.name))]
+            self._sequence = max(found, default=-1)
+        self._sequence += 1
+        return self._sequence
 
     def consolidate(self) -> Path:
-        """Merge every record into ``records.jsonl`` atomically and remove the parts."""
-        records = self.read()
-        atomic_write_text(self.path, "".join(dumps(r) + "\n" for r in records))
-        for part in self._part_files():
+        """Merge every record into ``records.jsonl`` atomically (streamed) and remove the parts."""
+        parts = self._part_files()
+        with atomic_open(self.path) as fh:  # buffered: one record at a time is held
+            for rec in _merge_runs(self._runs(parts)):
+                fh.write((dumps(rec) + "\n").encode("utf-8"))
+        for part in parts:
             part.unlink()
         if self.parts.is_dir() and not any(self.parts.iterdir()):
             self.parts.rmdir()
@@ -229,6 +252,87 @@ class RecordStore:
             self.path.unlink()
         for part in self._part_files():
             part.unlink()
+        self._sequence = None
+
+
+def _sorted_runs(path: Path) -> list[tuple[int, int, int]]:
+    """``(start byte, end byte, first line number)`` of each stretch of ``path`` whose keys ascend.
+
+    A file :meth:`RecordStore.consolidate` wrote is one run; two such files put one after the
+    other are two. Only the keys are kept while scanning. No file: no run.
+    """
+    if not path.exists():
+        return []
+    runs: list[tuple[int, int, int]] = []
+    start, start_line, pos, last = 0, 1, 0, None
+    with path.open("rb") as fh:
+        for i, line in enumerate(fh, start=1):
+            if line.strip():
+                key = _loads(line, f"{path}: line {i}")["key"]
+                if last is not None and key < last:
+                    runs.append((start, pos, start_line))
+                    start, start_line = pos, i
+                last = key
+            pos += len(line)
+    if pos > start:
+        runs.append((start, pos, start_line))
+    return runs
+
+
+def _run_lines(path: Path, start: int, end: int | None, first_line: int) -> Iterator[tuple]:
+    """``(key, line number, record, where)`` of the records of ``path`` from byte ``start`` to ``end``
+    (None: the end of the file), which must ascend by key. A block is read at a time and the file
+    is closed in between, so thousands of runs can be merged with one file open."""
+    pos, rest, number, last = start, b"", first_line, None
+    while True:
+        with path.open("rb") as fh:
+            fh.seek(pos)
+            block = fh.read(_BLOCK if end is None else min(_BLOCK, end - pos))
+        pos += len(block)
+        lines = (rest + block).split(b"\n")
+        rest = lines.pop() if block else b""
+        for line in lines:
+            where = f"{path}: line {number}"
+            number += 1
+            if not line.strip():
+                continue
+            rec = _loads(line, where)
+            if last is not None and rec["key"] < last:
+                raise RecordFileError(f"{where} is out of key order (key {rec['key']!r}); parts are written "
+                                      "sorted, so the file was changed after hirlbench wrote it")
+            last = rec["key"]
+            yield rec["key"], number, rec, where
+        if not block:
+            return
+
+
+def _ranked(run: Iterator[tuple], rank: int) -> Iterator[tuple]:
+    """``run``'s ``(key, number, record, where)`` with its precedence ``rank`` after the key."""
+    for key, number, rec, where in run:
+        yield key, rank, number, rec, where
+
+
+def _merge_runs(runs: list[Iterator[tuple]]) -> Iterator[dict[str, Any]]:
+    """The records of sorted ``runs`` (given in precedence order) merged in key order, one per key.
+
+    Records of one key arrive together, in precedence order; each must equal the one before it,
+    or the one before must be an ``error`` record, which it replaces.
+    """
+    current: dict[str, Any] | None = None
+    source = ""
+    ranked = [_ranked(run, rank) for rank, run in enumerate(runs)]
+    for key, _rank, _number, rec, where in heapq.merge(*ranked, key=lambda t: t[:3]):
+        if current is not None and key == current["key"]:
+            if current != rec and current.get("kind") != "error":
+                raise RecordConflictError(
+                    f"two different records have the key {key!r} ({source} and {where}); "
+                    "nothing was merged — keep the run folders apart or remove one of them"
+                )
+        elif current is not None:
+            yield current
+        current, source = rec, where
+    if current is not None:
+        yield current
 
 
 def dumps(record: dict[str, Any]) -> str:
@@ -236,12 +340,14 @@ def dumps(record: dict[str, Any]) -> str:
     return json.dumps(record, sort_keys=True, default=jsonable)
 
 
-def _loads(text: str, where: str) -> dict[str, Any]:
+def _loads(text: str | bytes, where: str) -> dict[str, Any]:
     try:
         rec = json.loads(text)
     except json.JSONDecodeError as exc:
         raise RecordFileError(f"{where} is not a JSON record ({exc.msg})") from None
-    if not isinstance(rec, dict) or "key" not in rec:
+    except UnicodeDecodeError:
+        raise RecordFileError(f"{where} is not a JSON record (not UTF-8 text)") from None
+    if not isinstance(rec, dict) or not isinstance(rec.get("key"), str):
         raise RecordFileError(f"{where} is not a hirlbench record (no 'key')")
     return rec
 

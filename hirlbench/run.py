@@ -454,7 +454,7 @@ def machine_cores() -> int:
 
 def check_resume(store: RecordStore, seed: int, sha256: str) -> None:
     """Refuse ``--resume`` into a folder whose records were made with another seed or dataset."""
-    for rec in store.read():
+    for rec in store.iter_records():
         run = rec.get("run") or {}
         theirs_seed = run.get("seed")
         theirs_sha = (run.get("dataset") or {}).get("sha256")
@@ -515,6 +515,7 @@ def run_benchmark(config: RunConfig, on_start: Callable[[int], None] | None = No
         if not config.resume:
             store.reset()
         done = store.keys()
+        first: list[dict] = []  # the human and predictive records, written as one part
         for task in tasks:
             key = f"human|{dataset.sha256}|{task}@{task_versions[task]}|seed{config.seed}"
             if key not in done:
@@ -523,7 +524,7 @@ def run_benchmark(config: RunConfig, on_start: Callable[[int], None] | None = No
                 fold_of = {p: k for k, held in enumerate(folds) for p in held}
                 for sess in sessions:
                     sess["fold"] = fold_of.get(sess["participant_id"])
-                store.add({
+                first.append({
                     **provenance(), "kind": "human", "key": key,
                     "run": {"seed": config.seed, "dataset": dataset.provenance()},
                     "task": {"name": task, "version": task_versions[task]},
@@ -532,8 +533,7 @@ def run_benchmark(config: RunConfig, on_start: Callable[[int], None] | None = No
                     "folds": folds,
                     "sessions": sessions,
                 })
-        for rec in predictive:
-            store.add(rec)
+        store.add_chunk(first + [rec for rec in predictive if rec["key"] not in done])
 
         ctx = {
             "seed": config.seed,
@@ -569,8 +569,8 @@ def run_benchmark(config: RunConfig, on_start: Callable[[int], None] | None = No
         )
         n_workers = min(jobs, max(1, -(-total // size)))
         for records in _execute(work, ctx, config, n_workers):
+            store.add_chunk(records)  # one part per job: one atomic write, not one per record
             for rec in records:
-                store.add(rec)
                 if rec["kind"] == "error":
                     err = rec["error"]
                     f = failures.setdefault((rec["teacher"]["name"], err["plugin"]),

@@ -80,6 +80,17 @@ def test_same_records_on_a_dask_local_cluster(reference, tmp_path):
     assert _comparable(tmp_path) == _comparable(ref)
 
 
+def records_in_parts(parts: Path) -> int:
+    """Records a running run has written so far (one part per job, one line per record)."""
+    n = 0
+    for part in parts.glob("*.jsonl") if parts.is_dir() else ():
+        try:
+            n += part.read_text().count("\n")
+        except FileNotFoundError:  # merged into records.jsonl meanwhile
+            pass
+    return n
+
+
 KILL_ARGS = ["--sessions", "6", "--backend", "pybullet", "--tasks", "reach_obstacle,sequential",
              "--teacher", "persona", "--teacher", "human_rate", "--jobs", "1"]
 
@@ -95,7 +106,7 @@ def test_killed_run_leaves_whole_records_and_resume_completes_it(tmp_path):
     parts = killed / "parts"
     deadline = time.time() + 300
     while time.time() < deadline and proc.poll() is None:
-        if parts.is_dir() and len(list(parts.glob("*.json"))) >= 6:
+        if records_in_parts(parts) >= 6:
             break
         time.sleep(0.01)
     proc.send_signal(signal.SIGKILL)

@@ -683,7 +683,7 @@ def test_a_billion_sessions_start_at_once_in_constant_memory_and_an_interrupt_ke
             time.sleep(0.25)
             peak = max(peak, _rss_kb(proc.pid))
             parts = out / "parts"
-            if first_session is None and parts.is_dir() and len(list(parts.glob("*.json"))) > 3:  # 3 human records
+            if first_session is None and parts.is_dir() and len(list(parts.glob("*.jsonl"))) > 1:  # 1: the human records
                 first_session = time.monotonic() - started
             if first_session is not None and time.monotonic() - started > first_session + 8:
                 break
@@ -696,10 +696,9 @@ def test_a_billion_sessions_start_at_once_in_constant_memory_and_an_interrupt_ke
         _out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err[-2000:]
     assert "Traceback" not in err
-    parts = list((out / "parts").glob("*.json"))
-    assert len(parts) > 250
-    for part in parts:
-        assert json.loads(part.read_text())["key"]
+    records = [json.loads(line) for part in (out / "parts").glob("*.jsonl") for line in part.read_text().splitlines()]
+    assert len(records) > 250
+    assert all(rec["key"] for rec in records)
 
 
 @pytest.mark.slow
@@ -720,7 +719,7 @@ def test_workers_end_with_the_parent(tmp_path):
     while time.monotonic() - started < 120:
         time.sleep(0.5)
         kids = children()
-        if len(kids) >= 2 and (out / "parts").is_dir() and len(list((out / "parts").glob("*.json"))) > 3:
+        if len(kids) >= 2 and (out / "parts").is_dir() and len(list((out / "parts").glob("*.jsonl"))) > 1:
             break
     assert len(kids) >= 2
     proc.kill()
