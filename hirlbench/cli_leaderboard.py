@@ -19,20 +19,20 @@ def leaderboard(
 ) -> None:
     """Rebuild leaderboard.md/csv/json/html and the figures from the records alone."""
     from hirlbench.cli_run import leaderboard_report
-    from hirlbench.leaderboard import build_leaderboard, load_records, print_tables
+    from hirlbench.leaderboard import build_leaderboard, gather_records, print_tables, stream_records
 
     try:
-        records = load_records(records_dir)
+        gathered = gather_records(stream_records(records_dir))  # read (and checked) before anything is written
     except ValueError as exc:
         fail(str(exc))
-    if not records:
+    if not gathered.n_records:
         fail(f"no records in {str(records_dir)!r}; run `hirlbench run` first")
     from hirlbench.outdir import FolderLock, check_output_folder, claim
 
     target = check_output_folder(out or records_dir, what="--out" if out else "run folder")
     with FolderLock(target):
         claim(target)
-        result = build_leaderboard(records, target, seed=seed)
+        result = build_leaderboard(gathered, target, seed=seed)
     if as_json:
         print(json.dumps(leaderboard_report(result), indent=2))
         return

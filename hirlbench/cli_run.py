@@ -120,12 +120,12 @@ def run(
 
 def _report(out: Path, seed: int, quiet: bool = False) -> dict:
     """Build the leaderboard from the folder's records; print Table I and the tables unless ``quiet``."""
-    from hirlbench.leaderboard import build_leaderboard, load_records, print_tables
+    from hirlbench.leaderboard import build_leaderboard, gather_records, print_tables, stream_records
 
-    records = load_records(out)
+    gathered = gather_records(stream_records(out))  # one streamed pass; sessions kept as metrics + trace
     if not quiet:
-        _print_table_one(records)
-    result = build_leaderboard(records, out, seed=seed)
+        _print_table_one(gathered.predictive)
+    result = build_leaderboard(gathered, out, seed=seed)
     if not quiet:
         print_tables(result["rows"], console)
         console.print(f"leaderboard and figures written to {out}/", highlight=False)

@@ -16,10 +16,10 @@ import html
 import io
 import json
 import math
-from collections import Counter, defaultdict
+from collections import Counter, abc, defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
@@ -75,6 +75,11 @@ def load_records(folder: str | Path) -> list[dict]:
     return RecordStore(folder).read()
 
 
+def stream_records(folder: str | Path) -> Iterator[dict]:
+    """The records of a run folder one at a time, in key order (:meth:`RecordStore.iter_records`)."""
+    return RecordStore(folder).iter_records()
+
+
 def _dataset_of(record: dict) -> dict:
     return (record.get("run") or {}).get("dataset") or record.get("dataset") or {}
 
@@ -83,38 +88,93 @@ def _by_key(records: Iterable[dict]) -> list[dict]:
     return sorted(records, key=lambda r: str(r.get("key", "")))
 
 
-def group_sessions(records: Sequence[dict]) -> list[Group]:
-    """Group the session records into rows and attach each row's human and predictive records."""
-    humans = _by_key(r for r in records if r.get("kind") == "human")
-    predictive = _by_key(r for r in records if r.get("kind") == "predictive")
+#: what the metrics read of a session record (docs/metrics-and-leaderboard.md): the leaderboard keeps only these
+SESSION_FIELDS = ("metrics", "trace")
+
+
+@dataclass
+class RunRecords:
+    """What the leaderboard keeps of a run's records, gathered in one pass by :func:`gather_records`:
+    the groups (each session reduced to :data:`SESSION_FIELDS`), the failed rows and the
+    predictive records. Provenance, geometry and the rest of every session record are dropped
+    as the records go by, so 100,000 sessions are held as their metrics and traces only."""
+
+    groups: list[Group]
+    failed: list[dict]
+    predictive: list[dict]
+    n_records: int
+
+
+def gather_records(records: Iterable[dict]) -> RunRecords:
+    """Read ``records`` once. A sequence (a list) is sorted by key first (stable); any other iterable
+    (:func:`stream_records`) must come in key order, as the leaderboard's numbers depend on it."""
+    if isinstance(records, abc.Sequence):
+        records = _by_key(records)
     groups: dict[tuple, Group] = {}
-    for rec in _by_key(r for r in records if r.get("kind") == "session"):
-        teacher, task, ds = rec.get("teacher") or {}, rec.get("task") or {}, _dataset_of(rec)
-        learner = rec.get("learner") or {}
-        key = (
-            teacher.get("name"), teacher.get("version"), teacher.get("decision") or "",
-            task.get("name"), task.get("version"), rec.get("backend") or "", ds.get("sha256") or "",
-            learner.get("name"), learner.get("version"),
+    humans: list[dict] = []
+    predictive: list[dict] = []
+    failed: dict[tuple, dict] = {}
+    last, n = "", 0
+    for rec in records:
+        key = str(rec.get("key", ""))
+        if key < last:
+            raise ValueError(f"records must come in key order: {key!r} came after {last!r}")
+        last, n = key, n + 1
+        kind = rec.get("kind")
+        if kind == "session":
+            _add_session(groups, rec)
+        elif kind == "human":
+            humans.append(rec)
+        elif kind == "predictive":
+            predictive.append(rec)
+        elif kind == "error":
+            _add_failure(failed, rec)
+    return RunRecords(_attach(list(groups.values()), humans, predictive), list(failed.values()), predictive, n)
+
+
+def _add_session(groups: dict[tuple, Group], rec: dict) -> None:
+    """Put a session record's :data:`SESSION_FIELDS` in its group (the group's first record names it)."""
+    teacher, task, ds = rec.get("teacher") or {}, rec.get("task") or {}, _dataset_of(rec)
+    learner = rec.get("learner") or {}
+    key = (
+        teacher.get("name"), teacher.get("version"), teacher.get("decision") or "",
+        task.get("name"), task.get("version"), rec.get("backend") or "", ds.get("sha256") or "",
+        learner.get("name"), learner.get("version"),
+    )
+    group = groups.get(key)
+    if group is None:
+        group = groups[key] = Group(
+            teacher=str(key[0] or UNKNOWN_TEACHER), teacher_version=key[1], family=str(teacher.get("family") or ""),
+            decision=key[2], learner=key[7], learner_version=key[8], task=str(key[3] or "unknown task"),
+            task_version=key[4], backend=key[5],
+            dataset=str(ds.get("name") or (key[6][:12] if key[6] else "unknown dataset")),
+            dataset_sha256=key[6],
         )
-        if key not in groups:
-            groups[key] = Group(
-                teacher=str(key[0] or UNKNOWN_TEACHER), teacher_version=key[1], family=str(teacher.get("family") or ""),
-                decision=key[2], learner=key[7], learner_version=key[8], task=str(key[3] or "unknown task"),
-                task_version=key[4], backend=key[5],
-                dataset=str(ds.get("name") or (key[6][:12] if key[6] else "unknown dataset")),
-                dataset_sha256=key[6],
-            )
-        groups[key].sessions.append(rec)
+    group.sessions.append(_slim(rec))
+
+
+def _slim(rec: dict) -> dict:
+    """The :data:`SESSION_FIELDS` of a session record (the rest is provenance the numbers never read)."""
+    return {k: rec[k] for k in SESSION_FIELDS if k in rec}
+
+
+def _attach(groups: list[Group], humans: list[dict], predictive: list[dict]) -> list[Group]:
+    """Tell apart datasets that share a name; give each group its human and predictive records."""
     shas_of_name = defaultdict(set)
-    for g in groups.values():
+    for g in groups:
         shas_of_name[g.dataset].add(g.dataset_sha256)
-    for g in groups.values():
+    for g in groups:
         if len(shas_of_name[g.dataset]) > 1:  # same name, different data: keep the sections apart
             g.dataset = f"{g.dataset}@{g.dataset_sha256[:8]}"
         g.human = _human_sessions(humans, g.task, g.dataset_sha256)
         if g.family == "learned":
             g.predictive = _predictive_record(predictive, g.teacher, g.teacher_version, g.dataset_sha256)
-    return list(groups.values())
+    return groups
+
+
+def group_sessions(records: Iterable[dict]) -> list[Group]:
+    """Group the session records into rows and attach each row's human and predictive records."""
+    return gather_records(records).groups
 
 
 def _human_sessions(humans: list[dict], task: str, sha: str) -> list[dict]:
@@ -197,19 +257,21 @@ def _tests(sim: Sequence[dict], human: Sequence[dict], fns: dict, tests: list[tu
     return out
 
 
-def failed_rows(records: Sequence[dict]) -> list[dict]:
+def failed_rows(records: Iterable[dict]) -> list[dict]:
     """One row per (teacher, decision, task, plugin) whose sessions failed: ``status: failed`` and the reason."""
-    out: dict[tuple, dict] = {}
-    for rec in _by_key(r for r in records if r.get("kind") == "error"):
-        teacher, task, err = rec.get("teacher") or {}, rec.get("task") or {}, rec.get("error") or {}
-        key = (str(teacher.get("name")), str(teacher.get("decision") or ""), str(task.get("name")), str(err.get("plugin")))
-        row = out.setdefault(key, {
-            "status": "failed", "teacher": key[0], "teacher_version": teacher.get("version"),
-            "decision": key[1] or None, "task": key[2], "backend": rec.get("backend"),
-            "plugin": key[3], "reason": err.get("reason"), "n_failed_sessions": 0,
-        })
-        row["n_failed_sessions"] += 1
-    return list(out.values())
+    return gather_records(records).failed
+
+
+def _add_failure(out: dict[tuple, dict], rec: dict) -> None:
+    """Count an ``error`` record in its failed row (the first record of the row, in key order, names it)."""
+    teacher, task, err = rec.get("teacher") or {}, rec.get("task") or {}, rec.get("error") or {}
+    key = (str(teacher.get("name")), str(teacher.get("decision") or ""), str(task.get("name")), str(err.get("plugin")))
+    row = out.setdefault(key, {
+        "status": "failed", "teacher": key[0], "teacher_version": teacher.get("version"),
+        "decision": key[1] or None, "task": key[2], "backend": rec.get("backend"),
+        "plugin": key[3], "reason": err.get("reason"), "n_failed_sessions": 0,
+    })
+    row["n_failed_sessions"] += 1
 
 
 def render_failed_markdown(failed: Sequence[dict]) -> str:
@@ -251,7 +313,7 @@ def _identity(ref: Group, teacher: Group | None, n_sessions: int) -> dict:
 
 
 def leaderboard_rows(
-    records: Sequence[dict],
+    records: Iterable[dict],
     *,
     seed: int = 0,
     n_resamples: int = 2000,
@@ -821,7 +883,7 @@ def plot_fig5(groups: list[Group], series: list[tuple], path: str | Path, grid_p
 
 
 def build_leaderboard(
-    records: Sequence[dict],
+    records: Iterable[dict] | RunRecords,
     out_dir: str | Path,
     *,
     seed: int = 0,
@@ -830,14 +892,16 @@ def build_leaderboard(
     figure_teachers: Sequence[str] | None = None,
     registry: Any = None,
 ) -> dict[str, Any]:
-    """Write leaderboard.md/.csv/.json/.html, fig4.png and fig5.png to ``out_dir`` from ``records``.
+    """Write leaderboard.md/.csv/.json/.html, fig4.png and fig5.png to ``out_dir`` from ``records``
+    (any iterable, read once: :func:`gather_records`; or what it gathered).
 
     Returns the path of each file under ``md``, ``csv``, ``json``, ``html``, ``fig4``, ``fig5``,
     and the rows under ``rows`` (for :func:`print_tables`). Same records and seed, same bytes.
     """
     out = Path(out_dir)
     registry = _registry(registry)
-    groups = group_sessions(records)
+    gathered = records if isinstance(records, RunRecords) else gather_records(records)
+    groups = gathered.groups
     rows = score_groups(groups, seed=seed, n_resamples=n_resamples, realism_resamples=realism_resamples, registry=registry)
     paths: dict[str, Any] = {
         "md": out / "leaderboard.md",
@@ -849,7 +913,7 @@ def build_leaderboard(
     }
     from hirlbench import learner_matrix
 
-    failed = failed_rows(records)
+    failed = gathered.failed
     view = learner_matrix.learner_view(groups, seed=seed)
     atomic_write_text(paths["md"], render_markdown(rows, registry) + render_failed_markdown(failed)
                       + learner_matrix.render_markdown(view))

@@ -1,0 +1,44 @@
+"""The leaderboard streams a run's records and keeps each session's metrics and trace only — and
+writes the bytes of the old path, which held every record whole (docs/benchmark.md, "Scale")."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from hirlbench.leaderboard import build_leaderboard, gather_records, load_records, stream_records
+from hirlbench.results import RecordStore
+from test_leaderboard import FAST, human_record, predictive_record
+from test_records_stream import _records, _write_in_chunks
+
+
+def test_the_streamed_leaderboard_equals_the_one_built_from_whole_records(tmp_path, monkeypatch):
+    """The old path (every record loaded whole, groups holding full session records) and the streamed
+    one (key order from the store, sessions reduced to metrics and trace) write the same bytes."""
+    import hirlbench.leaderboard as lb
+
+    folder = tmp_path / "run"
+    _write_in_chunks(RecordStore(folder), _records())
+    streamed = build_leaderboard(stream_records(folder), tmp_path / "streamed", seed=0, **FAST)
+    with monkeypatch.context() as m:
+        m.setattr(lb, "_slim", lambda rec: rec)
+        whole = build_leaderboard(load_records(folder), tmp_path / "whole", seed=0, **FAST)
+    assert any("status" in r for r in json.loads(whole["json"].read_text()))  # the failed rows are in
+    for kind in ("md", "csv", "json", "html", "fig4", "fig5"):
+        assert streamed[kind].read_bytes() == whole[kind].read_bytes(), kind
+
+
+def test_gathered_sessions_keep_only_metrics_and_trace():
+    gathered = gather_records(_records())
+    sessions = [s for g in gathered.groups for s in g.sessions]
+    assert sessions and all(set(s) == {"metrics", "trace"} for s in sessions)
+    assert gathered.n_records == len(_records()) and [f["n_failed_sessions"] for f in gathered.failed] == [6]
+    assert [p["key"] for p in gathered.predictive] == sorted(p["key"] for p in _records() if p["kind"] == "predictive")
+
+
+def test_an_iterator_out_of_key_order_is_refused_not_regrouped():
+    records = [human_record("reach"), predictive_record("layered_rf", 0.6)]
+    with pytest.raises(ValueError, match="records must come in key order"):
+        gather_records(iter(sorted(records, key=lambda r: r["key"], reverse=True)))
+
