@@ -384,12 +384,7 @@ def score_groups(
         for i, g in enumerate(ranked_groups, start=1):
             g.row["rank"] = i
         if ranked_groups and ranked_groups[0].human and realism_resamples and score.rank_confidence is not None:
-            conf = resolve(score.rank_confidence)([g.sessions for g in ranked_groups], ranked_groups[0].human,
-                                   n_resamples=realism_resamples, seed=seed)
-            for g, c in zip(ranked_groups, conf):
-                low, high = c["rank_low"], c["rank_high"]
-                g.row["rank_range"] = f"{low}" if low == high else f"{low}–{high}"
-                g.row["p_rank"] = round(c["p_rank"], 3)
+            _rank_ranges(ranked_groups, resolve(score.rank_confidence), realism_resamples, seed)
         references = [g for g in members if g.row["reference"]]
         ordered = [g.row for g in ranked_groups] + [g.row for g in references]
         if members[0].human:
@@ -404,6 +399,23 @@ def score_groups(
                 g.human_row = reference
         rows.extend(ordered)
     return rows
+
+
+def _rank_ranges(ranked: list[Group], rank_confidence: Callable[..., list], n_resamples: int, seed: int) -> None:
+    """Fill ``rank_range`` and ``p_rank`` of a section's ranked rows from the realism score's rank confidence.
+
+    A lone ranked teacher is rank 1 in every resample, so its range is ``1`` and ``p_rank`` 1.0
+    without resampling (what ``rank_confidence`` returns for one teacher, at none of the cost: at
+    100,000 sessions that bootstrap was half of the leaderboard's time).
+    """
+    if len(ranked) == 1:
+        conf = [{"rank_low": 1, "rank_high": 1, "p_rank": 1.0}]
+    else:
+        conf = rank_confidence([g.sessions for g in ranked], ranked[0].human, n_resamples=n_resamples, seed=seed)
+    for g, c in zip(ranked, conf):
+        low, high = c["rank_low"], c["rank_high"]
+        g.row["rank_range"] = f"{low}" if low == high else f"{low}–{high}"
+        g.row["p_rank"] = round(c["p_rank"], 3)
 
 
 GENERATOR_REFERENCE = "generator (synthetic data only)"

@@ -42,3 +42,21 @@ def test_an_iterator_out_of_key_order_is_refused_not_regrouped():
     with pytest.raises(ValueError, match="records must come in key order"):
         gather_records(iter(sorted(records, key=lambda r: r["key"], reverse=True)))
 
+
+def test_a_lone_ranked_teacher_gets_what_rank_confidence_gives_one_teacher_without_resampling(monkeypatch):
+    import hirlbench_metrics.realism as realism
+    from hirlbench.leaderboard import group_sessions, leaderboard_rows
+    from test_leaderboard import session_records
+
+    records = [*session_records("layered_rf", "reach", n=12), human_record("reach")]
+    (group,) = group_sessions(records)
+    (conf,) = realism.rank_confidence([group.sessions], group.human, n_resamples=FAST["realism_resamples"], seed=0)
+    calls = []
+    real = realism.rank_confidence
+    monkeypatch.setattr(realism, "rank_confidence", lambda *a, **k: calls.append(a) or real(*a, **k))
+    (row,) = [r for r in leaderboard_rows(records, **FAST) if r["family"] != "human"]
+    assert (row["rank_range"], row["p_rank"]) == (str(conf["rank_low"]), round(conf["p_rank"], 3)) == ("1", 1.0)
+    assert conf["rank_high"] == 1 and calls == []
+    two = [*records, *session_records("oracle", "reach", n=12, family="scripted", decision="scripted")]
+    leaderboard_rows(two, **FAST)
+    assert len(calls) == 1 and len(calls[0][0]) == 2  # two teachers: resampled as before
