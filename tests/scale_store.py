@@ -11,7 +11,9 @@ does after its sessions: consolidate the records and build the leaderboard (tabl
     python tests/scale_store.py build /tmp/stream_small /tmp/stream_100k --sessions 100000
     /usr/bin/time -v python tests/scale_store.py post /tmp/stream_100k
 
-No session is run: the folder costs seconds to build, not the 15 minutes of 100,000 real sessions.
+No session is run: the folder costs a minute to build, not the 15 minutes of 100,000 real sessions.
+To measure the code before chunked parts, run both steps on an export of it (``git archive``),
+``PYTHONPATH=<export>:<export>/plugins``, and build with ``--per-record``.
 """
 
 from __future__ import annotations
@@ -62,7 +64,9 @@ def chunks(sessions: list[dict], n: int, size: int) -> Iterator[list[dict]]:
             yield [replicate(sessions, i) for i in indices[k:k + size]]
 
 
-def build(small: Path, out: Path, n: int) -> None:
+def build(small: Path, out: Path, n: int, per_record: bool = False) -> None:
+    """``per_record``: write every record with ``RecordStore.add``, as ``hirlbench run`` did before
+    parts held a job's records (to measure that code: main at 2d31763 has no ``add_chunk``)."""
     from hirlbench.results import RecordStore
     from hirlbench.run import KINEMATIC_CHUNK
 
@@ -74,7 +78,11 @@ def build(small: Path, out: Path, n: int) -> None:
         store.add(rec)
     written = 0
     for records in chunks(sessions, n, KINEMATIC_CHUNK):
-        store.add_chunk(records)
+        if per_record:
+            for rec in records:
+                store.add(rec)
+        else:
+            store.add_chunk(records)
         written += len(records)
     print(json.dumps({"folder": str(out), "sessions": written, "write_s": round(time.perf_counter() - started, 2)}))
 
@@ -102,11 +110,12 @@ def main(argv: list[str] | None = None) -> None:
     b.add_argument("small", type=Path)
     b.add_argument("out", type=Path)
     b.add_argument("--sessions", type=int, required=True)
+    b.add_argument("--per-record", action="store_true", help="one RecordStore.add per record (the code before chunked parts)")
     p = sub.add_parser("post", help="consolidate + leaderboard, as the run does after its sessions")
     p.add_argument("folder", type=Path)
     args = parser.parse_args(argv)
     if args.command == "build":
-        build(args.small, args.out, args.sessions)
+        build(args.small, args.out, args.sessions, args.per_record)
     else:
         post(args.folder)
 
