@@ -515,48 +515,13 @@ def run_benchmark(config: RunConfig, on_start: Callable[[int], None] | None = No
         if not config.resume:
             store.reset()
         done = store.keys()
-        first: list[dict] = []  # the human and predictive records, written as one part
-        for task in tasks:
-            key = f"human|{dataset.sha256}|{task}@{task_versions[task]}|seed{config.seed}"
-            if key not in done:
-                rows = frame[frame["task"] == task]
-                sessions = human_sessions(rows)
-                fold_of = {p: k for k, held in enumerate(folds) for p in held}
-                for sess in sessions:
-                    sess["fold"] = fold_of.get(sess["participant_id"])
-                first.append({
-                    **provenance(), "kind": "human", "key": key,
-                    "run": {"seed": config.seed, "dataset": dataset.provenance()},
-                    "task": {"name": task, "version": task_versions[task]},
-                    "dataset": dataset.provenance(),
-                    "participants": sorted(map(str, rows["participant_id"].unique())),
-                    "folds": folds,
-                    "sessions": sessions,
-                })
-        store.add_chunk(first + [rec for rec in predictive if rec["key"] not in done])
+        first = _human_records(dataset, tasks, task_versions, folds, config.seed, done)
+        store.add_chunk(first + [rec for rec in predictive if rec["key"] not in done])  # one part
 
-        ctx = {
-            "seed": config.seed,
-            "backend": config.backend,
-            "session_config": session_config,
-            "setup": setup_digest(session_config),
-            "content_policy": policies,
-            "folds": config.folds,
-            "task_versions": task_versions,
-            "dataset": dataset.provenance(),
-            "time_limit_s": config.decision_time_limit_s,
-            "parent_pid": os.getpid(),
-        }
+        ctx = _context(config, session_config, policies, task_versions, dataset)
         size = KINEMATIC_CHUNK if all(reg.task(t).batched(config.backend) for t in tasks) else CHUNK
         learners = plan_learners(config)
-        total = 0
-        for learner in learners:
-            for plan in plans:
-                for task in tasks:
-                    for fold in _folds_of(plan, config.folds):
-                        prefix = _key_of(ctx, plan, task, fold, learner)[:-len(f"{fold:04d}")]
-                        finished = sum(1 for k in done if k.startswith(prefix) and _index_below(k, prefix, config.sessions))
-                        total += len(range(fold, config.sessions, config.folds)) - finished
+        total = _sessions_to_run(ctx, plans, learners, tasks, config, done)
         if on_start:
             on_start(total)
         n_done = 0
@@ -570,13 +535,7 @@ def run_benchmark(config: RunConfig, on_start: Callable[[int], None] | None = No
         n_workers = min(jobs, max(1, -(-total // size)))
         for records in _execute(work, ctx, config, n_workers):
             store.add_chunk(records)  # one part per job: one atomic write, not one per record
-            for rec in records:
-                if rec["kind"] == "error":
-                    err = rec["error"]
-                    f = failures.setdefault((rec["teacher"]["name"], err["plugin"]),
-                                            {"teacher": rec["teacher"]["name"], "plugin": err["plugin"],
-                                             "reason": err["reason"], "sessions": 0})
-                    f["sessions"] += 1
+            _count_failures(failures, records)
             n_done += len(records)
             if on_done:
                 on_done(len(records))
@@ -592,6 +551,74 @@ def run_benchmark(config: RunConfig, on_start: Callable[[int], None] | None = No
         "seconds": round(time.perf_counter() - started, 2),
         "folds": folds,
     }
+
+
+def _context(config: RunConfig, session_config: Any, policies: list, task_versions: dict[str, int],
+             dataset: Any) -> dict[str, Any]:
+    """What every job of the run gets besides its plan, task and session indices."""
+    return {
+        "seed": config.seed,
+        "backend": config.backend,
+        "session_config": session_config,
+        "setup": setup_digest(session_config),
+        "content_policy": policies,
+        "folds": config.folds,
+        "task_versions": task_versions,
+        "dataset": dataset.provenance(),
+        "time_limit_s": config.decision_time_limit_s,
+        "parent_pid": os.getpid(),
+    }
+
+
+def _human_records(dataset: Any, tasks: Sequence[str], task_versions: dict[str, int], folds: list, seed: int,
+                   done: set[str]) -> list[dict]:
+    """The ``human`` record of every task not yet in ``done``: the dataset's sessions of the task,
+    each with the fold of its participant."""
+    frame = dataset.frame
+    out = []
+    for task in tasks:
+        key = f"human|{dataset.sha256}|{task}@{task_versions[task]}|seed{seed}"
+        if key in done:
+            continue
+        rows = frame[frame["task"] == task]
+        sessions = human_sessions(rows)
+        fold_of = {p: k for k, held in enumerate(folds) for p in held}
+        for sess in sessions:
+            sess["fold"] = fold_of.get(sess["participant_id"])
+        out.append({
+            **provenance(), "kind": "human", "key": key,
+            "run": {"seed": seed, "dataset": dataset.provenance()},
+            "task": {"name": task, "version": task_versions[task]},
+            "dataset": dataset.provenance(),
+            "participants": sorted(map(str, rows["participant_id"].unique())),
+            "folds": folds,
+            "sessions": sessions,
+        })
+    return out
+
+
+def _sessions_to_run(ctx: dict[str, Any], plans, learners, tasks, config: RunConfig, done: set[str]) -> int:
+    """How many sessions the run still has to run (those of ``done`` below ``--sessions`` are finished)."""
+    total = 0
+    for learner in learners:
+        for plan in plans:
+            for task in tasks:
+                for fold in _folds_of(plan, config.folds):
+                    prefix = _key_of(ctx, plan, task, fold, learner)[:-len(f"{fold:04d}")]
+                    finished = sum(1 for k in done if k.startswith(prefix) and _index_below(k, prefix, config.sessions))
+                    total += len(range(fold, config.sessions, config.folds)) - finished
+    return total
+
+
+def _count_failures(failures: dict[tuple[str, str], dict[str, Any]], records: Sequence[dict]) -> None:
+    """Count a job's ``error`` records per (teacher, plugin) for the run's summary."""
+    for rec in records:
+        if rec["kind"] == "error":
+            err = rec["error"]
+            f = failures.setdefault((rec["teacher"]["name"], err["plugin"]),
+                                    {"teacher": rec["teacher"]["name"], "plugin": err["plugin"],
+                                     "reason": err["reason"], "sessions": 0})
+            f["sessions"] += 1
 
 
 def _index_below(key: str, prefix: str, sessions: int) -> bool:
