@@ -248,7 +248,7 @@ def _forest_proba(X, nodes, shift, mask, roots, val, out):
     xs, bad = _keys(X, ((n + LANES - 1) // LANES) * LANES)
     if bad >= 0:
         return bad
-    _walk(xs, n, nodes, shift, mask, roots, val, out, np.empty(n, np.bool_), FULL)
+    _walk(xs, n, nodes, shift, mask, roots, val, out, np.empty(n, np.bool_), FULL)  # FULL: none decided
     return -1
 
 

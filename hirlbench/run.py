@@ -30,10 +30,11 @@ from hirlbench.guard import DEFAULT_DECISION_TIME_LIMIT_S, GuardedPredictor, gua
 from hirlbench.outdir import FolderLock, check_output_folder, claim
 from hirlbench.params import blame_params, check_params
 from hirlbench.results import RecordStore, human_sessions, provenance
+from hirlbench.session import DEFAULT_BATCH_SIZE
 
 DEFAULT_SESSIONS = 30
 CHUNK = 5  # pybullet sessions per worker job: amortises sending the fitted model to a worker
-KINEMATIC_CHUNK = 1000  # kinematic sessions per job, the engine's lock-step batch: 1.4-1.7x the sessions/s of 250
+KINEMATIC_CHUNK = DEFAULT_BATCH_SIZE  # kinematic sessions per job: one engine lock-step batch (1.4-1.7x the sessions/s of 250)
 
 
 @dataclass
