@@ -575,36 +575,46 @@ def _results(eng: Engine, book: _Book, greedy) -> list[dict[str, Any]]:
 
 
 def _traces(n, session_step, sps, demo_events, fb_events) -> list[dict[str, Any]]:
-    """:func:`hirlbench.results.session_trace` from the loop's events (no rows needed)."""
-    demo_t, fb_t = _by_session(n, demo_events), _by_session(n, fb_events)
+    """:func:`hirlbench.results.session_trace` from the loop's events (no rows needed).
+
+    The rounding and differences run once over every session's events (element by element, so
+    each value is what one session's own arrays give); the lists are then cut per session.
+    """
+    steps = np.asarray(session_step, dtype=I64)[:n]
+    t_max = (steps - 1) * float(sps)
+    length = np.where(t_max > 0, t_max, 1.0)
+    d_who, d_when, d_cuts = _by_session(n, demo_events)
+    f_who, f_when, f_cuts = _by_session(n, fb_events)
+    demo = np.round(d_when / length[d_who], 4).tolist()
+    fb = np.round(f_when / length[f_who], 4).tolist()
+    gaps = np.round(np.diff(f_when), 4).tolist()  # across a session boundary too: those are never cut out
+    d_cuts, f_cuts = d_cuts.tolist(), f_cuts.tolist()
     out = []
     for i in range(n):
-        steps = int(session_step[i])
-        if steps == 0:
+        if steps[i] == 0:
             out.append({"demo_progress": [], "feedback_progress": [], "feedback_gaps": [], "demonstrations": 0, "feedback": 0})
             continue
-        t_max = (steps - 1) * sps
-        length = float(t_max) if t_max > 0 else 1.0
+        d0, d1, f0, f1 = d_cuts[i], d_cuts[i + 1], f_cuts[i], f_cuts[i + 1]
         out.append({
-            "demo_progress": np.round(np.asarray(demo_t[i], dtype=float) / length, 4).tolist(),
-            "feedback_progress": np.round(np.asarray(fb_t[i], dtype=float) / length, 4).tolist(),
-            "feedback_gaps": np.round(np.diff(np.asarray(fb_t[i], dtype=float)), 4).tolist(),
-            "demonstrations": len(demo_t[i]),
-            "feedback": len(fb_t[i]),
+            "demo_progress": demo[d0:d1],
+            "feedback_progress": fb[f0:f1],
+            "feedback_gaps": gaps[f0:max(f1 - 1, f0)],
+            "demonstrations": d1 - d0,
+            "feedback": f1 - f0,
         })
     return out
 
 
-def _by_session(n: int, events: list[tuple[np.ndarray, np.ndarray]]) -> list[Any]:
-    """Event times per session from (sessions, times) chunks, in the order they happened."""
+def _by_session(n: int, events: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(session, time as float) of every event from (sessions, times) chunks, sorted by session and
+    within it in the order they happened, and where each session's events start (n + 1 cuts)."""
     if not events:
-        return [()] * n
+        return np.zeros(0, I64), np.zeros(0), np.zeros(n + 1, I64)
     who = np.concatenate([e[0] for e in events])
     when = np.concatenate([e[1] for e in events])
     order = np.argsort(who, kind="stable")
-    who, when = who[order], when[order]
-    cuts = np.searchsorted(who, np.arange(n + 1))
-    return [when[cuts[i] : cuts[i + 1]] for i in range(n)]
+    who, when = who[order], np.asarray(when[order], dtype=float)
+    return who, when, np.searchsorted(who, np.arange(n + 1))
 
 
 def _emit_rows(eng: Engine, c: dict[str, np.ndarray]) -> None:
