@@ -80,8 +80,14 @@ def loop_moves_per_second(task: str | None = None, sessions: int = 3) -> float:
     return moves / dt
 
 
-def decision_latency(teachers=DEFAULT_DECISION_TEACHERS, dataset=None, seed: int = 0, rows: int = 300) -> dict[str, dict]:
-    """Single-row decision latency of each learned teacher: scikit-learn model vs compiled."""
+def decision_latency(teachers=DEFAULT_DECISION_TEACHERS, dataset=None, seed: int = 0, rows: int = 300,
+                     rounds: int = 5) -> dict[str, dict]:
+    """Single-row decision latency of each learned teacher: scikit-learn model vs compiled.
+
+    ``rounds`` rounds each time scikit-learn on ``rows // 10`` rows (at least 20) and the
+    compiled model on ``rows`` rows, one after the other; the latencies are the rounds' medians
+    and ``speedup`` is the median of the rounds' ratios, with their range in ``speedup_range``.
+    """
     import warnings
 
     from hirlbench.compile import compile_model
@@ -103,12 +109,21 @@ def decision_latency(teachers=DEFAULT_DECISION_TEACHERS, dataset=None, seed: int
         compiled = compile_model(model, X_check=X)
         one = [x.reshape(1, -1) for x in sample]
         n_sk = max(20, rows // 10)
-        t_sk = _best_of(lambda: [model.predict_proba(x) for x in one[:n_sk]]) / n_sk
-        # the deployed argmax decision (what a session calls), and the probabilities (`sample` mode)
-        t_c = _best_of(lambda: [compiled.decide_labels(x) for x in one]) / len(one)
-        t_p = _best_of(lambda: [compiled.predict_proba(x) for x in one]) / len(one)
-        row = {"sklearn_us": t_sk * 1e6, "compiled_us": t_c * 1e6, "speedup": t_sk / t_c,
-               "compiled_proba_us": t_p * 1e6, "speedup_proba": t_sk / t_p,
+        for x in one:  # warm: the first call loads the kernel
+            compiled.decide_labels(x)
+        # rounds of scikit-learn, the deployed argmax decision (what a session calls) and the
+        # probabilities (`sample` mode) back to back: each round's ratios pair timings taken
+        # within a second of each other, so the host's drift between minutes cancels
+        timed = np.array([(
+            _best_of(lambda: [model.predict_proba(x) for x in one[:n_sk]], 1) / n_sk,
+            _best_of(lambda: [compiled.decide_labels(x) for x in one], 1) / len(one),
+            _best_of(lambda: [compiled.predict_proba(x) for x in one], 1) / len(one),
+        ) for _ in range(rounds)])
+        t_sk, t_c, t_p = np.median(timed, axis=0)
+        ratio = timed[:, 0] / timed[:, 1]
+        row = {"sklearn_us": t_sk * 1e6, "compiled_us": t_c * 1e6, "speedup": float(np.median(ratio)),
+               "speedup_range": [float(ratio.min()), float(ratio.max())], "rounds": rounds,
+               "compiled_proba_us": t_p * 1e6, "speedup_proba": float(np.median(timed[:, 0] / timed[:, 2])),
                "backends": list(compiled.backends), "exact": compiled.exact}
         # the walk itself, apart from the Python around it (what limits the decision)
         stages = [s for s in (getattr(compiled, "stage1", None), getattr(compiled, "stage", None)) if s is not None]

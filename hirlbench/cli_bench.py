@@ -44,8 +44,10 @@ def bench(
     table.add_row("(a) loop moves/s vs raw panda-gym steps/s", f"{result['loop_overhead']:.2f}x", ">= 500 moves/s",
                   f"{a['loop_moves_per_s']:.0f} vs {a['raw_panda_steps_per_s']:.0f}", lim["loop_overhead"])
     for name, v in a["decision_latency"].items():
+        low, high = v["speedup_range"]
         table.add_row(f"(b) decision latency {name}", f"{v['speedup']:.0f}x", ">= 400x (worst forest)",
-                      f"{v['sklearn_us']:.0f} us -> {v['compiled_us']:.1f} us ({'/'.join(v['backends'])})")
+                      f"{v['sklearn_us']:.0f} us -> {v['compiled_us']:.1f} us ({'/'.join(v['backends'])}); "
+                      f"{v['rounds']} rounds {low:.0f}-{high:.0f}x")
     table.add_row("(b) decision_speedup", f"{result['decision_speedup']:.0f}x", ">= 400x", "", lim["decision_speedup"])
     for key, k in (("kinematic_speedup", a["kinematic"]), ("kinematic_speedup_scripted", a["kinematic_scripted"])):
         table.add_row(f"(c) kinematic vs pybullet sessions/s ({k['teacher']}, {k['task']})",
