@@ -107,6 +107,11 @@ def bootstrap_ci_two_sample(
     duplicated sessions) is larger on average than between the two samples, so the plain
     percentile interval of ``1 − KS`` sits below, often entirely below, its own estimate.
     ``bounds`` clips the interval to the statistic's range.
+
+    A ``statistic`` may carry ``statistic.prepare(a, b)``, returning ``f(idx_a, idx_b)`` equal to
+    ``statistic([a[i] for i in idx_a], [b[j] for j in idx_b])`` from the two index arrays of a
+    resample: the items are then read once, not rebuilt for every resample (the realism score does
+    this). The resamples and the result are the same either way.
     """
     _check(confidence, n_resamples)
     a, b = list(a), list(b)
@@ -123,9 +128,13 @@ def bootstrap_ci_two_sample(
     rng = np.random.default_rng(seed)
     idx_a = rng.integers(0, len(a), size=(n_resamples, len(a)))
     idx_b = rng.integers(0, len(b), size=(n_resamples, len(b)))
-    stats = np.array(
-        [statistic([a[i] for i in ia], [b[j] for j in ib]) for ia, ib in zip(idx_a, idx_b)], dtype=float
-    )
+    prepare = getattr(statistic, "prepare", None)
+    if prepare is not None:
+        resampled = prepare(a, b)
+    else:
+        def resampled(ia: np.ndarray, ib: np.ndarray) -> float:
+            return statistic([a[i] for i in ia], [b[j] for j in ib])
+    stats = np.array([resampled(ia, ib) for ia, ib in zip(idx_a, idx_b)], dtype=float)
     low, high = _interval(stats, confidence)
     if centred and not math.isnan(low):
         shift = estimate - float(np.median(stats[~np.isnan(stats)]))

@@ -101,26 +101,77 @@ def _numbers(session: Mapping[str, Any]) -> tuple:
 
 
 class _Side:
-    """The numbers realism needs from one side's sessions."""
+    """The numbers realism needs from one side's sessions: ``_Side(sessions)``, or
+    ``_Side.drawn(prepared, idx)`` for the sessions at ``idx`` of a :class:`_Sessions`."""
+
+    def __init__(self, sessions: Sequence[Mapping[str, Any]]):
+        self._gather(_Sessions(sessions), None)
+
+    @classmethod
+    def drawn(cls, prepared: _Sessions, idx: np.ndarray | None) -> _Side:
+        """The sessions at ``idx``, in that order, duplicates kept; None: all of them."""
+        side = cls.__new__(cls)
+        side._gather(prepared, idx)
+        return side
+
+    def _gather(self, p: _Sessions, idx: np.ndarray | None) -> None:
+        self.n = p.n if idx is None else len(idx)
+        self.counts = {m: _take(v, idx) for m, v in p.counts.items()}
+        self.timing = {m: v.take(idx) for m, v in p.timing.items()}
+        self.time_to_completion = _defined(_take(p.time_to_completion, idx))
+        self.attempts = _defined(_take(p.attempts, idx))
+        self.feedback_gaps = p.feedback_gaps.take(idx)
+        self.positive_share = _defined(_take(p.positive_share, idx))
+
+
+class _Sessions:
+    """One side's sessions with their numbers extracted once, so that the side of a resample of
+    them (an index array) is gathered from arrays instead of rebuilt from the session dicts."""
 
     def __init__(self, sessions: Sequence[Mapping[str, Any]]):
         numbers = [_numbers(s) for s in sessions]
         self.n = len(sessions)
         self.counts = {m: np.array([n[0][k] for n in numbers], dtype=float) for k, m in enumerate(MODALITIES)}
-        self.timing = {
-            m: np.array([p for n in numbers for p in n[1][k]], dtype=float) for k, m in enumerate(MODALITIES)
-        }
-        ttc = np.array([n[2] for n in numbers], dtype=float)
-        att = np.array([n[3] for n in numbers], dtype=float)
-        self.time_to_completion = ttc[~np.isnan(ttc)]
-        self.attempts = att[~np.isnan(att)]
-        self.feedback_gaps = np.array([g for n in numbers for g in n[4]], dtype=float)
-        share = np.array([n[5] for n in numbers], dtype=float)
-        self.positive_share = share[~np.isnan(share)]
+        self.timing = {m: _Pooled([n[1][k] for n in numbers]) for k, m in enumerate(MODALITIES)}
+        self.time_to_completion = np.array([n[2] for n in numbers], dtype=float)
+        self.attempts = np.array([n[3] for n in numbers], dtype=float)
+        self.feedback_gaps = _Pooled([n[4] for n in numbers])
+        self.positive_share = np.array([n[5] for n in numbers], dtype=float)
+
+    def side(self, idx: np.ndarray | None = None) -> _Side:
+        """The side made of the sessions at ``idx`` (see :meth:`_Side.drawn`)."""
+        return _Side.drawn(self, idx)
+
+
+class _Pooled:
+    """Per-session lists of values as one flat array and each session's offset into it."""
+
+    def __init__(self, lists: Sequence[Sequence[float]]):
+        self.values = np.array([v for values in lists for v in values], dtype=float)
+        self.offsets = np.zeros(len(lists) + 1, dtype=np.int64)
+        self.offsets[1:] = np.cumsum(np.array([len(values) for values in lists], dtype=np.int64))
+
+    def take(self, idx: np.ndarray | None) -> np.ndarray:
+        """The values of the sessions at ``idx``, concatenated in that order; None: all of them."""
+        if idx is None:
+            return self.values
+        starts = self.offsets[idx]
+        lengths = self.offsets[idx + 1] - starts
+        # value j of the gathered session at position p sits at starts[p] + j
+        first = np.cumsum(lengths) - lengths
+        return self.values[np.arange(int(lengths.sum())) + np.repeat(starts - first, lengths)]
+
+
+def _take(values: np.ndarray, idx: np.ndarray | None) -> np.ndarray:
+    return values if idx is None else values[idx]
+
+
+def _defined(values: np.ndarray) -> np.ndarray:
+    return values[~np.isnan(values)]
 
 
 def _ratio(sim: np.ndarray, human: np.ndarray) -> float:
-    sim, human = sim[~np.isnan(sim)], human[~np.isnan(human)]
+    sim, human = _defined(sim), _defined(human)
     if sim.size == 0 or human.size == 0:
         return NAN
     denominator = float(human.mean())
@@ -143,6 +194,10 @@ def _ks_components(s: _Side, h: _Side) -> dict[str, float]:
 def _score(ks: Mapping[str, float]) -> tuple[float, int]:
     defined = [ks[k] for k in KS_COMPONENTS if not math.isnan(ks[k])]
     return (1.0 - sum(defined) / len(defined) if defined else NAN), len(defined)
+
+
+def _realism(s: _Side, h: _Side) -> float:
+    return _score(_ks_components(s, h))[0]
 
 
 def realism_report(sim: Sequence[Mapping[str, Any]], human: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
@@ -176,7 +231,22 @@ def realism_report(sim: Sequence[Mapping[str, Any]], human: Sequence[Mapping[str
 
 def realism_score(sim: Sequence[Mapping[str, Any]], human: Sequence[Mapping[str, Any]]) -> float:
     """1 − mean of the defined KS components (1 = indistinguishable from the human sessions)."""
-    return _score(_ks_components(_Side(sim), _Side(human)))[0]
+    return _realism(_Side(sim), _Side(human))
+
+
+def _prepare_score(sim: Sequence[Mapping[str, Any]], human: Sequence[Mapping[str, Any]]):
+    """``realism_score`` of resamples given as index arrays, ``f(i_sim, i_human)``: the same value
+    as ``realism_score([sim[i] for i in i_sim], [human[j] for j in i_human])``, each session's
+    numbers extracted once (``hirlbench.stats.bootstrap_ci_two_sample`` uses it)."""
+    s, h = _Sessions(sim), _Sessions(human)
+
+    def score(i_sim: np.ndarray, i_human: np.ndarray) -> float:
+        return _realism(s.side(i_sim), h.side(i_human))
+
+    return score
+
+
+realism_score.prepare = _prepare_score  # type: ignore[attr-defined]
 
 
 def realism_ci(
@@ -240,10 +310,11 @@ def human_ceiling(
     a = n // 2
     scale = math.sqrt((1.0 / n_sim + 1.0 / n) / (1.0 / a + 1.0 / (n - a)))
     rng = np.random.default_rng(seed)
+    people = _Sessions(human)
     values = []
     for _ in range(n_splits):
         perm = rng.permutation(n)
-        ks = _ks_components(_Side([human[i] for i in perm[:a]]), _Side([human[i] for i in perm[a:]]))
+        ks = _ks_components(people.side(perm[:a]), people.side(perm[a:]))
         defined = [min(1.0, ks[k] * scale) for k in KS_COMPONENTS if not math.isnan(ks[k])]
         if defined:
             values.append(1.0 - sum(defined) / len(defined))
@@ -278,14 +349,15 @@ def rank_confidence(
     k = len(teachers)
     if k == 0:
         return []
-    point = np.array([realism_score(t, human) for t in teachers], dtype=float)
+    sims, people = [_Sessions(t) for t in teachers], _Sessions(human)
+    whole = people.side()
+    point = np.array([_realism(t.side(), whole) for t in sims], dtype=float)
     point_rank = _ranks(point)
     rng = np.random.default_rng(seed)
     ranks = np.empty((n_resamples, k), dtype=int)
-    nh = len(human)
     for b in range(n_resamples):
-        h = [human[i] for i in rng.integers(nh, size=nh)]
-        scores = [realism_score([t[i] for i in rng.integers(len(t), size=len(t))], h) if len(t) else NAN for t in teachers]
+        h = people.side(rng.integers(people.n, size=people.n))
+        scores = [_realism(t.side(rng.integers(t.n, size=t.n)), h) if t.n else NAN for t in sims]
         ranks[b] = _ranks(np.array(scores, dtype=float))
     tail = (1.0 - confidence) / 2.0 * 100.0
     return [
