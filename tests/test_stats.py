@@ -96,6 +96,31 @@ def test_a_centred_interval_keeps_the_width_and_brackets_a_biased_estimate():
     assert clipped["method"] == "centred percentile bootstrap, both sides resampled"
 
 
+def test_a_statistic_with_prepare_is_resampled_by_index_to_the_same_interval():
+    rng = np.random.default_rng(5)
+    a, b = list(rng.normal(1.0, 1.0, 25)), list(rng.normal(0.0, 2.0, 20))
+
+    def diff(x, y):
+        return float(np.mean(x) - np.mean(y))
+
+    seen = []
+
+    def prepare(x, y):
+        xs, ys = np.array(x), np.array(y)
+
+        def at(ia, ib):
+            seen.append((ia, ib))
+            return diff(list(xs[ia]), list(ys[ib]))
+
+        return at
+
+    indexed = lambda x, y: diff(x, y)  # noqa: E731
+    indexed.prepare = prepare
+    ci = bootstrap_ci_two_sample(a, b, indexed, n_resamples=150, seed=4, centred=True)
+    assert ci == bootstrap_ci_two_sample(a, b, diff, n_resamples=150, seed=4, centred=True)
+    assert len(seen) == 150 and seen[0][0].shape == (25,) and seen[0][1].shape == (20,)
+
+
 def test_two_sample_bootstrap_with_an_empty_side_is_nan():
     ci = bootstrap_ci_two_sample([], [1.0], lambda x, y: 0.0)
     assert math.isnan(ci["estimate"]) and math.isnan(ci["low"]) and math.isnan(ci["high"])
