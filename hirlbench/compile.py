@@ -199,6 +199,14 @@ class CompiledModel:
             self.kind == "layered" and self.backends == ("kernel", "kernel") and len(self.classes1) == len(self.classes2) == 2
         ) or (self.kind == "flat" and self.backends == ("kernel",) and len(self.classes) == 3)
 
+    def __getstate__(self) -> dict[str, Any]:
+        """What a worker gets: an exact model leaves its fitted reference behind (only the guard of an
+        ONNX stage reads it), which is most of its size (89 of 116 MB for the default layered_rf)."""
+        state = self.__dict__.copy()
+        if self.exact:
+            state["reference"] = None
+        return state
+
     def _p1(self, X: np.ndarray) -> np.ndarray:
         return _spread(self.stage1(X) if self.stage1 else None, self.classes1, X.shape[0], 2)[:, 1]
 

@@ -154,6 +154,17 @@ def test_a_compiled_forest_survives_pickling_for_worker_processes(bundled):
     compiled = compile_model(_fit("layered_rf", frame))
     again = pickle.loads(pickle.dumps(compiled))
     np.testing.assert_array_equal(again.predict_proba(X[:50]), compiled.predict_proba(X[:50]))
+    np.testing.assert_array_equal(again.decide_labels(X), compiled.decide_labels(X))
+    # an exact model leaves its fitted reference behind (workers never read it); the parent keeps it
+    assert again.reference is None and compiled.reference is not None
+
+
+def test_a_model_with_an_onnx_stage_keeps_its_reference_when_pickled(bundled):
+    frame, X, _ = bundled
+    compiled = compile_model(_fit("logistic", frame))
+    again = pickle.loads(pickle.dumps(compiled))
+    assert again.reference is not None  # the guard hands rows near a boundary to it
+    np.testing.assert_array_equal(again.decide_labels(X), compiled.decide_labels(X))
 
 
 @pytest.mark.slow
