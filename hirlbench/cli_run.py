@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import List, Optional
+from typing import Any, List, Optional
 
 import typer
 
@@ -94,11 +94,19 @@ def run(
         def start(total: int) -> None:
             bar.update(task_id, description="teaching sessions", total=total, completed=0)
 
+        gathered: list = []
+
+        def gather(records) -> None:  # the records as the run merges them: no second read of the file
+            from hirlbench.leaderboard import gather_records
+
+            gathered.append(gather_records(records))
+
         def finish() -> None:  # under the folder's lock: the leaderboard is part of the run's output
             bar.stop()
-            reported.update(_report(out, seed, quiet=as_json))
+            reported.update(_report(out, seed, quiet=as_json, gathered=gathered[0] if gathered else None))
 
-        summary = run_benchmark(config, on_start=start, on_done=lambda n: bar.advance(task_id, n), on_finish=finish)
+        summary = run_benchmark(config, on_start=start, on_done=lambda n: bar.advance(task_id, n), on_finish=finish,
+                                on_records=gather)
     if as_json:
         print(json.dumps({**summary, "leaderboard": reported}, indent=2, default=str))
     for note in summary["notes"]:
@@ -118,11 +126,13 @@ def run(
         raise typer.Exit(1)
 
 
-def _report(out: Path, seed: int, quiet: bool = False) -> dict:
-    """Build the leaderboard from the folder's records; print Table I and the tables unless ``quiet``."""
+def _report(out: Path, seed: int, quiet: bool = False, gathered: Any = None) -> dict:
+    """Build the leaderboard from the folder's records (or what :func:`gather_records` already
+    gathered of them); print Table I and the tables unless ``quiet``."""
     from hirlbench.leaderboard import build_leaderboard, gather_records, print_tables, stream_records
 
-    gathered = gather_records(stream_records(out))  # one streamed pass; sessions kept as metrics + trace
+    if gathered is None:
+        gathered = gather_records(stream_records(out))  # one streamed pass; sessions kept as metrics + trace
     if not quiet:
         _print_table_one(gathered.predictive)
     result = build_leaderboard(gathered, out, seed=seed)

@@ -24,7 +24,7 @@ from contextlib import contextmanager
 from functools import lru_cache
 from importlib import metadata
 from pathlib import Path
-from typing import Any, BinaryIO, Iterator, Sequence
+from typing import Any, BinaryIO, Callable, Iterator, Sequence
 
 import numpy as np
 import pandas as pd
@@ -234,12 +234,26 @@ class RecordStore:
         self._sequence += 1
         return self._sequence
 
-    def consolidate(self) -> Path:
-        """Merge every record into ``records.jsonl`` atomically (streamed) and remove the parts."""
+    def consolidate(self, read: Callable[[Iterator[dict[str, Any]]], Any] | None = None) -> Path:
+        """Merge every record into ``records.jsonl`` atomically (streamed) and remove the parts.
+
+        ``read``, if given, is handed the records in key order as they are written (what
+        :meth:`iter_records` would give afterwards), so a caller reads them in the same pass
+        instead of reading the file again; the records it leaves unread are written all the same.
+        """
         parts = self._part_files()
         with atomic_open(self.path) as fh:  # buffered: one record at a time is held
-            for rec in _merge_runs(self._runs(parts)):
-                fh.write((dumps(rec) + "\n").encode("utf-8"))
+
+            def written() -> Iterator[dict[str, Any]]:
+                for rec in _merge_runs(self._runs(parts)):
+                    fh.write((dumps(rec) + "\n").encode("utf-8"))
+                    yield rec
+
+            records = written()
+            if read is not None:
+                read(records)
+            for _ in records:  # what read left
+                pass
         for part in parts:
             part.unlink()
         if self.parts.is_dir() and not any(self.parts.iterdir()):

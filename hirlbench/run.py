@@ -473,12 +473,15 @@ def check_resume(store: RecordStore, seed: int, sha256: str) -> None:
 
 def run_benchmark(config: RunConfig, on_start: Callable[[int], None] | None = None,
                   on_done: Callable[[int], None] | None = None,
-                  on_finish: Callable[[], None] | None = None) -> dict[str, Any]:
+                  on_finish: Callable[[], None] | None = None,
+                  on_records: Callable[[Iterator[dict]], Any] | None = None) -> dict[str, Any]:
     """Run ``config``: records into ``config.out``; returns a summary (counts, failures, notes, timings).
 
     Every input is checked first (options, output folder, scheduler, dataset, parameters, fits);
-    only then is the folder locked and written. ``on_finish`` runs while the lock is still held
-    (the command line writes the leaderboard there).
+    only then is the folder locked and written. ``on_records`` is handed every record of the
+    folder in key order while they are merged into ``records.jsonl``
+    (:meth:`RecordStore.consolidate`); ``on_finish`` runs after, while the lock is still held
+    (the command line writes the leaderboard there, from what ``on_records`` gathered).
     """
     from hirlbench.data.catalog import open_dataset
     from hirlbench.deploy import content_policies
@@ -540,7 +543,7 @@ def run_benchmark(config: RunConfig, on_start: Callable[[int], None] | None = No
             n_done += len(records)
             if on_done:
                 on_done(len(records))
-        path = store.consolidate()
+        path = store.consolidate(on_records)
         if on_finish:
             on_finish()
     return {

@@ -88,14 +88,17 @@ def build(small: Path, out: Path, n: int, per_record: bool = False) -> None:
 
 
 def post(folder: Path, seed: int = 0) -> dict[str, Any]:
-    """What ``hirlbench run`` does after its sessions: consolidate, then the leaderboard (``on_finish``)."""
+    """What ``hirlbench run`` does after its sessions: consolidate, gathering the records as they are
+    merged (``on_records``), then the leaderboard from them (``on_finish``)."""
     from hirlbench.cli_run import _report
+    from hirlbench.leaderboard import gather_records
     from hirlbench.results import RecordStore
 
     started = time.perf_counter()
-    RecordStore(folder).consolidate()
+    gathered: list = []
+    RecordStore(folder).consolidate(lambda records: gathered.append(gather_records(records)))
     merged = time.perf_counter()
-    _report(folder, seed)
+    _report(folder, seed, gathered=gathered[0])
     done = time.perf_counter()
     timings = {"consolidate_s": round(merged - started, 2), "leaderboard_s": round(done - merged, 2),
                "total_s": round(done - started, 2)}

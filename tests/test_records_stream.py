@@ -68,6 +68,20 @@ def test_consolidating_parts_gives_the_bytes_of_the_in_memory_merge(tmp_path):
     assert (tmp_path / "records.jsonl").read_bytes() == _in_memory_records_file(records)
 
 
+def test_consolidate_hands_the_records_it_writes_to_a_reader_in_the_same_pass(tmp_path):
+    records = _records()
+    store = RecordStore(tmp_path)
+    _write_in_chunks(store, records)
+    seen: list[dict] = []
+    store.consolidate(lambda it: seen.extend(it))
+    assert seen == store.read() == sorted(records, key=lambda r: r["key"])
+    # a reader that stops early leaves the rest to be written all the same
+    other = RecordStore(tmp_path / "other")
+    _write_in_chunks(other, records, seed=1)
+    other.consolidate(lambda it: next(it))
+    assert (tmp_path / "other" / "records.jsonl").read_bytes() == _in_memory_records_file(records)
+
+
 def test_a_resume_merges_the_records_file_parts_of_the_old_layout_and_new_chunks(tmp_path):
     import hashlib
 
