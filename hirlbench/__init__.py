@@ -1,13 +1,15 @@
 """hirlbench: a benchmark for realistic simulated teachers in human-interactive robot learning."""
 
 from hirlbench.errors import HirlbenchError, ParamsError, PluginError
-from hirlbench.hookspecs import hookimpl
-from hirlbench.registry import DatasetSpec, LearnerSpec, MetricSpec, TaskSpec, TeacherSpec
-from hirlbench.teaching import (
+from hirlbench.plugin.hookspecs import hookimpl
+from hirlbench.plugin.registry import DatasetSpec, LearnerSpec, MetricSpec, TaskSpec, TeacherSpec
+from hirlbench.sim.teaching import (
     DEMONSTRATION,
     FEEDBACK,
     LABELS,
+    N_ACTIONS,
     NONE,
+    BatchAnswers,
     Demonstration,
     Feedback,
     SessionContext,
@@ -17,6 +19,7 @@ from hirlbench.teaching import (
 __version__ = "0.1.0"
 
 __all__ = [
+    "BatchAnswers",
     "DEMONSTRATION",
     "DatasetSpec",
     "Demonstration",
@@ -26,6 +29,7 @@ __all__ = [
     "LABELS",
     "LearnerSpec",
     "MetricSpec",
+    "N_ACTIONS",
     "NONE",
     "ParamsError",
     "PluginError",

@@ -34,7 +34,7 @@ def fail(message: str, code: int = 2) -> None:
 
 def registry():
     """The plugin registry, with plugin failures printed as warnings on stderr."""
-    from hirlbench.plugins import get_registry
+    from hirlbench.plugin.manager import get_registry
 
     reg = get_registry()
     for f in reg.failures:

@@ -2,7 +2,7 @@
 
 ``build`` takes the records of a small real run and replicates its session records with distinct
 session indices (key, ``seeds.session_index``, ``spawn_key``, fold) into a run folder holding
-``n`` sessions, written through :class:`hirlbench.results.RecordStore` exactly as
+``n`` sessions, written through :class:`hirlbench.run.records.RecordStore` exactly as
 ``hirlbench run`` writes them (one store write per worker chunk of ``KINEMATIC_CHUNK`` sessions),
 i.e. the folder as it stands when the last session has finished. ``post`` then does what the run
 does after its sessions: consolidate the records and build the leaderboard (tables printed)::
@@ -29,7 +29,7 @@ from typing import Any, Iterator
 
 def templates(folder: Path) -> tuple[list[dict], list[dict]]:
     """(session records sorted by index, the other records) of a small real run."""
-    from hirlbench.results import RecordStore
+    from hirlbench.run.records import RecordStore
 
     records = RecordStore(folder).read()
     sessions = sorted((r for r in records if r["kind"] == "session"), key=lambda r: r["seeds"]["session_index"])
@@ -67,8 +67,8 @@ def chunks(sessions: list[dict], n: int, size: int) -> Iterator[list[dict]]:
 def build(small: Path, out: Path, n: int, per_record: bool = False) -> None:
     """``per_record``: write every record with ``RecordStore.add``, as ``hirlbench run`` did before
     parts held a job's records (to measure that code: main at 2d31763 has no ``add_chunk``)."""
-    from hirlbench.results import RecordStore
-    from hirlbench.run import KINEMATIC_CHUNK
+    from hirlbench.run.records import RecordStore
+    from hirlbench.run.execute import KINEMATIC_CHUNK
 
     sessions, others = templates(small)
     store = RecordStore(out)
@@ -90,9 +90,9 @@ def build(small: Path, out: Path, n: int, per_record: bool = False) -> None:
 def post(folder: Path, seed: int = 0) -> dict[str, Any]:
     """What ``hirlbench run`` does after its sessions: consolidate, gathering the records as they are
     merged (``on_records``), then the leaderboard from them (``on_finish``)."""
-    from hirlbench.cli_run import _report
-    from hirlbench.leaderboard import gather_records
-    from hirlbench.results import RecordStore
+    from hirlbench.cli.run import _report
+    from hirlbench.report.leaderboard import gather_records
+    from hirlbench.run.records import RecordStore
 
     started = time.perf_counter()
     gathered: list = []

@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 
 from hirlbench import LearnerSpec
-from hirlbench.batch_rng import BlockUniforms
-from hirlbench.engine import BatchAnswers
-from hirlbench.plugins import get_registry
-from hirlbench.results import session_trace
-from hirlbench.session import SessionConfig, run_session, run_sessions
+from hirlbench.sim.rng import BlockUniforms
+from hirlbench.sim.teaching import BatchAnswers
+from hirlbench.plugin.manager import get_registry
+from hirlbench.run.records import session_trace
+from hirlbench.sim.session import SessionConfig, run_session, run_sessions
 from hirlbench_panda.envs import GridEnv
 from hirlbench_teachers.persona import PersonaTeacher
 from hirlbench_teachers.scripted import BPrefTeacher, HuangTeacher
@@ -147,7 +147,7 @@ def test_block_uniforms_keep_the_stream_across_blocks_and_syncs():
 
 
 def test_malformed_batch_answers_are_refused():
-    from hirlbench.guard import InvalidDecision
+    from hirlbench.sim.teaching import InvalidDecision
 
     class Bad:
         def reset(self, ctx):
@@ -162,8 +162,8 @@ def test_malformed_batch_answers_are_refused():
 
 
 def test_generators_seeded_in_a_batch_are_numpys_own():
-    from hirlbench.batch_rng import batch_generators
-    from hirlbench.session import session_seeds
+    from hirlbench.sim.rng import batch_generators
+    from hirlbench.sim.session import session_seeds
 
     parents = [np.random.SeedSequence(0, spawn_key=(2**32 - 5, i)) for i in range(50)]
     parents += [np.random.SeedSequence(7), np.random.SeedSequence(2**70, spawn_key=(2**40, 3)),

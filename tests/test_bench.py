@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from hirlbench.bench import _module_of, profile_shares, sessions_per_hour
+from hirlbench.tools.bench import _module_of, profile_shares, sessions_per_hour
 
 
 def test_profiled_time_is_charged_to_the_module_that_spends_it():
@@ -18,7 +18,7 @@ def test_profiled_time_is_charged_to_the_module_that_spends_it():
     shares = profile_shares(busy, top=3)
     assert shares[0]["module"] == "test_bench.py"  # the spinning loop lives in this file
     assert 0 < sum(d["share"] for d in shares) <= 1.0 + 1e-9
-    assert _module_of("/x/hirlbench/forest_kernel.py") == "hirlbench/forest_kernel.py"
+    assert _module_of("/x/hirlbench/fit/kernel.py") == "hirlbench/fit/kernel.py"
     assert _module_of("/v/lib/python3.11/site-packages/numpy/core/x.py") == "numpy"
 
 

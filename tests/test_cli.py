@@ -42,8 +42,9 @@ def test_other_commands_show_their_choices(args, shown):
 
 
 def test_the_written_out_choices_agree_with_the_code_that_uses_them():
-    from hirlbench import cli_choices, evaluate, tune
-
+    from hirlbench.cli import choices as cli_choices
+    from hirlbench.fit import evaluate
+    from hirlbench.fit import tune
     assert cli_choices.PROTOCOLS == evaluate.PROTOCOLS
     assert cli_choices.objective_names() == list(tune.objectives())
 
@@ -61,9 +62,9 @@ def test_a_value_outside_the_choices_is_refused_with_the_allowed_values():
 
 
 def test_every_command_module_is_named_after_its_command():
-    """One registration style: the COMMANDS table; each function lives in cli_<command or group>.py."""
+    """One registration style: the COMMANDS table; each function lives in cli/<command or group>.py."""
     for group, name, fn in COMMANDS:
-        assert fn.__module__ == f"hirlbench.cli_{group or name}", (group, name, fn.__module__)
+        assert fn.__module__ == f"hirlbench.cli.{group or name}", (group, name, fn.__module__)
     registered = {c.name for c in app.registered_commands} | {g.name for g in app.registered_groups}
     assert registered == {group or name for group, name, _ in COMMANDS}
 
@@ -118,8 +119,7 @@ def test_tasks_check_reports_every_check_as_a_row():
 
 
 def test_tasks_check_fails_with_exit_1_when_a_check_fails(monkeypatch):
-    from hirlbench import cli_tasks
-
+    from hirlbench.cli import tasks as cli_tasks
     class Spec:
         name, plugin = "broken", "test"
 

@@ -14,13 +14,13 @@ import pytest
 from sklearn.ensemble import ExtraTreesClassifier, RandomForestClassifier
 from sklearn.tree import DecisionTreeClassifier
 
-from hirlbench.compile import CompiledModel, CompileError, check_equal, compile_model
+from hirlbench.fit.compile import CompiledModel, CompileError, check_equal, compile_model
 from hirlbench.data.catalog import open_dataset
 from hirlbench.data.features import compute_features
-from hirlbench.evaluate import fit_teacher_model, label_codes
-from hirlbench.forest_kernel import ForestKernel
-from hirlbench.plugins import get_registry
-from hirlbench.registry import resolve
+from hirlbench.fit.evaluate import fit_teacher_model, label_codes
+from hirlbench.fit.kernel import ForestKernel
+from hirlbench.plugin.manager import get_registry
+from hirlbench.plugin.registry import resolve
 
 REG = get_registry()
 #: every built-in learned teacher whose stages are scikit-learn / imbalanced-learn forests
@@ -171,7 +171,7 @@ def test_a_model_with_an_onnx_stage_keeps_its_reference_when_pickled(bundled):
 def test_kernels_are_cached_in_their_own_directory(tmp_path):
     code = (
         "import numpy as np; from sklearn.tree import DecisionTreeClassifier;"
-        "from hirlbench.forest_kernel import ForestKernel;"
+        "from hirlbench.fit.kernel import ForestKernel;"
         "X = np.random.default_rng(0).normal(size=(50, 3)); y = (X[:, 0] > 0).astype(int);"
         "ForestKernel(DecisionTreeClassifier().fit(X, y))(X)"
     )
@@ -182,7 +182,7 @@ def test_kernels_are_cached_in_their_own_directory(tmp_path):
 
 def _walk_in_chunks(kernel, rows, n_rows, stop):
     """The kernel's walk with early stop ``stop`` over ``rows`` in chunks of ``n_rows``: (sums or probabilities, decided)."""
-    from hirlbench.forest_kernel import LANES, _keys, _walk
+    from hirlbench.fit.kernel import LANES, _keys, _walk
 
     out = np.empty((len(rows), kernel.n_classes))
     decided = np.zeros(len(rows), bool)
@@ -195,7 +195,7 @@ def _walk_in_chunks(kernel, rows, n_rows, stop):
 
 @pytest.mark.parametrize("n_rows", [1, 3, 500])
 def test_stage1_stops_early_only_where_none_is_certain(bundled, n_rows):
-    from hirlbench.forest_kernel import NONE_CERTAIN
+    from hirlbench.fit.kernel import NONE_CERTAIN
 
     frame, X, _ = bundled
     model = _fit("layered_rf", frame, n_estimators=40)
@@ -211,7 +211,7 @@ def test_stage1_stops_early_only_where_none_is_certain(bundled, n_rows):
 
 @pytest.mark.parametrize("n_rows", [1, 3, 500])
 def test_a_flat_forest_stops_a_row_only_once_its_argmax_is_certain(bundled, n_rows):
-    from hirlbench.forest_kernel import ARGMAX_CERTAIN
+    from hirlbench.fit.kernel import ARGMAX_CERTAIN
 
     frame, X, _ = bundled
     model = _fit("flat_rf", frame, n_estimators=40)

@@ -20,12 +20,12 @@ from pathlib import Path
 
 import pytest
 
-from hirlbench.plugins import get_registry
-from hirlbench.teaching import LABELS
+from hirlbench.plugin.manager import get_registry
+from hirlbench.sim.teaching import LABELS
 
 CORE = Path(__file__).resolve().parents[1] / "hirlbench"
 #: modules that lay metrics out or optimise them: not even a record-field metric name
-METRIC_LAYOUT_MODULES = ("leaderboard.py", "tune.py", "evaluate.py")
+METRIC_LAYOUT_MODULES = ("report/leaderboard.py", "fit/tune.py", "fit/evaluate.py")
 _NAME_LIST = re.compile(r"[a-z0-9_]+(,[a-z0-9_]+)+")  # "a,b,c": a default list of names in one string
 
 
@@ -69,8 +69,8 @@ def record_vocabulary() -> set[str]:
     sessions), the dataset summary's session table, and the labels."""
     from hirlbench.data.io import read_table
     from hirlbench.data.summary import session_table
-    from hirlbench.results import human_sessions
-    from hirlbench.session import SessionConfig, run_sessions
+    from hirlbench.run.records import human_sessions
+    from hirlbench.sim.session import SessionConfig, run_sessions
 
     reg = get_registry()
     task = reg.task(reg.default_tasks()[0])
@@ -81,7 +81,7 @@ def record_vocabulary() -> set[str]:
 
 
 def _core_files(cli: bool) -> list[Path]:
-    return [p for p in sorted(CORE.rglob("*.py")) if p.name.startswith("cli") == cli]
+    return [p for p in sorted(CORE.rglob("*.py")) if (p.relative_to(CORE).parts[0] == "cli") == cli]
 
 
 def _hits(names: set[str], files) -> list[str]:

@@ -13,8 +13,8 @@ from hypothesis import strategies as st
 from hirlbench.data.io import read_table, sha256_file, write_table
 from hirlbench.data.schema import REQUIRED_COLUMNS
 from hirlbench.data.validate import MAX_SHOWN, DatasetError, load_dataset, validate
-from hirlbench.session import SessionConfig, run_session
-from hirlbench.teaching import Demonstration, Feedback
+from hirlbench.sim.session import SessionConfig, run_session
+from hirlbench.sim.teaching import Demonstration, Feedback
 
 SPS = 0.5  # simulated seconds per step in the hand-built sessions
 

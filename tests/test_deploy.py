@@ -9,11 +9,11 @@ import pandas as pd
 import pytest
 
 from hirlbench import Demonstration, Feedback
-from hirlbench.deploy import ContentPolicy, DeployedTeacher, answer
+from hirlbench.fit.deploy import ContentPolicy, DeployedTeacher, answer
 from hirlbench_teachers.human_rate import HumanRateTeacher
-from hirlbench.plugins import get_registry
-from hirlbench.session import SessionConfig, run_session
-from hirlbench.teaching import DEMONSTRATION, FEEDBACK, NONE
+from hirlbench.plugin.manager import get_registry
+from hirlbench.sim.session import SessionConfig, run_session
+from hirlbench.sim.teaching import DEMONSTRATION, FEEDBACK, NONE
 
 REG = get_registry()
 

@@ -9,14 +9,14 @@ from scipy import stats
 from hirlbench import Demonstration, Feedback
 from hirlbench.data.catalog import open_dataset
 from hirlbench.data.features import compute_features
-from hirlbench.deploy import ContentPolicy, DeployedTeacher
-from hirlbench.evaluate import decision_points, fit_teacher_model
-from hirlbench.plugins import get_registry
-from hirlbench.results import session_trace
-from hirlbench.session import SessionConfig, run_session
-from hirlbench.batch_rng import lemire_is_exact as _lemire_is_exact
-from hirlbench.deploy import LearnedPlan
-from hirlbench.session import run_sessions as run_sessions_vectorised
+from hirlbench.fit.deploy import ContentPolicy, DeployedTeacher
+from hirlbench.fit.evaluate import decision_points, fit_teacher_model
+from hirlbench.plugin.manager import get_registry
+from hirlbench.run.records import session_trace
+from hirlbench.sim.session import SessionConfig, run_session
+from hirlbench.sim.rng import lemire_is_exact as _lemire_is_exact
+from hirlbench.fit.deploy import LearnedPlan
+from hirlbench.sim.session import run_sessions as run_sessions_vectorised
 from hirlbench_panda.batch import BatchGridEnv, compare_with_single_env
 from hirlbench_panda.envs import GridEnv
 
@@ -98,7 +98,7 @@ def test_vectorised_sessions_equal_scalar_kinematic_sessions(task, teacher):
 @pytest.mark.parametrize("teacher", ["oracle_mistake", "bpref_stoc", "bpref_mistake", "bpref_skip", "human_rate"])
 def test_run_plans_and_run_seeds_give_the_scalar_sessions(teacher):
     """As `hirlbench run` would call it: a TeacherPlan, SeedSequence seeds, the content policy in extra."""
-    from hirlbench.run import TeacherPlan, session_seed
+    from hirlbench.run.execute import TeacherPlan, session_seed
 
     spec = REG.teacher(teacher)
     plan = TeacherPlan(teacher, 1, "scripted", spec.plugin, dict(spec.params), "scripted")
@@ -197,7 +197,7 @@ def tiny_plan():
     frame = open_dataset().frame
     frame = frame[frame["task"] == "reach"]
     model = fit_teacher_model(REG.teacher("layered_rf"), frame, params={"n_estimators": 5}, seed=0)
-    from hirlbench.compile import compile_model
+    from hirlbench.fit.compile import compile_model
 
     return LearnedPlan(compile_model(model, X_check=compute_features(frame)), ContentPolicy.from_frame(frame))
 
@@ -241,7 +241,7 @@ def test_learned_teacher_calls_predict_proba_once_per_step_and_equals_the_scalar
 
 
 def test_a_run_plan_with_the_content_policy_in_extra_is_accepted(tiny_plan):
-    from hirlbench.run import TeacherPlan
+    from hirlbench.run.execute import TeacherPlan
 
     plan = TeacherPlan("layered_rf", 1, "learned", "p", {}, "argmax", tiny_plan.predictor)
     a = run_sessions_vectorised("reach", plan, range(3), SessionConfig(time_limit_s=60),

@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 from hirlbench.cli import app
 from hirlbench.data.catalog import Dataset
 from hirlbench.data.features import compute_features
-from hirlbench.evaluate import (
+from hirlbench.fit.evaluate import (
     EvaluationError,
     decision_points,
     evaluate_teacher,
@@ -23,7 +23,7 @@ from hirlbench.evaluate import (
     resolve_params,
     split,
 )
-from hirlbench.plugins import get_registry
+from hirlbench.plugin.manager import get_registry
 
 FAST = {"n_estimators": 10}
 

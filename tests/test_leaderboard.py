@@ -13,7 +13,7 @@ import pytest
 from rich.console import Console
 from scipy.stats import fisher_exact
 
-from hirlbench.leaderboard import (
+from hirlbench.report.leaderboard import (
     build_leaderboard,
     group_sessions,
     leaderboard_rows,
@@ -22,7 +22,7 @@ from hirlbench.leaderboard import (
     score_groups,
     select_series,
 )
-from hirlbench.results import RecordStore
+from hirlbench.run.records import RecordStore
 from hirlbench_metrics.realism import realism_report
 
 SHA = "5" * 64

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from hirlbench.leaderboard import build_leaderboard, load_records
+from hirlbench.report.leaderboard import build_leaderboard, load_records
 
 FOLDER = Path(__file__).resolve().parents[1] / "leaderboards"
 NEWEST = max(FOLDER.glob("hirl-v*"), key=lambda p: int(p.name.split("-v")[1]))

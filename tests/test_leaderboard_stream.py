@@ -7,8 +7,8 @@ import json
 
 import pytest
 
-from hirlbench.leaderboard import build_leaderboard, gather_records, load_records, stream_records
-from hirlbench.results import RecordStore
+from hirlbench.report.leaderboard import build_leaderboard, gather_records, load_records, stream_records
+from hirlbench.run.records import RecordStore
 from test_leaderboard import FAST, human_record, predictive_record
 from test_records_stream import _records, _write_in_chunks
 
@@ -16,7 +16,7 @@ from test_records_stream import _records, _write_in_chunks
 def test_the_streamed_leaderboard_equals_the_one_built_from_whole_records(tmp_path, monkeypatch):
     """The old path (every record loaded whole, groups holding full session records) and the streamed
     one (key order from the store, sessions reduced to metrics and trace) write the same bytes."""
-    import hirlbench.leaderboard as lb
+    import hirlbench.report.leaderboard as lb
 
     folder = tmp_path / "run"
     _write_in_chunks(RecordStore(folder), _records())
@@ -45,7 +45,7 @@ def test_an_iterator_out_of_key_order_is_refused_not_regrouped():
 
 def test_a_lone_ranked_teacher_gets_what_rank_confidence_gives_one_teacher_without_resampling(monkeypatch):
     import hirlbench_metrics.realism as realism
-    from hirlbench.leaderboard import group_sessions, leaderboard_rows
+    from hirlbench.report.leaderboard import group_sessions, leaderboard_rows
     from test_leaderboard import session_records
 
     records = [*session_records("layered_rf", "reach", n=12), human_record("reach")]

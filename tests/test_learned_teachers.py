@@ -13,10 +13,10 @@ from sklearn.base import clone
 from sklearn.ensemble import RandomForestClassifier
 
 from hirlbench.data.features import compute_features
-from hirlbench.evaluate import label_codes
-from hirlbench.modelio import UntrustedModelError, load_model, save_model
-from hirlbench.plugins import get_registry
-from hirlbench.registry import resolve
+from hirlbench.fit.evaluate import label_codes
+from hirlbench.fit.modelio import UntrustedModelError, load_model, save_model
+from hirlbench.plugin.manager import get_registry
+from hirlbench.plugin.registry import resolve
 
 LEARNED = [s for s in get_registry().items("teachers") if s.family == "learned"]
 LEARNED_IDS = [s.name for s in LEARNED]

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from hirlbench.learner_matrix import kendall_tau, learner_view, ranking, render_markdown, time_to_success
+from hirlbench.report.learner_matrix import kendall_tau, learner_view, ranking, render_markdown, time_to_success
 
 
 @dataclass

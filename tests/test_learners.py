@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from hirlbench import LearnerSpec
-from hirlbench.learner import LearnerView, params_dict
-from hirlbench.plugins import get_registry
-from hirlbench.session import SessionConfig, run_session, run_sessions
+from hirlbench.sim.learner import LearnerView, params_dict
+from hirlbench.plugin.manager import get_registry
+from hirlbench.sim.session import SessionConfig, run_session, run_sessions
 from hirlbench_learners.advise import AdviseQLearner, LearnerParams
 from hirlbench_learners.human_reward import HumanRewardParams
 from hirlbench_panda.envs import GridEnv
@@ -52,7 +52,7 @@ def test_advise_records_the_params_it_always_recorded():
 
 
 def test_a_learner_spec_checks_its_names():
-    from hirlbench.registry import RegistryError
+    from hirlbench.plugin.registry import RegistryError
 
     with pytest.raises(RegistryError, match="snake_case"):
         LearnerSpec(name="Bad", factory=AdviseQLearner, family="x", description="d")

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy.stats import ks_2samp
 
-from hirlbench.plugins import build_registry, make_plugin_manager
-from hirlbench.registry import resolve
+from hirlbench.plugin.manager import build_registry, make_plugin_manager
+from hirlbench.plugin.registry import resolve
 from hirlbench_metrics import downstream, predictive
 from hirlbench_metrics.realism import KS_COMPONENTS, ks_statistic, realism_report, realism_score
 

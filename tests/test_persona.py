@@ -8,9 +8,9 @@ import pytest
 from hirlbench.data.generate import with_generator_columns
 from hirlbench.data.judge import optimal_moves
 from hirlbench_learners.advise import AdviseQLearner
-from hirlbench.plugins import get_registry
-from hirlbench.session import run_session
-from hirlbench.teaching import SessionContext, StepContext
+from hirlbench.plugin.manager import get_registry
+from hirlbench.sim.session import run_session
+from hirlbench.sim.teaching import SessionContext, StepContext
 from hirlbench_teachers.persona import PersonaTeacher, reaction_rates, sample_persona
 
 REG = get_registry()

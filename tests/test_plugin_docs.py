@@ -6,9 +6,9 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from hirlbench import hookspecs
+from hirlbench.plugin import hookspecs
 from hirlbench.contracts import Task, Teacher
-from hirlbench.plugins import get_registry
+from hirlbench.plugin.manager import get_registry
 
 DOCS = (Path(__file__).resolve().parents[1] / "docs" / "plugin-hooks.md").read_text()
 

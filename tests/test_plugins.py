@@ -13,8 +13,8 @@ import pytest
 
 import hirlbench
 from hirlbench import TeacherSpec, hookimpl
-from hirlbench.plugins import DEFAULT_PLUGINS, build_registry, make_plugin_manager
-from hirlbench.registry import RegistryError, UnknownNameError, resolve
+from hirlbench.plugin.manager import DEFAULT_PLUGINS, build_registry, make_plugin_manager
+from hirlbench.plugin.registry import RegistryError, UnknownNameError, resolve
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -228,8 +228,8 @@ def test_example_plugin_installs_lists_and_runs_in_a_session(tmp_path):
     assert rows["periodic_critic"]["plugin"] == "example_teacher"
 
     code = (
-        "from hirlbench.plugins import get_registry\n"
-        "from hirlbench.session import run_session\n"
+        "from hirlbench.plugin.manager import get_registry\n"
+        "from hirlbench.sim.session import run_session\n"
         "reg = get_registry()\n"
         "env = reg.task('reach').make(backend='kinematic')\n"
         "res = run_session(env, reg.teacher('periodic_critic').build(), seed=3)\n"
@@ -247,8 +247,10 @@ def test_plugins_command_lists_each_plugin_with_what_it_registered_and_its_error
     import sys
     import types
 
-    from hirlbench import cli_plugins, hookimpl
-    from hirlbench.plugins import build_registry, make_plugin_manager
+    from hirlbench import hookimpl
+
+    from hirlbench.cli import plugins as cli_plugins
+    from hirlbench.plugin.manager import build_registry, make_plugin_manager
 
     broken = types.ModuleType("broken_plugin")
 

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from hirlbench.data.catalog import open_dataset
-from hirlbench.results import human_sessions
-from hirlbench.stats import bootstrap_ci_two_sample
+from hirlbench.run.records import human_sessions
+from hirlbench.report.stats import bootstrap_ci_two_sample
 from hirlbench_metrics.realism import (
     KS_COMPONENTS,
     _ranks,

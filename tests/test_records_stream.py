@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from hirlbench.errors import RecordConflictError
-from hirlbench.results import PART_NAME, RecordFileError, RecordStore, dumps
+from hirlbench.run.records import PART_NAME, RecordFileError, RecordStore, dumps
 from test_leaderboard import session_records, standard_records
 
 
@@ -181,8 +181,7 @@ def test_consolidating_holds_a_block_of_each_part_not_every_record(tmp_path):
 
 
 def test_outdir_recognises_the_parts_the_store_writes(tmp_path):
-    from hirlbench import outdir
-
+    from hirlbench.run.execute import outdir
     assert outdir._PART_RE.pattern == PART_NAME.pattern
     store = RecordStore(tmp_path)
     store.add_chunk(_records()[:3])

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from hirlbench.results import RecordStore
+from hirlbench.run.records import RecordStore
 
 TEACHERS = ["oracle", "huang", "logistic", "human_rate"]
 BASE = ["--sessions", "3", "--backend", "kinematic", "--tasks", "reach,reach_obstacle"]

@@ -27,7 +27,7 @@ import pytest
 
 import hirlbench
 from hirlbench import Demonstration, Feedback, HirlbenchError, TeacherSpec, hookimpl
-from hirlbench.results import RecordStore
+from hirlbench.run.records import RecordStore
 
 BASE = ["--sessions", "2", "--backend", "kinematic", "--tasks", "reach"]
 
@@ -121,10 +121,10 @@ def _closed_port() -> int:
 def test_every_user_error_class_derives_from_the_one_root():
     from hirlbench.data.errors import DatasetError
     from hirlbench.errors import OutputFolderError, ParamsError, PluginError, RecordConflictError
-    from hirlbench.evaluate import EvaluationError
-    from hirlbench.modelio import UntrustedModelError
-    from hirlbench.registry import RegistryError, UnknownNameError
-    from hirlbench.tune import TuneError
+    from hirlbench.fit.evaluate import EvaluationError
+    from hirlbench.fit.modelio import UntrustedModelError
+    from hirlbench.plugin.registry import RegistryError, UnknownNameError
+    from hirlbench.fit.tune import TuneError
     from hirlbench.ui import UserError
 
     assert hirlbench.HirlbenchError is HirlbenchError
@@ -232,7 +232,7 @@ def test_dataset_generate_into_a_file_is_one_sentence(hb, tmp_path):
 
 
 def test_out_on_a_read_only_filesystem_is_refused(hb, tmp_path, monkeypatch):
-    import hirlbench.outdir as outdir
+    import hirlbench.run.outdir as outdir
 
     real = os.statvfs
 
@@ -279,7 +279,7 @@ def test_a_run_folder_from_before_the_marker_is_still_recognised(hb, previous):
 
 
 def test_a_second_run_on_a_locked_folder_is_refused_naming_the_holder(hb, previous):
-    from hirlbench.outdir import FolderLock
+    from hirlbench.run.outdir import FolderLock
 
     before = snapshot(previous)
     with FolderLock(previous):
@@ -352,7 +352,7 @@ def test_temp_files_of_a_killed_run_are_cleaned_by_the_next_run(hb, previous):
 
 
 def test_a_minimal_record_renders_without_none_placeholders():
-    from hirlbench.leaderboard import group_sessions, render_markdown, score_groups
+    from hirlbench.report.leaderboard import group_sessions, render_markdown, score_groups
 
     metrics = {"outcome": "Done", "success": True, "attempts": 1, "time_to_completion": 10.0, "steps": 10,
                "total_reward": -10.0, "demo_steps": 0, "demonstrations": 0, "feedback": 0,
@@ -468,7 +468,7 @@ BAD_TEACHERS = {
 
 @pytest.fixture
 def bad_plugin_registry(monkeypatch):
-    import hirlbench.plugins as plugins
+    import hirlbench.plugin.manager as plugins
 
     @hookimpl
     def register_teachers(register):
@@ -544,11 +544,11 @@ def test_a_resumed_run_retries_the_failed_sessions(hb, tmp_path, bad_plugin_regi
     ("feedback", "expected None, Feedback or Demonstration"),
 ])
 def test_both_backends_refuse_the_same_answers(answer, message):
-    from hirlbench.run import session_seed
-    from hirlbench.guard import InvalidDecision
-    from hirlbench.plugins import get_registry
-    from hirlbench.session import run_session
-    from hirlbench.session import run_sessions as run_sessions_vectorised
+    from hirlbench.run.execute import session_seed
+    from hirlbench.sim.teaching import InvalidDecision
+    from hirlbench.plugin.manager import get_registry
+    from hirlbench.sim.session import run_session
+    from hirlbench.sim.session import run_sessions as run_sessions_vectorised
 
     class Forger:
         def reset(self, ctx):
@@ -568,7 +568,7 @@ def test_both_backends_refuse_the_same_answers(answer, message):
 
 def test_a_decision_over_the_time_limit_is_interrupted_not_waited_for():
     from hirlbench.errors import PluginError
-    from hirlbench.guard import GuardedTeacher
+    from hirlbench.sim.guard import GuardedTeacher
 
     class Hangs:
         def decide(self, ctx):
@@ -613,7 +613,7 @@ def _crafted_skops(type_module: str, type_name: str) -> bytes:
 
 
 def test_the_crafted_model_file_is_refused_and_writes_nothing(tmp_path, monkeypatch):
-    from hirlbench.modelio import UntrustedModelError, load_model
+    from hirlbench.fit.modelio import UntrustedModelError, load_model
 
     monkeypatch.chdir(tmp_path)
     victim = tmp_path / "victim.txt"
@@ -627,7 +627,7 @@ def test_the_crafted_model_file_is_refused_and_writes_nothing(tmp_path, monkeypa
 
 
 def test_the_allow_list_names_classes_where_they_are_defined():
-    from hirlbench.modelio import ALLOWED_TYPES, _is_allowed_class
+    from hirlbench.fit.modelio import ALLOWED_TYPES, _is_allowed_class
 
     assert all(_is_allowed_class(name) for name in ALLOWED_TYPES)
     for name in ("sklearn.datasets._covtype.GzipFile", "gzip.GzipFile", "sklearn.utils._joblib.Parallel",
@@ -639,7 +639,7 @@ def test_the_allow_list_names_classes_where_they_are_defined():
 
 
 def test_the_session_plan_is_generated_lazily():
-    from hirlbench.run import TeacherPlan, session_jobs
+    from hirlbench.run.execute import TeacherPlan, session_jobs
 
     plan = TeacherPlan("none", 1, "scripted", "p", {}, "scripted")
     started = time.perf_counter()
@@ -653,7 +653,7 @@ def test_the_session_plan_is_generated_lazily():
 
 
 def test_jobs_beyond_the_cores_are_capped_with_a_note(hb, tmp_path):
-    from hirlbench.run import machine_cores
+    from hirlbench.run.execute import machine_cores
 
     code, _out, err = hb("run", "--teacher", "none", *BASE, "--jobs", "999", "--out", tmp_path / "run")
     assert code == 0, err
@@ -871,10 +871,10 @@ def test_a_learner_plugin_that_raises_fails_only_its_own_sessions(tmp_path):
     import types
 
     from hirlbench import LearnerSpec, hookimpl
-    from hirlbench.run import RunConfig, run_benchmark
-    from hirlbench.leaderboard import load_records
-    from hirlbench.plugins import build_registry, make_plugin_manager
-    import hirlbench.plugins as plugins_module
+    from hirlbench.run.execute import RunConfig, run_benchmark
+    from hirlbench.report.leaderboard import load_records
+    from hirlbench.plugin.manager import build_registry, make_plugin_manager
+    import hirlbench.plugin.manager as plugins_module
 
     class Clumsy:
         def __init__(self, rng=None):
@@ -911,8 +911,8 @@ def test_a_learner_plugin_that_raises_fails_only_its_own_sessions(tmp_path):
     plugins_module.get_registry.cache_clear()
     try:
         plugins_module.get_registry = lambda: registry  # noqa: E731 - this test's plugin set
-        import hirlbench.run as bm
-        import hirlbench.session as sess
+        import hirlbench.run.execute as bm
+        import hirlbench.sim.session as sess
         config = RunConfig(teachers=["none"], learners=["advise", "clumsy"], tasks=["reach"], sessions=2,
                            backend="kinematic", out=tmp_path / "run")
         run_benchmark(config)
@@ -932,7 +932,7 @@ def test_a_slow_learner_plugin_fails_on_the_time_limit(monkeypatch):
     import numpy as np
 
     from hirlbench.errors import PluginError
-    from hirlbench.guard import GuardedLearners
+    from hirlbench.sim.guard import GuardedLearners
 
     class Slow:
         def act(self, idx, s):

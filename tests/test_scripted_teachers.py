@@ -14,9 +14,9 @@ import pytest
 from hirlbench import Demonstration, Feedback
 from hirlbench.data.features import FEATURES, compute_features
 from hirlbench_learners.advise import AdviseQLearner, LearnerParams
-from hirlbench.plugins import get_registry
-from hirlbench.session import SessionConfig, run_session
-from hirlbench.teaching import SessionContext, StepContext
+from hirlbench.plugin.manager import get_registry
+from hirlbench.sim.session import SessionConfig, run_session
+from hirlbench.sim.teaching import SessionContext, StepContext
 from hirlbench_teachers.scripted import (
     A_REF,
     BPrefTeacher,

@@ -9,8 +9,8 @@ from hirlbench import Demonstration, Feedback
 from hirlbench.data.features import compute_features
 from hirlbench.data.validate import validate
 from hirlbench.data.structure import decision_points
-from hirlbench.plugins import get_registry
-from hirlbench.session import SessionConfig, run_session
+from hirlbench.plugin.manager import get_registry
+from hirlbench.sim.session import SessionConfig, run_session
 
 REG = get_registry()
 TASKS = REG.names("tasks")

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.stats import fisher_exact, mannwhitneyu
 
-from hirlbench.stats import bootstrap_ci, bootstrap_ci_two_sample, fisher_success, mann_whitney
+from hirlbench.report.stats import bootstrap_ci, bootstrap_ci_two_sample, fisher_success, mann_whitney
 
 
 def test_bootstrap_ci_brackets_the_mean_and_records_how_it_was_made():

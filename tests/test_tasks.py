@@ -13,7 +13,7 @@ from gymnasium.utils.env_checker import check_env
 
 import hirlbench_panda
 from hirlbench import TaskSpec
-from hirlbench_panda.envs import make_task
+from hirlbench_panda.backends import make_task
 from hirlbench_panda.grid import GEOMETRIES, INTO_OBSTACLE, MOVED, OUT_OF_BOUNDS, mdp_for
 
 TASKS = ("reach", "reach_obstacle", "sequential")

@@ -23,7 +23,7 @@ with warnings.catch_warnings():  # Starlette >= 1.x prefers httpx2 for its test 
     from starlette.testclient import TestClient
 
 from hirlbench.data.validate import load_dataset
-from hirlbench.plugins import get_registry
+from hirlbench.plugin.manager import get_registry
 from hirlbench.teach.app import create_app
 from hirlbench.teach.record import DATA_FILE, Recorder, StudyFolderError
 from hirlbench.teach.study import Study, StudyConfig

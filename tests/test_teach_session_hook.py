@@ -7,8 +7,8 @@ import pytest
 
 from hirlbench import Demonstration, Feedback
 from hirlbench.data.schema import REQUIRED_COLUMNS
-from hirlbench.plugins import get_registry
-from hirlbench.session import SessionConfig, run_session
+from hirlbench.plugin.manager import get_registry
+from hirlbench.sim.session import SessionConfig, run_session
 
 
 class Scripted:

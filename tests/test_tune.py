@@ -11,9 +11,9 @@ from typer.testing import CliRunner
 
 from hirlbench.cli import app
 from hirlbench.data.catalog import Dataset
-from hirlbench.evaluate import split
-from hirlbench.plugins import get_registry
-from hirlbench.tune import TuneError, get_objective, macro_f1_objective, read_params_file, tune
+from hirlbench.fit.evaluate import split
+from hirlbench.plugin.manager import get_registry
+from hirlbench.fit.tune import TuneError, get_objective, macro_f1_objective, read_params_file, tune
 
 runner = CliRunner()
 

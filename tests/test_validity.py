@@ -11,9 +11,9 @@ import pytest
 
 from hirlbench.data.catalog import open_dataset
 from hirlbench.data.structure import decision_points
-from hirlbench.deploy import ContentPolicy, content_policies
-from hirlbench.evaluate import fit_and_score, fold_splits, participant_folds
-from hirlbench.plugins import get_registry
+from hirlbench.fit.deploy import ContentPolicy, content_policies
+from hirlbench.fit.evaluate import fit_and_score, fold_splits, participant_folds
+from hirlbench.plugin.manager import get_registry
 from hirlbench_metrics.realism import (
     KS_COMPONENTS,
     _ks_components,
@@ -73,7 +73,7 @@ class Counting:
 
 def test_deployed_models_are_fitted_on_decision_points_only(data):
     """The decision protocol fits each fold's model on its training participants' decision points."""
-    from hirlbench.registry import TeacherSpec
+    from hirlbench.plugin.registry import TeacherSpec
 
     spec = TeacherSpec(name="counting", factory=Counting, family="learned", description="counts rows")
     record, models = fit_and_score(spec, data, "decision", 0, folds=5)
@@ -87,8 +87,8 @@ def test_deployed_models_are_fitted_on_decision_points_only(data):
 
 
 def test_run_deploys_fold_k_models_only_in_fold_k_sessions(tmp_path):
-    from hirlbench.run import RunConfig, run_benchmark
-    from hirlbench.leaderboard import load_records
+    from hirlbench.run.execute import RunConfig, run_benchmark
+    from hirlbench.report.leaderboard import load_records
 
     config = RunConfig(teachers=["logistic", "none"], tasks=["reach"], sessions=10, backend="kinematic",
                        out=tmp_path / "run", folds=5)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from hirlbench.registry import UnknownNameError, unknown_message
+from hirlbench.plugin.registry import UnknownNameError, unknown_message
 
 
 @dataclass(frozen=True)
@@ -26,7 +26,7 @@ class Dataset:
 
 def resolve_dataset(name_or_path: str | None) -> tuple[str, Path]:
     """(name, file) for a registered dataset name, a file path, or None for the default dataset."""
-    from hirlbench.plugins import get_registry
+    from hirlbench.plugin.manager import get_registry
 
     reg = get_registry()
     if name_or_path is None:
@@ -51,7 +51,7 @@ def resolve_dataset(name_or_path: str | None) -> tuple[str, Path]:
 
 def open_dataset(name_or_path: str | None = None) -> Dataset:
     """Load and validate a dataset (registered name, path, or the default)."""
-    from hirlbench.plugins import get_registry
+    from hirlbench.plugin.manager import get_registry
 
     name, path = resolve_dataset(name_or_path)
     known_tasks = get_registry().names("tasks")

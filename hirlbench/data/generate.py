@@ -52,8 +52,8 @@ def run_job(job: SessionJob, teacher: str, backend: str) -> tuple[pd.DataFrame, 
     delay)) gets those as the optional :data:`GENERATOR_COLUMNS`; a demonstration's continuation
     rows are certain (p_demonstration 1).
     """
-    from hirlbench.plugins import get_registry
-    from hirlbench.session import run_session
+    from hirlbench.plugin.manager import get_registry
+    from hirlbench.sim.session import run_session
 
     reg = get_registry()
     env = reg.task(job.task).make(backend=backend)
@@ -130,12 +130,12 @@ def generate(
 ) -> dict:
     """Generate the dataset folder ``out_dir`` (data file, datacard, checksum); returns the card.
 
-    ``tasks`` default to the registry's :meth:`~hirlbench.registry.Registry.default_tasks`;
+    ``tasks`` default to the registry's :meth:`~hirlbench.plugin.registry.Registry.default_tasks`;
     ``teacher`` to the generator of the default dataset.
     """
     from joblib import Parallel, delayed
 
-    from hirlbench.plugins import get_registry
+    from hirlbench.plugin.manager import get_registry
 
     reg = get_registry()
     tasks = list(reg.default_tasks()) if tasks is None else tasks
@@ -145,7 +145,7 @@ def generate(
     from hirlbench.data.io import sha256_file, write_table
     from hirlbench.data.summary import summarize
     from hirlbench.data.validate import validate
-    from hirlbench.results import atomic_write_text, jsonable
+    from hirlbench.run.records import atomic_write_text, jsonable
 
     out = Path(out_dir)
     planned = plan_jobs(participants, seed, tasks)
@@ -221,7 +221,7 @@ CALIBRATION_TARGETS: tuple[tuple[str, str, Callable[[Any], bool], str], ...] = (
 
 
 def _registered_tasks() -> list[str]:
-    from hirlbench.plugins import get_registry
+    from hirlbench.plugin.manager import get_registry
 
     return get_registry().default_tasks()
 

@@ -83,7 +83,7 @@ def write_table(df: pd.DataFrame, path: str | os.PathLike[str]) -> Path:
         raise DatasetError(
             f"Cannot write {p}: the file name must end in .parquet, .pq or .csv to choose the format."
         )
-    from hirlbench.results import atomic_open
+    from hirlbench.run.records import atomic_open
 
     with atomic_open(p) as fh:
         if suffix in PARQUET_SUFFIXES:

@@ -1,6 +1,6 @@
 """Dataset summaries: label balance, budget use and session outcomes derived from the rows.
 
-Session outcomes follow docs/engine.md and :mod:`hirlbench.session`:
+Session outcomes follow docs/engine.md and :mod:`hirlbench.sim.session`:
 
 - **Done** when some episode ended with ``episode_success`` true on a row whose label is not
   ``demonstration`` (the goal was reached by a learner-chosen action); otherwise **Time**.
@@ -13,7 +13,7 @@ Session outcomes follow docs/engine.md and :mod:`hirlbench.session`:
   **feedback**: feedback rows; **interventions** = demonstrations + feedback.
 
 Both functions expect a frame that passed validation (:func:`hirlbench.data.validate.load_dataset`
-or rows built by :func:`hirlbench.session.run_session`).
+or rows built by :func:`hirlbench.sim.session.run_session`).
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import numpy as np
 import pandas as pd
 
 from hirlbench.data.schema import SCHEMA_VERSION
-from hirlbench.teaching import LABELS
+from hirlbench.sim.teaching import LABELS
 
 SESSION_COLUMNS: tuple[str, ...] = (
     "participant_id",

@@ -27,8 +27,8 @@ import pandas as pd
 from hirlbench.data.errors import DatasetError
 from hirlbench.data.io import CSV_SUFFIXES, FORMAT_ATTR, read_table
 from hirlbench.data.schema import COLUMNS, REQUIRED_COLUMNS
-from hirlbench.learner import N_ACTIONS
-from hirlbench.teaching import LABELS
+from hirlbench.sim.teaching import N_ACTIONS
+from hirlbench.sim.teaching import LABELS
 
 __all__ = ["DatasetError", "MAX_SHOWN", "coerce", "load_dataset", "validate"]
 

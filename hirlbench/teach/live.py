@@ -2,7 +2,7 @@
 
 :class:`Live` is the state one participant's worker thread and web requests share (under one
 condition variable): the frame on screen, the person's pending answer, the tab that owns the
-run. :class:`BrowserTeacher` is the teacher :func:`hirlbench.session.run_session` calls.
+run. :class:`BrowserTeacher` is the teacher :func:`hirlbench.sim.session.run_session` calls.
 At each decision point it publishes a frame — the camera image of the arm *before* the step,
 with the learner's chosen move drawn as an arrow — and waits up to the pace for an answer:
 
@@ -25,7 +25,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
-from hirlbench.teaching import Demonstration, Feedback, SessionContext, StepContext
+from hirlbench.sim.teaching import Demonstration, Feedback, SessionContext, StepContext
 from hirlbench.teach import view
 
 #: answers a participant's page can send

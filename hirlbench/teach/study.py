@@ -1,7 +1,7 @@
 """A teaching study: its settings, its participants, one worker thread per running session.
 
 Each participant runs the configured tasks in order; each task is one ordinary
-:func:`hirlbench.session.run_session` (pybullet backend, the study's budgets and time limit)
+:func:`hirlbench.sim.session.run_session` (pybullet backend, the study's budgets and time limit)
 whose teacher is the participant's browser (:class:`~hirlbench.teach.live.BrowserTeacher`). The
 worker thread of a session writes its rows as they happen and, when the session ends, validates
 the data file with the dataset validator and derives the session's outcome from the rows on
@@ -25,7 +25,7 @@ import pandas as pd
 
 from hirlbench.data.errors import DatasetError
 from hirlbench.data.summary import session_table
-from hirlbench.session import DEFAULT_DEMO_BUDGET, DEFAULT_FEEDBACK_BUDGET, SessionConfig, run_session
+from hirlbench.sim.session import DEFAULT_DEMO_BUDGET, DEFAULT_FEEDBACK_BUDGET, SessionConfig, run_session
 from hirlbench.teach.live import BrowserTeacher, Live, Refused, SessionStopped, row_writer
 from hirlbench.teach.record import Recorder
 

@@ -1,8 +1,9 @@
 """Built-in datasets: the bundled synthetic teaching datasets ``hirl-synth-v2`` (default) and ``hirl-synth-v1``.
 
-Each lives in a folder of this package (data file, datacard, checksum) and ships inside the
-wheel, found through :mod:`importlib.resources`, so a regular install finds them as an editable
-one does.
+Each lives in a folder of the repository's top-level ``datasets/`` (data file, datacard,
+checksum), reached through this package's symlink ``bundled -> ../../datasets`` and shipped
+inside the wheel as this package's data (``pyproject.toml``), found through
+:mod:`importlib.resources`, so a regular install finds them as an editable one does.
 """
 
 from importlib.resources import files
@@ -10,8 +11,8 @@ from pathlib import Path
 
 from hirlbench import DatasetSpec, hookimpl
 
-#: this package's folder, which holds one folder per bundled dataset
-DATASETS_DIR = Path(str(files(__name__)))
+#: the folder of the bundled datasets (``datasets/`` of the repository), one folder per dataset
+DATASETS_DIR = (Path(str(files(__name__))) / "bundled").resolve()
 
 
 def _bundled(name: str, version: int, description: str, **extra) -> DatasetSpec:

@@ -17,8 +17,8 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from hirlbench.batch_rng import BlockUniforms, GreedyCache, TieBreaker, inverse_cdf
-from hirlbench.learner import GREEDY_TIE, N_ACTIONS
+from hirlbench.sim.rng import BlockUniforms, GreedyCache, TieBreaker, inverse_cdf
+from hirlbench.sim.learner import GREEDY_TIE, N_ACTIONS
 
 
 class TabularQParams:

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hirlbench.learner import GREEDY_TIE, N_ACTIONS
+from hirlbench.sim.learner import GREEDY_TIE, N_ACTIONS
 from hirlbench_learners.advise import BatchRow, BatchTabular, TabularQLearner, TabularQParams, boltzmann
 
 

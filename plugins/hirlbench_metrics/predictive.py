@@ -1,6 +1,6 @@
 """Predictive metrics: how well a decision model predicts the human labels (y_true, y_pred).
 
-Labels are the codes 0 none, 1 demonstration, 2 feedback. ``hirlbench.evaluate.scores`` calls
+Labels are the codes 0 none, 1 demonstration, 2 feedback. ``hirlbench.fit.evaluate.scores`` calls
 these registered functions for every predictive record, so the records and the registry share one
 definition of each.
 """

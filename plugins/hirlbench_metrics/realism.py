@@ -3,7 +3,7 @@
 Both arguments of every function here are lists of session dicts as they appear in records
 (docs/records.md): a ``session`` record, or one entry of a ``human`` record's ``sessions``. Each has
 ``metrics`` (outcome, time to completion, attempts, ...) and ``trace`` (from
-``hirlbench.results.session_trace``: the normalised progress of every demonstration start and
+``hirlbench.run.records.session_trace``: the normalised progress of every demonstration start and
 every feedback signal, and their counts). Intervention counts and times are read from ``trace``
 because one function made the trace of both sides; ``metrics`` is the fallback for counts.
 
@@ -237,7 +237,7 @@ def realism_score(sim: Sequence[Mapping[str, Any]], human: Sequence[Mapping[str,
 def _prepare_score(sim: Sequence[Mapping[str, Any]], human: Sequence[Mapping[str, Any]]):
     """``realism_score`` of resamples given as index arrays, ``f(i_sim, i_human)``: the same value
     as ``realism_score([sim[i] for i in i_sim], [human[j] for j in i_human])``, each session's
-    numbers extracted once (``hirlbench.stats.bootstrap_ci_two_sample`` uses it)."""
+    numbers extracted once (``hirlbench.report.stats.bootstrap_ci_two_sample`` uses it)."""
     s, h = _Sessions(sim), _Sessions(human)
 
     def score(i_sim: np.ndarray, i_human: np.ndarray) -> float:
@@ -261,9 +261,9 @@ def realism_ci(
 
     The percentile interval is centred on the estimate and clipped to [0, 1]: resampling
     duplicates sessions, which inflates every KS statistic, so the plain percentile interval
-    would sit below the score it is meant to bracket (``hirlbench.stats.bootstrap_ci_two_sample``).
+    would sit below the score it is meant to bracket (``hirlbench.report.stats.bootstrap_ci_two_sample``).
     """
-    from hirlbench.stats import bootstrap_ci_two_sample
+    from hirlbench.report.stats import bootstrap_ci_two_sample
 
     return bootstrap_ci_two_sample(
         sim, human, realism_score, confidence=confidence, n_resamples=n_resamples, seed=seed,

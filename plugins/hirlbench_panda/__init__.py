@@ -10,10 +10,10 @@ from __future__ import annotations
 import gymnasium
 
 from hirlbench import TaskSpec, hookimpl
+from hirlbench_panda.backends import BACKENDS
 from hirlbench_panda.grid import GEOMETRIES
 
-FACTORY = "hirlbench_panda.envs:make_task"
-BACKENDS = ("pybullet", "kinematic")
+FACTORY = "hirlbench_panda.backends:make_task"
 
 #: name -> (gymnasium id, one-line description, tags)
 TASKS: dict[str, tuple[str, str, tuple[str, ...]]] = {

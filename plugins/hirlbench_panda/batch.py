@@ -340,7 +340,7 @@ def compare_with_single_env(
     ``physically_blocked`` moves (which the grid cannot model), and, to show every branch of the
     rule was exercised, ``goals``, ``truncations`` and ``blocked_by_grid`` moves.
     """
-    from hirlbench_panda.envs import make_task
+    from hirlbench_panda.backends import make_task
 
     actions = expert_biased_actions(task, n_copies, moves, seed)
     batch = BatchGridEnv(task, n_copies)

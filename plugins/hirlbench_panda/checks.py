@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from hirlbench_panda.envs import BACKENDS
+from hirlbench_panda.backends import BACKENDS
 
 
 def check_task(name: str, *, moves: int = 2000, seed: int = 0) -> list[dict[str, Any]]:

@@ -18,9 +18,6 @@ from gymnasium import spaces
 
 from hirlbench_panda.grid import MOVED, N_ACTIONS, GridMDP, mdp_for
 
-BACKENDS: tuple[str, ...] = ("pybullet", "kinematic")
-
-
 class GridEnv(gym.Env):
     """A hirlbench task on the grid MDP without physics (the ``kinematic`` backend).
 
@@ -177,14 +174,3 @@ class GridEnv(gym.Env):
             "subgoal": self._subgoal,
             "subgoal_reached": reached,
         }
-
-
-def make_task(task: str = "reach", backend: str = "pybullet", **kwargs: Any) -> GridEnv:
-    """Build task ``task`` on ``backend`` ("pybullet" or "kinematic"); the TaskSpec and gym factory."""
-    if backend == "kinematic":
-        return GridEnv(task, **kwargs)
-    if backend == "pybullet":
-        from hirlbench_panda.pybullet_env import PandaGridEnv
-
-        return PandaGridEnv(task, **kwargs)
-    raise ValueError(f"unknown backend {backend!r}; choose one of: {', '.join(BACKENDS)}")

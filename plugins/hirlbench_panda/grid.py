@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from hirlbench.sim.teaching import N_ACTIONS
+
 Cell = tuple[int, int, int]
 
 #: Action index -> unit move in cells (0:+x, 1:-x, 2:+y, 3:-y, 4:+z, 5:-z).
@@ -24,7 +26,7 @@ MOVES: np.ndarray = np.array(
     [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=np.int64
 )
 ACTION_NAMES: tuple[str, ...] = ("+x", "-x", "+y", "-y", "+z", "-z")
-N_ACTIONS = 6
+assert len(MOVES) == len(ACTION_NAMES) == N_ACTIONS  # the contract's six moves
 
 #: Outcome of a move by the grid rule.
 MOVED, OUT_OF_BOUNDS, INTO_OBSTACLE = 0, 1, 2

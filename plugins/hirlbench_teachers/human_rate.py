@@ -1,5 +1,5 @@
 """The ``human_rate`` baseline: intervenes at random with the dataset's label rates, answering
-with the paper's content policy (:mod:`hirlbench.deploy`)."""
+with the paper's content policy (:mod:`hirlbench.fit.deploy`)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from typing import Any
 
 import numpy as np
 
-from hirlbench.deploy import answer
-from hirlbench.teaching import SessionContext, StepContext
+from hirlbench.fit.deploy import answer
+from hirlbench.sim.teaching import SessionContext, StepContext
 
 
 class HumanRateTeacher:
@@ -37,7 +37,7 @@ class HumanRateTeacher:
     @staticmethod
     def decide_batch(teachers: "list[HumanRateTeacher]", batch: Any) -> dict[int, Any]:
         """:meth:`decide` for many sessions: the label draws as one inverse-CDF step."""
-        from hirlbench.batch_rng import inverse_cdf
+        from hirlbench.sim.rng import inverse_cdf
 
         p = np.stack([t.p for t in teachers])
         labels = inverse_cdf(p, np.array([t.rng.random() for t in teachers]))

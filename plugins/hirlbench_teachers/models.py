@@ -29,7 +29,7 @@ from sklearn.base import BaseEstimator, ClassifierMixin, clone
 from sklearn.utils.class_weight import compute_sample_weight
 from sklearn.utils.validation import check_is_fitted, validate_data
 
-from hirlbench.teaching import DEMONSTRATION, FEEDBACK, NONE
+from hirlbench.sim.teaching import DEMONSTRATION, FEEDBACK, NONE
 
 CLASSES = np.array([NONE, DEMONSTRATION, FEEDBACK])
 

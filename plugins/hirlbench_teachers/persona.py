@@ -37,8 +37,8 @@ from typing import Any
 import numpy as np
 
 from hirlbench import Demonstration, Feedback, SessionContext, StepContext
-from hirlbench.batch_rng import BlockUniforms
-from hirlbench.teaching import DEMONSTRATION, FEEDBACK
+from hirlbench.sim.rng import BlockUniforms
+from hirlbench.sim.teaching import DEMONSTRATION, FEEDBACK, BatchAnswers
 from hirlbench_teachers.persona_base import PersonaBase
 from hirlbench_teachers.scripted import decide_with_rows, move_improvements
 
@@ -334,8 +334,6 @@ class _PersonaRows:
             self.ready[i] = True
 
     def decide(self, batch: Any, tables: Any, rows: np.ndarray) -> Any:
-        from hirlbench.engine import BatchAnswers
-
         m = len(rows)
         s, a = batch.state, batch.learner_action
         remaining = tables.value[s]

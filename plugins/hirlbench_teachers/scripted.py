@@ -21,18 +21,14 @@ from __future__ import annotations
 import math
 import weakref
 from collections import deque
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from hirlbench import Demonstration, Feedback, SessionContext, StepContext, TeacherSpec
-from hirlbench.batch_rng import BlockUniforms
+from hirlbench.sim.rng import BlockUniforms
 
-if TYPE_CHECKING:  # the engine imports pandas; registering the teachers must not (the CLI's start-up)
-    from hirlbench.engine import BatchAnswers
-from hirlbench.teaching import DEMONSTRATION, FEEDBACK
-
-N_ACTIONS = 6
+from hirlbench.sim.teaching import DEMONSTRATION, FEEDBACK, N_ACTIONS, BatchAnswers
 
 #: The reference advantage evaluative labels are judged against: halfway between a shortest-path
 #: move (A = 0) and one wasted move (A = -1). ``A - A_REF > 0`` means "good".
@@ -814,8 +810,6 @@ def decide_with_rows(teachers: list, batch: Any, owner: type, rows_class: type) 
     return st.decide(batch, tables, batch.sessions)
 
 
-def _answers(*args: Any) -> "BatchAnswers":
-    """A :class:`hirlbench.engine.BatchAnswers`, the engine imported when the first batch is answered."""
-    from hirlbench.engine import BatchAnswers
-
+def _answers(*args: Any) -> BatchAnswers:
+    """A :class:`hirlbench.sim.teaching.BatchAnswers` of the given arrays."""
     return BatchAnswers(*args)

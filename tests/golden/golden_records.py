@@ -35,7 +35,7 @@ DROPPED = ("wall_time_s", "git_commit", "packages", "key", "learner", "hirlbench
 
 
 def learned_teachers() -> list[str]:
-    from hirlbench.plugins import get_registry
+    from hirlbench.plugin.manager import get_registry
 
     return [s.name for s in get_registry().items("teachers") if s.family == "learned" and s.plugin == "hirlbench_teachers"]
 
@@ -56,8 +56,8 @@ def comparable(rec: dict) -> dict:
 
 def run(backend: str, teachers, tasks, decision: str = "argmax,sample", **config) -> dict[str, dict]:
     """Session records of a small run, by :func:`identity`, made comparable."""
-    from hirlbench.run import RunConfig, run_benchmark
-    from hirlbench.results import RecordStore
+    from hirlbench.run.execute import RunConfig, run_benchmark
+    from hirlbench.run.records import RecordStore
 
     with tempfile.TemporaryDirectory() as out:
         cfg = RunConfig(teachers=list(teachers), tasks=list(tasks), sessions=SESSIONS, seed=SEED,

@@ -1,0 +1,5 @@
+"""``python -m hirlbench.cli``."""
+
+from hirlbench.cli import main
+
+main()

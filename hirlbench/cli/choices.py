@@ -1,0 +1,103 @@
+"""The command line's choice options, as enums so that ``--help`` shows their allowed values.
+
+Fixed choices (executor, decision rule, protocol, ...) are defined here from the core's own
+constants. Choices that plugins define (the backends tasks declare, the registered task names)
+are read from the plugin registry once, when the command line is built, so a newly installed
+plugin's backend or task shows up in ``--help`` like a built-in one. Building those lists never
+raises: a plugin that fails to load is reported by the command that uses the registry.
+"""
+
+from __future__ import annotations
+
+import functools
+from enum import Enum
+
+from hirlbench.plugin.registry import KINDS
+
+
+class Executor(str, Enum):
+    """Where ``hirlbench run`` runs its sessions."""
+
+    loky = "loky"
+    dask = "dask"
+
+
+class Decision(str, Enum):
+    """How a learned teacher turns predicted probabilities into one decision."""
+
+    argmax = "argmax"
+    sample = "sample"
+    both = "argmax,sample"
+
+
+class FitRows(str, Enum):
+    """Which rows a deployed model is fitted on."""
+
+    decision = "decision"
+    all = "all"
+
+
+def _enum(name: str, values) -> type[Enum]:
+    return Enum(name, {v: v for v in values}, type=str)  # type: ignore[return-value]
+
+
+#: :data:`hirlbench.fit.evaluate.PROTOCOLS`, written out so that building the command line does not
+#: import pandas (tests/test_cli.py checks they agree)
+PROTOCOLS: tuple[str, ...] = ("paper", "grouped", "decision")
+
+#: ``hirlbench evaluate --protocol`` (``all`` = every protocol) and ``hirlbench tune --protocol``
+Protocol = _enum("Protocol", PROTOCOLS + ("all",))
+TuneProtocol = _enum("TuneProtocol", PROTOCOLS)
+#: ``hirlbench list KIND``
+Kind = _enum("Kind", KINDS)
+
+
+@functools.lru_cache(maxsize=1)
+def _registry():
+    from hirlbench.plugin.manager import get_registry
+
+    return get_registry()
+
+
+def task_names() -> list[str]:
+    """Every registered task, in registration order (the default task list of every command)."""
+    return _registry().default_tasks()
+
+
+def backend_names() -> list[str]:
+    """Every backend some registered task declares, in order of first appearance."""
+    seen: dict[str, None] = {}
+    for spec in _registry().items("tasks"):
+        seen.update(dict.fromkeys(spec.backends))
+    return list(seen)
+
+
+def default_backend() -> str | None:
+    """The first backend the first registered task declares (tasks list their reference backend first)."""
+    names = backend_names()
+    return names[0] if names else None
+
+
+Backend = _enum("Backend", backend_names())
+def objective_names() -> list[str]:
+    """``hirlbench tune --objective``: one per registered predictive metric (ranking ones first) and
+    the realism objective; the names of :func:`hirlbench.fit.tune.objectives` (tests/test_cli.py checks)."""
+    reg = _registry()
+    predictive = reg.ranking("predictive") + [m for m in reg.metrics_of("predictive") if m.rank is None]
+    return [m.name for m in predictive] + ["realism"]
+
+
+Objective = _enum("Objective", objective_names())
+
+
+def tasks_help(what: str = "Comma-separated tasks") -> str:
+    """Help text naming the registered tasks and the default (all of them)."""
+    names = task_names()
+    return f"{what}: {', '.join(names) or 'none registered'} (default: all; `hirlbench list tasks`)."
+
+
+def split_tasks(value: str | None) -> list[str]:
+    """``--tasks a,b`` as a list; None or empty means every registered task."""
+    if value is None:
+        return task_names()
+    return [t.strip() for t in value.split(",") if t.strip()]

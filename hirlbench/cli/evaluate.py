@@ -1,0 +1,167 @@
+"""`hirlbench evaluate`: fit learned teachers and score them per protocol (the paper's Table I)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Optional
+
+import typer
+from rich import box
+from rich.table import Table
+
+from hirlbench.cli.choices import Protocol
+from hirlbench.ui import console, fail, progress, registry
+
+PROTOCOL_HELP = "paper (random 80/20 over timesteps, as the paper), grouped (participants held out), decision (grouped, decision points only) or all"
+
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    from hirlbench.data.errors import DatasetError
+    from hirlbench.fit.evaluate import EvaluationError
+    from hirlbench.plugin.registry import UnknownNameError
+    from hirlbench.ui import UserError
+
+    return (DatasetError, EvaluationError, UnknownNameError, UserError)
+
+
+def _protocols(protocols: list[str]) -> list[str]:
+    from hirlbench.fit.evaluate import PROTOCOLS, check_protocol
+
+    if "all" in protocols:
+        return list(PROTOCOLS)
+    return [check_protocol(p) for p in dict.fromkeys(protocols or ["grouped"])]
+
+
+def _learned_specs(names: list[str], all_learned: bool) -> list[Any]:
+    from hirlbench.fit.evaluate import EvaluationError
+
+    reg = registry()
+    learned = [s for s in reg.items("teachers") if s.family == "learned"]
+    if all_learned:
+        return learned
+    if not names:
+        raise EvaluationError("name at least one --teacher (or pass --all for every learned teacher)")
+    specs = []
+    for name in dict.fromkeys(names):
+        spec = reg.teacher(name)
+        if spec.family != "learned":
+            raise EvaluationError(
+                f"teacher {name!r} is {spec.family}: only learned teachers have a decision model to fit "
+                f"(learned: {', '.join(s.name for s in learned)})"
+            )
+        specs.append(spec)
+    return specs
+
+
+def _params_by_teacher(files: list[Path], specs: list[Any]) -> dict[str, dict]:
+    """Params per teacher: tune's files apply to the teacher they name, plain mappings to all."""
+    from hirlbench.fit.evaluate import EvaluationError, resolve_params
+    from hirlbench.fit.tune import read_params_file
+
+    names = [s.name for s in specs]
+    out: dict[str, dict] = {name: {} for name in names}
+    for path in files:
+        teacher, params = read_params_file(path)
+        if teacher is not None and teacher not in out:
+            raise EvaluationError(
+                f"params file {str(path)!r} is for teacher {teacher!r}, which is not among --teacher {', '.join(names)}"
+            )
+        for name in [teacher] if teacher else names:
+            out[name].update(params)
+    for spec in specs:
+        resolve_params(spec, out[spec.name])  # an unknown parameter fails before any fit
+    return out
+
+
+def predictive_metrics() -> list[Any]:
+    """The registered predictive metrics, the ranking ones first (the columns of every Table I)."""
+    reg = registry()
+    return reg.ranking("predictive") + [m for m in reg.metrics_of("predictive") if m.rank is None]
+
+
+def short_label(metric: Any) -> str:
+    """A metric's name in Table I: its column label without the parenthesis, else its name in words."""
+    return metric.label.split(" (")[0] if metric.label else metric.name.replace("_", " ")
+
+
+def _table(records: list[dict], protocol: str) -> Table:
+    """The paper's Table I for one protocol; macro-F1 and balanced accuracy under each model name."""
+    first = records[0]
+    table = Table(
+        title=f"Table I - protocol {protocol}",
+        caption=(
+            f"dataset {first['dataset']} ({first['dataset_sha256'][:12]}), seed {first['seed']}, "
+            + (f"cross-fitted over {first['folds']} folds of participants (out-of-fold scores), "
+               f"train {first['n_train']:,} rows / {first['n_train_participants']} participants per fold, "
+               if first.get("folds") else f"train {first['n_train']:,} rows / {first['n_train_participants']} participants, ")
+            + f"test {first['n_test']:,} rows / {first['n_test_participants']} participants"
+        ),
+        title_justify="left",
+        caption_justify="left",
+        box=box.SIMPLE_HEAD,
+    )
+    table.add_column("Model", overflow="fold", min_width=15)
+    table.add_column("Class", no_wrap=True)
+    for col in ("Precision", "Recall", "F1", "Support"):
+        table.add_column(col, justify="right", no_wrap=True)
+    for i, rec in enumerate(records):
+        if i:
+            table.add_section()
+        name = f"{rec['teacher']} (ceiling)" if rec.get("reference") else rec["teacher"]
+        scores = [f"{short_label(m)} {rec[m.name]:.{m.digits}f}" for m in predictive_metrics() if m.name in rec]
+        if rec.get("fold_macro_f1_sd") is not None and scores:
+            scores[0] += f"; folds sd {rec['fold_macro_f1_sd']:.2f}"
+        model = [f"[bold]{name}[/]", *(f"[dim]{line}[/]" for line in scores)]
+        for label, (cls, row) in zip(model, rec["per_class"].items()):
+            table.add_row(
+                label, cls, f"{row['precision']:.2f}", f"{row['recall']:.2f}", f"{row['f1']:.2f}", f"{row['support']:,}"
+            )
+    return table
+
+
+def evaluate(
+    teacher: list[str] = typer.Option([], "--teacher", "-t", help="A learned teacher (repeat for several)."),
+    all_learned: bool = typer.Option(False, "--all", help="Every registered learned teacher."),
+    protocol: list[Protocol] = typer.Option([Protocol("grouped")], "--protocol", help=PROTOCOL_HELP + " (repeatable); grouped is the leaderboard's headline."),
+    dataset: Optional[str] = typer.Option(None, "--dataset", help="A registered dataset name or a file/folder path (default: the bundled dataset)."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Seed of the split and of the models."),
+    folds: int = typer.Option(5, "--folds", min=2, help="Cross-fitting folds over participants (grouped, decision)."),
+    params: list[Path] = typer.Option([], "--params", help="JSON params file: `hirlbench tune` output or a plain mapping (repeatable)."),
+    as_json: bool = typer.Option(False, "--json", help="Print the records as a JSON list."),
+) -> None:
+    """Fit learned teachers and score them: per-class precision/recall/F1 (the paper's Table I)."""
+    try:
+        from hirlbench.data.catalog import open_dataset
+        from hirlbench.fit.evaluate import evaluate_teacher, generator_record
+
+        protocols = _protocols([p.value for p in protocol])
+        specs = _learned_specs(teacher, all_learned)
+        overrides = _params_by_teacher(params, specs)
+        data = open_dataset(dataset)
+        records = []
+        with progress(transient=True) as bar:
+            task = bar.add_task("evaluating", total=len(specs) * len(protocols))
+            for proto in protocols:
+                for spec in specs:
+                    bar.update(task, description=f"{spec.name} / {proto}")
+                    records.append(evaluate_teacher(spec, data, proto, seed, params=overrides[spec.name] or None, folds=folds))
+                    bar.advance(task)
+                ceiling = generator_record(data, proto, seed, folds)
+                if ceiling is not None:
+                    records.append(ceiling)
+    except _user_errors() as exc:
+        fail(str(exc))
+    if as_json:
+        print(json.dumps(records, indent=2))
+        return
+    for proto in protocols:
+        console.print(_table([r for r in records if r["protocol"] == proto], proto))
+    if any(r.get("reference") for r in records):
+        console.print(
+            "generator (ceiling): a predictor that knows the generating process's true decision "
+            "probabilities (synthetic data only) - how far the features let any model get."
+        )
+    for rec in records:
+        if rec["sampler_fallback"]:
+            console.print(f"note: {rec['teacher']} ({rec['protocol']}): " + "; ".join(rec["sampler_fallback"]))

@@ -1,0 +1,40 @@
+"""`hirlbench leaderboard`: rebuild the leaderboard and figures from a run folder's records."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from hirlbench.ui import console, fail
+
+
+def leaderboard(
+    records_dir: Path = typer.Argument(Path("hirlbench-results"), help="A run folder with records.jsonl."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Where to write the leaderboard (default: the run folder)."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Bootstrap seed."),
+    as_json: bool = typer.Option(False, "--json", help="Print the files written and the leaderboard rows as one JSON object."),
+) -> None:
+    """Rebuild leaderboard.md/csv/json/html and the figures from the records alone."""
+    from hirlbench.cli.run import leaderboard_report
+    from hirlbench.report.leaderboard import build_leaderboard, gather_records, print_tables, stream_records
+
+    try:
+        gathered = gather_records(stream_records(records_dir))  # read (and checked) before anything is written
+    except ValueError as exc:
+        fail(str(exc))
+    if not gathered.n_records:
+        fail(f"no records in {str(records_dir)!r}; run `hirlbench run` first")
+    from hirlbench.run.outdir import FolderLock, check_output_folder, claim
+
+    target = check_output_folder(out or records_dir, what="--out" if out else "run folder")
+    with FolderLock(target):
+        claim(target)
+        result = build_leaderboard(gathered, target, seed=seed)
+    if as_json:
+        print(json.dumps(leaderboard_report(result), indent=2))
+        return
+    print_tables(result["rows"], console)
+    console.print(f"leaderboard and figures written to {target}/", highlight=False)

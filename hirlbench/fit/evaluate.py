@@ -1,0 +1,412 @@
+"""Predictive evaluation of learned teachers: protocols, fitting, and the paper's Table I scores.
+
+Protocols (docs/teachers-learned.md):
+
+- ``paper``: random stratified 80/20 split over timesteps, as in the paper. Neighbouring steps
+  of one session land on both sides, so it rewards memorising sessions.
+- ``grouped``: participants held out, **cross-fitted**: K folds over participants (``folds``,
+  default 5, stratified so every fold holds participants of every task); each fold's model is
+  fitted on the other folds and predicts its own fold, and the scores pool the out-of-fold
+  predictions of every participant (``fold_macro_f1`` gives their spread over folds).
+- ``decision``: ``grouped``, keeping only decision points: steps inside an ongoing demonstration
+  (whose label is implied by the step before) are left out of train and test.
+
+:func:`split` is the single 80/20 split (the paper's, or one held-out fifth of the participants),
+used by ``hirlbench tune``'s nested loops.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+import time
+from typing import Any, Mapping
+
+import numpy as np
+import pandas as pd
+
+from hirlbench.data.catalog import Dataset
+from hirlbench.errors import HirlbenchError
+from hirlbench.plugin.params import blame_params, check_built, check_params
+from hirlbench.data.structure import decision_points  # noqa: F401  (re-exported)
+from hirlbench.data.features import FEATURES, compute_features
+from hirlbench.plugin.registry import TeacherSpec, resolve
+from hirlbench.run.records import json_ready
+from hirlbench.sim.teaching import LABEL_CODES, LABELS
+
+PROTOCOLS: tuple[str, ...] = ("paper", "grouped", "decision")
+TEST_FRACTION = 0.2
+DEFAULT_FOLDS = 5
+#: which rows a deployed decision model is fitted on: decision points (default) or every row (the paper's)
+FIT_ROWS: tuple[str, ...] = ("decision", "all")
+
+
+class EvaluationError(HirlbenchError, ValueError):
+    """A user-facing problem with an evaluation request (protocol, params, data); one sentence."""
+
+
+# -- labels and decision points ----------------------------------------------------------------
+
+
+def label_codes(frame: pd.DataFrame) -> np.ndarray:
+    """The ``label`` column as codes 0 none, 1 demonstration, 2 feedback."""
+    codes = frame["label"].map(LABEL_CODES)
+    if codes.isna().any():
+        bad = frame.loc[codes.isna(), "label"].unique()[:3].tolist()
+        raise EvaluationError(f"label must be one of {', '.join(LABELS)}; found {bad}")
+    return codes.to_numpy(dtype=int)
+
+
+def check_protocol(protocol: str) -> str:
+    """``protocol`` if it is known, else an :class:`EvaluationError` naming the known ones."""
+    if protocol not in PROTOCOLS:
+        raise EvaluationError(f"unknown protocol {protocol!r}; choose one of {', '.join(PROTOCOLS)}")
+    return protocol
+
+
+def grouped_participants(frame: pd.DataFrame, seed: int) -> tuple[list[str], list[str]]:
+    """(train participants, test participants): a seeded 80/20 split of the sorted participant ids."""
+    participants = sorted(frame["participant_id"].astype(str).unique())
+    if len(participants) < 2:
+        raise EvaluationError(
+            f"holding out participants needs at least 2 participants, the dataset has {len(participants)}"
+        )
+    n_test = min(len(participants) - 1, max(1, round(TEST_FRACTION * len(participants))))
+    shuffled = np.random.default_rng(seed).permutation(len(participants))
+    test = sorted(participants[i] for i in shuffled[:n_test])
+    train = sorted(participants[i] for i in shuffled[n_test:])
+    return train, test
+
+
+def split(frame: pd.DataFrame, protocol: str, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(train row positions, test row positions) of ``frame`` under ``protocol``."""
+    check_protocol(protocol)
+    if protocol == "paper":
+        from sklearn.model_selection import train_test_split
+
+        labels = label_codes(frame)
+        counts = np.bincount(labels, minlength=len(LABELS))
+        if (counts[counts > 0] < 2).any():
+            raise EvaluationError("the paper protocol stratifies by label and needs at least 2 rows of each label")
+        train, test = train_test_split(
+            np.arange(len(frame)), test_size=TEST_FRACTION, stratify=labels, random_state=seed
+        )
+        return np.sort(train), np.sort(test)
+    train_p, test_p = grouped_participants(frame, seed)
+    in_test = frame["participant_id"].astype(str).isin(test_p).to_numpy()
+    keep = decision_points(frame) if protocol == "decision" else np.ones(len(frame), dtype=bool)
+    train, test = np.flatnonzero(keep & ~in_test), np.flatnonzero(keep & in_test)
+    overlap = set(frame["participant_id"].iloc[train]) & set(frame["participant_id"].iloc[test])
+    assert not overlap, f"participants on both sides of a grouped split: {sorted(overlap)[:3]}"
+    return train, test
+
+
+def participant_folds(frame: pd.DataFrame, folds: int = DEFAULT_FOLDS, seed: int = 0) -> list[list[str]]:
+    """``folds`` disjoint lists of participant ids covering every participant.
+
+    Stratified by the set of tasks a participant did: each stratum is shuffled (seeded) and dealt
+    round-robin, continuing where the previous stratum stopped, so every fold holds participants
+    of every task whenever a task has at least ``folds`` participants.
+    """
+    tasks_of = frame.groupby(frame["participant_id"].astype(str))["task"].agg(lambda t: tuple(sorted(set(map(str, t)))))
+    n = len(tasks_of)
+    if folds < 2:
+        raise EvaluationError(f"cross-fitting needs at least 2 folds, got {folds}")
+    if n < folds:
+        raise EvaluationError(f"{folds} folds need at least {folds} participants, the dataset has {n}")
+    rng = np.random.default_rng(seed)
+    out: list[list[str]] = [[] for _ in range(folds)]
+    k = 0
+    for _, group in sorted(tasks_of.groupby(tasks_of), key=lambda kv: kv[0]):
+        ids = sorted(group.index)
+        for i in rng.permutation(len(ids)):
+            out[k % folds].append(ids[i])
+            k += 1
+    return [sorted(f) for f in out]
+
+
+def fold_splits(
+    frame: pd.DataFrame, protocol: str, seed: int, folds: int = DEFAULT_FOLDS
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per fold: (train row positions, test row positions) of the cross-fitted ``protocol``."""
+    check_protocol(protocol)
+    if protocol == "paper":
+        return [split(frame, protocol, seed)]
+    keep = decision_points(frame) if protocol == "decision" else np.ones(len(frame), dtype=bool)
+    who = frame["participant_id"].astype(str)
+    out = []
+    for held in participant_folds(frame, folds, seed):
+        in_test = who.isin(held).to_numpy()
+        out.append((np.flatnonzero(keep & ~in_test), np.flatnonzero(keep & in_test)))
+    return out
+
+
+# -- building and fitting models ---------------------------------------------------------------
+
+
+def _factory_signature(spec: TeacherSpec) -> inspect.Signature | None:
+    try:
+        return inspect.signature(resolve(spec.factory))
+    except (TypeError, ValueError):
+        return None
+
+
+def resolve_params(spec: TeacherSpec, params: Mapping[str, Any] | None = None, seed: int = 0) -> dict:
+    """The factory keyword arguments of a fit: the spec's defaults, ``params``, and the seed.
+
+    ``random_state`` is the seed unless ``params`` sets it. An unknown parameter is an
+    :class:`EvaluationError` listing the teacher's parameters.
+    """
+    if spec.family != "learned":
+        raise EvaluationError(
+            f"teacher {spec.name!r} is {spec.family}, not learned: only learned teachers have a decision model to fit"
+        )
+    resolved = {**dict(spec.params), **dict(params or {})}
+    signature = _factory_signature(spec)
+    if signature is not None:
+        accepted = signature.parameters
+        takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in accepted.values())
+        unknown = [k for k in resolved if k not in accepted] if not takes_any else []
+        if unknown:
+            known = ", ".join(k for k in accepted if k != "random_state")
+            raise EvaluationError(
+                f"teacher {spec.name!r} has no parameter {unknown[0]!r}; its parameters are: {known}"
+            )
+        if "random_state" in accepted or takes_any:
+            resolved.setdefault("random_state", seed)
+    check_params(spec, params)  # types and finiteness against the declared defaults
+    return resolved
+
+
+def build_model(spec: TeacherSpec, params: Mapping[str, Any] | None = None, seed: int = 0) -> Any:
+    """An unfitted decision model of ``spec`` with :func:`resolve_params`."""
+    resolved = resolve_params(spec, params, seed)
+    with blame_params(spec, params or {}):
+        return resolve(spec.factory)(**resolved)
+
+
+def fit_teacher_model(
+    spec: TeacherSpec, frame: pd.DataFrame, params: Mapping[str, Any] | None = None, seed: int = 0
+) -> Any:
+    """``spec``'s decision model fitted on every row of ``frame`` (features via ``compute_features``)."""
+    model = build_model(spec, params, seed)
+    check_built(spec, model, params or {})
+    with blame_params(spec, params or {}):
+        model.fit(compute_features(frame), label_codes(frame))
+    return model
+
+
+# -- scores ------------------------------------------------------------------------------------
+
+
+def _importance_map(values: Any) -> dict[str, float] | None:
+    if values is None:
+        return None
+    values = np.asarray(values, dtype=float).ravel()
+    if values.shape != (len(FEATURES),):
+        return None
+    return {name: float(v) for name, v in zip(FEATURES, values)}
+
+
+def feature_importances(model: Any) -> dict | None:
+    """``{feature: value}``, ``{"stage1": {...}, "stage2": {...}}`` for layered models, or None."""
+    stages = {}
+    for stage in ("stage1", "stage2"):
+        try:
+            stages[stage] = _importance_map(getattr(model, f"{stage}_feature_importances_"))
+        except AttributeError:
+            continue
+    if stages:
+        return stages
+    try:
+        return _importance_map(model.feature_importances_)
+    except AttributeError:
+        return None
+
+
+def predictive_metrics(registry: Any = None) -> list[Any]:
+    """The registered predictive metrics, in registration order (their names are record fields)."""
+    if registry is None:
+        from hirlbench.plugin.manager import get_registry
+
+        registry = get_registry()
+    return registry.metrics_of("predictive")
+
+
+def headline_score(y_true: np.ndarray, y_pred: np.ndarray) -> float:
+    """The rank-1 registered predictive metric (macro-F1 for the built-ins) of one prediction."""
+    from hirlbench.plugin.manager import get_registry
+
+    return get_registry().headline("predictive")(y_true, y_pred)
+
+
+def scores(y_true: np.ndarray, y_pred: np.ndarray) -> dict:
+    """Per-class precision/recall/F1/support, every registered predictive metric, confusion matrix."""
+    from sklearn.metrics import confusion_matrix, precision_recall_fscore_support
+
+    codes = list(range(len(LABELS)))
+    precision, recall, f1, support = precision_recall_fscore_support(
+        y_true, y_pred, labels=codes, zero_division=0
+    )
+    return {
+        "per_class": {
+            name: {
+                "precision": float(precision[i]),
+                "recall": float(recall[i]),
+                "f1": float(f1[i]),
+                "support": int(support[i]),
+            }
+            for i, name in enumerate(LABELS)
+        },
+        **{m.name: m(y_true, y_pred) for m in predictive_metrics()},
+        "confusion_matrix": confusion_matrix(y_true, y_pred, labels=codes).tolist(),
+    }
+
+
+def _as_dataset(dataset: Dataset | pd.DataFrame) -> Dataset:
+    if isinstance(dataset, Dataset):
+        return dataset
+    return Dataset(name="frame", path="", sha256="", frame=dataset)
+
+
+def evaluate_teacher(spec: TeacherSpec, dataset: Dataset | pd.DataFrame, protocol: str, seed: int, **options: Any) -> dict:
+    """Fit ``spec`` on the protocol's training rows and score it on its test rows: one record
+    (``options``: ``params``, ``folds``, as :func:`fit_and_score`)."""
+    return fit_and_score(spec, dataset, protocol, seed, **options)[0]
+
+
+def fit_and_score(
+    spec: TeacherSpec,
+    dataset: Dataset | pd.DataFrame,
+    protocol: str,
+    seed: int,
+    params: Mapping[str, Any] | None = None,
+    folds: int = DEFAULT_FOLDS,
+) -> tuple[dict, list[Any]]:
+    """:func:`evaluate_teacher`'s record and the fitted models, one per fold (one for ``paper``).
+
+    Cross-fitted protocols pool the out-of-fold predictions; ``fold_participants`` lists each
+    fold's held-out participants, so fold ``k``'s model is deployed only against them.
+    """
+    data = _as_dataset(dataset)
+    frame = data.frame
+    resolved = resolve_params(spec, params, seed)
+    splits = fold_splits(frame, protocol, seed, folds)
+    X, y = compute_features(frame), label_codes(frame)
+    participants = frame["participant_id"].astype(str)
+    models, tests, preds, fold_f1, fit_seconds = [], [], [], [], 0.0
+    for train, test in splits:
+        if len(train) == 0 or len(test) == 0:
+            raise EvaluationError(f"the {protocol} split of dataset {data.name!r} left no rows on one side")
+        with blame_params(spec, params or {}):
+            model = resolve(spec.factory)(**resolved)
+        check_built(spec, model, params or {})
+        start = time.perf_counter()
+        with blame_params(spec, params or {}):
+            model.fit(X[train], y[train])
+        fit_seconds += time.perf_counter() - start
+        y_pred = np.asarray(model.predict(X[test])).astype(int)
+        models.append(model)
+        tests.append(test)
+        preds.append(y_pred)
+        fold_f1.append(headline_score(y[test], y_pred))
+    test_all = np.concatenate(tests)
+    pred_all = np.concatenate(preds)
+    cross = protocol != "paper"
+    return {
+        "kind": "predictive",
+        "teacher": spec.name,
+        "teacher_version": spec.version,
+        "plugin": spec.plugin,
+        "params": json_ready(resolved),
+        "protocol": protocol,
+        "seed": seed,
+        **_split_sizes(splits, test_all, participants, protocol),
+        **scores(y[test_all], pred_all),
+        "fold_macro_f1": [round(f, 4) for f in fold_f1] if cross else None,
+        "fold_macro_f1_sd": round(float(np.std(fold_f1)), 4) if cross else None,
+        "fold_participants": (
+            [sorted(participants.iloc[t].unique().tolist()) for t in tests] if cross else None
+        ),
+        "feature_importances": feature_importances(models[0]),
+        "sampler_fallback": sorted({m for model in models for m in getattr(model, "sampler_fallback_", [])}),
+        "fit_seconds": round(fit_seconds, 4),
+        "dataset": data.name,
+        "dataset_sha256": data.sha256,
+    }, models
+
+
+def _split_sizes(splits: list, test: np.ndarray, participants: pd.Series, protocol: str) -> dict:
+    """The size fields of a predictive record: folds, mean training rows/participants per fold, test totals."""
+    return {
+        "folds": len(splits) if protocol != "paper" else None,
+        "n_train": int(round(np.mean([len(tr) for tr, _ in splits]))),
+        "n_test": int(len(test)),
+        "n_train_participants": int(round(np.mean([participants.iloc[tr].nunique() for tr, _ in splits]))),
+        "n_test_participants": int(participants.iloc[test].nunique()),
+    }
+
+
+#: the optional per-row columns with the generating process's own decision probabilities
+GENERATOR_PROBABILITIES: tuple[str, str, str] = ("p_none", "p_demonstration", "p_feedback")
+_WEIGHT_GRID = np.geomspace(1.0, 200.0, 24)
+
+
+def _ceiling_weights(P: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Class weights ``w`` (none fixed at 1) maximising the headline predictive metric (macro-F1)
+    of ``argmax(P * w)`` on ``(P, y)``."""
+    from hirlbench.plugin.manager import get_registry
+
+    spec = get_registry().headline("predictive")
+    metric, sign = resolve(spec.fn), 1.0 if spec.higher_is_better else -1.0
+    best, best_w = -math.inf, np.ones(3)
+    for w_demo in _WEIGHT_GRID:
+        for w_fb in _WEIGHT_GRID:
+            w = np.array([1.0, w_demo, w_fb])
+            f1 = sign * metric(y, np.argmax(P * w, axis=1))
+            if f1 > best:
+                best, best_w = f1, w
+    return best_w
+
+
+def generator_record(
+    dataset: Dataset | pd.DataFrame, protocol: str, seed: int, folds: int = DEFAULT_FOLDS
+) -> dict | None:
+    """The predictive ceiling under ``protocol``: scores of a predictor that knows the generator's
+    true decision probabilities (synthetic data only; ``None`` when the file has no such columns).
+
+    It predicts ``argmax_k P_k * w_k``, the class weights ``w`` chosen on the protocol's training
+    rows to maximise macro-F1 (the rule a model with perfect probabilities would be tuned to),
+    and is scored on the same test rows as every model.
+    """
+    data = _as_dataset(dataset)
+    frame = data.frame
+    if not all(c in frame.columns for c in GENERATOR_PROBABILITIES):
+        return None
+    splits = fold_splits(frame, protocol, seed, folds)
+    P = frame[list(GENERATOR_PROBABILITIES)].to_numpy(dtype=float)
+    y = label_codes(frame)
+    tests, preds = [], []
+    for train, test in splits:
+        weights = _ceiling_weights(P[train], y[train])
+        tests.append(test)
+        preds.append(np.argmax(P[test] * weights, axis=1))
+    test = np.concatenate(tests)
+    participants = frame["participant_id"].astype(str)
+    return {
+        "kind": "predictive",
+        "teacher": "generator",
+        "reference": "generator ceiling (synthetic data only)",
+        "teacher_version": None,
+        "plugin": None,
+        "params": {"rule": "argmax(p * w), w per fold", "w": [round(float(v), 4) for v in weights]},
+        "protocol": protocol,
+        "seed": seed,
+        **_split_sizes(splits, test, participants, protocol),
+        **scores(y[test], np.concatenate(preds)),
+        "feature_importances": None,
+        "sampler_fallback": [],
+        "fit_seconds": 0.0,
+        "dataset": data.name,
+        "dataset_sha256": data.sha256,
+    }

@@ -1,0 +1,133 @@
+"""The runtime contracts plugins are written against, as typing Protocols (checked by :mod:`hirlbench.plugin.testing`).
+
+Nothing here is a base class to inherit from: a plugin's objects only need the members below
+(structural typing). ``isinstance`` works for the ``runtime_checkable`` ones.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping, Protocol, Sequence, runtime_checkable
+
+import numpy as np
+
+from hirlbench.sim.teaching import Decision, SessionContext, StepContext
+
+
+@runtime_checkable
+class Task(Protocol):
+    """A task environment: gymnasium's API plus what teachers and the session engine read."""
+
+    #: simulated seconds one move takes (the study's pace); features and timings use it
+    seconds_per_step: float
+    #: the session time limit in simulated seconds (the session ends Time after it)
+    session_time_limit: float
+    #: moves after which an episode is truncated
+    max_episode_steps: int
+
+    @property
+    def state_key(self) -> str:
+        """The discretised state (for the grid tasks ``"i,j,k"``, with ``"|g"`` for the target index)."""
+
+    def reset(self, *, seed: int | None = None, options: Mapping[str, Any] | None = None) -> tuple[Any, dict]:
+        """Start an episode (gymnasium); the same seed gives the same start."""
+
+    def step(self, action: int) -> tuple[Any, float, bool, bool, dict]:
+        """One of the six moves 0..5 (gymnasium): observation, reward (-1 per move), terminated, truncated, info."""
+
+    def distance_to_goal(self) -> float:
+        """Euclidean distance (m) from the end effector to the current target."""
+
+    def expert_action(self) -> int | None:
+        """One shortest-path move (obstacle-aware); None at the goal."""
+
+    def optimal_actions(self) -> list[int]:
+        """Every move that lies on some shortest path from the current state (teachers judge moves with it)."""
+
+    def optimal_path_length(self) -> int:
+        """Moves on a shortest path from the start state to the goal."""
+
+    def shortest_path_length(self) -> int:
+        """Moves left on a shortest path from the current state."""
+
+    def expert_path(self, max_len: int | None = None) -> list[int]:
+        """The expert's next moves from the current state (at most ``max_len``)."""
+
+    def geometry(self) -> dict[str, Any]:
+        """The task's fixed geometry, JSON-able, recorded with every result."""
+
+    def close(self) -> None:
+        """Release the backend (a pybullet client)."""
+
+
+@runtime_checkable
+class Learner(Protocol):
+    """One session's learner, built by ``LearnerSpec.factory(rng=..., **params)`` (docs/learners.md).
+
+    Optional members, used where present: ``receive_demonstration(s, a)``, ``q_values(s)``,
+    ``feedback_delta(s)``.
+    """
+
+    rng: np.random.Generator  #: the session's learner stream (swapped for the evaluation stream meanwhile)
+    params: Any  #: recorded in every result; teachers read ``params.gamma`` where it exists
+
+    def act(self, state: str) -> int:
+        """The action to take in ``state`` (drawn from ``rng``)."""
+
+    def action_probabilities(self, state: str) -> np.ndarray:
+        """The acting policy over the six moves."""
+
+    def greedy_action(self, state: str) -> int:
+        """The action of the post-session evaluation."""
+
+    def observe(self, s: str, a: int, r: float, s2: str, done: bool) -> None:
+        """Every executed move, demonstrated ones included."""
+
+    def receive_feedback(self, s: str, a: int, value: int) -> None:
+        """The teacher's +1 / -1 on the move just executed."""
+
+
+@runtime_checkable
+class Teacher(Protocol):
+    """A runtime teacher (``TeacherSpec(family="scripted").factory(**params)`` returns one)."""
+
+    def reset(self, session_context: SessionContext) -> None:
+        """A session starts: its context (task env, learner, budgets, the teacher's own ``rng``)."""
+
+    def decide(self, step_context: StepContext) -> Decision:
+        """None, ``Feedback(+1|-1)`` on the learner's chosen move, or ``Demonstration(moves)``.
+
+        Draw randomness only from ``session_context.rng``, so a session seed fixes every answer.
+        A teacher may also expose ``sources`` (a ``Counter`` of where its answers came from),
+        which runs record as ``content_sources``.
+        """
+
+
+class DecisionModel(Protocol):
+    """A learned teacher's model (``TeacherSpec(family="learned").factory(**params)``): scikit-learn style."""
+
+    def fit(self, X: np.ndarray, y: np.ndarray) -> "DecisionModel":
+        """Fit on the six features (``hirlbench.data.features.FEATURES``), labels 0 none, 1 demonstration, 2 feedback."""
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        """Labels 0/1/2 per row."""
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        """Probabilities of the three labels per row (rows sum to 1)."""
+
+
+class DownstreamMetric(Protocol):
+    """``MetricSpec(kind="downstream").fn``: one number per session from its ``metrics`` mapping (NaN if undefined)."""
+
+    def __call__(self, metrics: Mapping[str, Any]) -> float: ...
+
+
+class RealismMetric(Protocol):
+    """``MetricSpec(kind="realism").fn``: simulated sessions vs human sessions (dicts with ``metrics`` and ``trace``)."""
+
+    def __call__(self, sim: Sequence[Mapping[str, Any]], human: Sequence[Mapping[str, Any]]) -> float: ...
+
+
+class PredictiveMetric(Protocol):
+    """``MetricSpec(kind="predictive").fn``: true labels vs predicted labels."""
+
+    def __call__(self, y_true: Sequence[int], y_pred: Sequence[int]) -> float: ...

@@ -1,0 +1,167 @@
+"""Parameters of teachers checked against what they declare, before anything is fitted or written.
+
+:func:`check_params` is the one check of user-given parameters (``--params``, tune results,
+``evaluate``, ``run``): names must be declared (the spec's ``params`` or the factory's keyword
+arguments), values must be finite and of the declared default's type (an ``int`` default takes
+an int, a ``float`` default a number, a ``bool`` default a bool, a ``str`` default a str; a
+``None`` default anything). :func:`check_built` then asks a learned teacher's estimators
+(scikit-learn's own ``_validate_params``: ranges such as ``n_estimators >= 1``) and
+:func:`blame_params` re-raises a third-party parameter error caught around building or fitting
+as a :class:`~hirlbench.errors.ParamsError` naming the teacher and the parameter.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import inspect
+import math
+import re
+from typing import Any, Iterator, Mapping
+
+from hirlbench.errors import ParamsError
+
+
+def _signature_defaults(factory: Any) -> tuple[dict[str, Any], bool]:
+    """(keyword defaults of ``factory``, whether it takes ``**kwargs``); ({}, True) if unknown."""
+    try:
+        sig = inspect.signature(factory)
+    except (TypeError, ValueError):
+        return {}, True
+    takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in sig.parameters.values())
+    defaults = {
+        n: (p.default if p.default is not inspect.Parameter.empty else None)
+        for n, p in sig.parameters.items()
+        if p.kind in (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
+    }
+    return defaults, takes_any
+
+
+def declared_params(spec: Any) -> tuple[dict[str, Any], bool]:
+    """(name -> default of every parameter ``spec`` declares, whether it accepts any other name)."""
+    from hirlbench.plugin.registry import resolve
+
+    try:
+        factory = resolve(spec.factory)
+    except Exception:  # an unimportable factory is reported where it is built
+        return dict(spec.params), True
+    defaults, takes_any = _signature_defaults(factory)
+    return {**defaults, **dict(spec.params)}, takes_any
+
+
+def _kind(what: str, spec: Any) -> str:
+    return f"{what} {spec.name!r}"
+
+
+def _finite(value: Any) -> bool:
+    if isinstance(value, float):
+        return math.isfinite(value)
+    if isinstance(value, Mapping):
+        return all(_finite(v) for v in value.values())
+    if isinstance(value, (list, tuple)):
+        return all(_finite(v) for v in value)
+    return True
+
+
+def _type_problem(value: Any, default: Any) -> str | None:
+    """Why ``value`` does not fit the type of ``default`` (None when it fits)."""
+    if default is None or value is None:
+        return None
+    if isinstance(default, bool):
+        return None if isinstance(value, bool) else "must be true or false"
+    if isinstance(default, int):
+        return None if isinstance(value, int) and not isinstance(value, bool) else "must be an integer"
+    if isinstance(default, float):
+        return None if isinstance(value, (int, float)) and not isinstance(value, bool) else "must be a number"
+    if isinstance(default, str):
+        return None if isinstance(value, str) else "must be a string"
+    return None
+
+
+def check_params(spec: Any, params: Mapping[str, Any] | None, what: str = "teacher") -> dict[str, Any]:
+    """``params`` if every entry is declared by ``spec``, finite and of its default's type, else a ParamsError."""
+    if params is None:
+        return {}
+    if not isinstance(params, Mapping):
+        raise ParamsError(f"parameters of {_kind(what, spec)} must be a JSON object of name: value, got {type(params).__name__}")
+    declared, takes_any = declared_params(spec)
+    for name, value in params.items():
+        if not isinstance(name, str):
+            raise ParamsError(f"{_kind(what, spec)}: parameter names must be strings, got {name!r}")
+        if name not in declared and not takes_any:
+            known = ", ".join(k for k in declared if k != "random_state") or "none"
+            raise ParamsError(f"{_kind(what, spec)} has no parameter {name!r}; its parameters are: {known}")
+        if not _finite(value):
+            raise ParamsError(f"{_kind(what, spec)}: parameter {name!r} must be finite, got {value!r}")
+        problem = _type_problem(value, declared.get(name))
+        if problem:
+            raise ParamsError(
+                f"{_kind(what, spec)}: parameter {name!r} {problem} (like its default {declared[name]!r}), got {value!r}"
+            )
+    return dict(params)
+
+
+def _estimators(obj: Any, seen: set[int], depth: int = 0) -> Iterator[Any]:
+    """``obj`` and the estimators nested in its attributes, lists, tuples and dicts."""
+    if id(obj) in seen or depth > 6:
+        return
+    seen.add(id(obj))
+    if isinstance(obj, (list, tuple)):
+        for v in obj:
+            yield from _estimators(v, seen, depth + 1)
+        return
+    if isinstance(obj, dict):
+        for v in obj.values():
+            yield from _estimators(v, seen, depth + 1)
+        return
+    if hasattr(obj, "get_params") and hasattr(obj, "__dict__"):
+        yield obj
+        for v in vars(obj).values():
+            yield from _estimators(v, seen, depth + 1)
+
+
+def check_built(spec: Any, model: Any, params: Mapping[str, Any]) -> None:
+    """Ask every scikit-learn estimator inside ``model`` to validate its parameters (no fit)."""
+    with blame_params(spec, params):
+        for est in _estimators(model, set()):
+            validate = getattr(est, "_validate_params", None)
+            if callable(validate) and getattr(type(est), "_parameter_constraints", None) is not None:
+                validate()
+
+
+_SKLEARN_PARAM = re.compile(r"The '([^']+)' parameter of (\w+)")
+_GOT = re.compile(r"Got (.+?) instead")
+
+
+def _culprit(exc: BaseException, params: Mapping[str, Any]) -> str | None:
+    """The user parameter an error message is about, if it can be told."""
+    text = str(exc)
+    m = _SKLEARN_PARAM.search(text)
+    if m and m.group(1) in params:
+        return m.group(1)
+    got = _GOT.search(text)
+    if got:
+        for name, value in params.items():
+            if repr(value) == got.group(1) or str(value) == got.group(1):
+                return name
+    for name in params:
+        if re.search(rf"\b{re.escape(name)}\b", text):
+            return name
+    return m.group(1) if m else None
+
+
+@contextlib.contextmanager
+def blame_params(spec: Any, params: Mapping[str, Any], what: str = "teacher") -> Iterator[None]:
+    """Re-raise a parameter error of third-party code (building, validating, fitting) as a ParamsError."""
+    try:
+        yield
+    except ParamsError:
+        raise
+    except (ValueError, TypeError) as exc:
+        name = _culprit(exc, params)
+        is_param_error = type(exc).__name__ == "InvalidParameterError" or name is not None
+        if not is_param_error:
+            raise
+        message = " ".join(str(exc).split()).rstrip(".")
+        shown = f"parameter {name!r}" if name else "a parameter"
+        value = f" = {params[name]!r}" if name in params else ""
+        raise ParamsError(f"{_kind(what, spec)}: {shown}{value} is not valid: {message}") from exc

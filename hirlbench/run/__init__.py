@@ -1,0 +1,1 @@
+"""A benchmark run: its plan and jobs (``execute``), the output folder, and the records."""

@@ -1,0 +1,1 @@
+"""Developer tools: ``hirlbench bench``, the speed benchmark."""
