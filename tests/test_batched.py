@@ -19,7 +19,8 @@ from hirlbench.run.records import session_trace
 from hirlbench.sim.session import SessionConfig, run_session, run_sessions
 from hirlbench_panda.envs import GridEnv
 from hirlbench_teachers.persona import PersonaTeacher
-from hirlbench_teachers.scripted import BPrefTeacher, HuangTeacher
+from hirlbench_teachers.bpref import BPrefTeacher
+from hirlbench_teachers.huang import HuangTeacher
 
 REG = get_registry()
 TASKS = ("reach", "reach_obstacle", "sequential")

@@ -98,7 +98,8 @@ def test_vectorised_sessions_equal_scalar_kinematic_sessions(task, teacher):
 @pytest.mark.parametrize("teacher", ["oracle_mistake", "bpref_stoc", "bpref_mistake", "bpref_skip", "human_rate"])
 def test_run_plans_and_run_seeds_give_the_scalar_sessions(teacher):
     """As `hirlbench run` would call it: a TeacherPlan, SeedSequence seeds, the content policy in extra."""
-    from hirlbench.run.execute import TeacherPlan, session_seed
+    from hirlbench.run.keys import session_seed
+    from hirlbench.run.plan import TeacherPlan
 
     spec = REG.teacher(teacher)
     plan = TeacherPlan(teacher, 1, "scripted", spec.plugin, dict(spec.params), "scripted")
@@ -241,7 +242,7 @@ def test_learned_teacher_calls_predict_proba_once_per_step_and_equals_the_scalar
 
 
 def test_a_run_plan_with_the_content_policy_in_extra_is_accepted(tiny_plan):
-    from hirlbench.run.execute import TeacherPlan
+    from hirlbench.run.plan import TeacherPlan
 
     plan = TeacherPlan("layered_rf", 1, "learned", "p", {}, "argmax", tiny_plan.predictor)
     a = run_sessions_vectorised("reach", plan, range(3), SessionConfig(time_limit_s=60),

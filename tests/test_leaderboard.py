@@ -351,7 +351,21 @@ def test_print_tables_shows_every_section_and_teacher(built):
         assert f"{task} v1 · kinematic" in text
     for teacher in ("human_like v1", "layered_rf v1", "oracle v1", "none v1"):
         assert teacher in text
-    assert sum(line.startswith("│ —   │ human ") for line in text.splitlines()) == len(TASKS)
+    assert sum(line.lstrip().startswith("— human ") for line in text.splitlines()) == len(TASKS)
+
+
+def test_print_tables_fit_a_100_column_terminal_without_breaking_a_number(built):
+    import re
+
+    _, _, paths = built
+    console = Console(record=True, width=100)
+    print_tables(paths["rows"], console)
+    lines = console.export_text().splitlines()
+    assert max(len(line.rstrip()) for line in lines) <= 100
+    rows = [line for line in lines if re.match(r"\s*(\d+(–\d+)?|—) \S", line)]
+    assert rows, "no table row printed"
+    for line in rows:  # the realism interval is whole on its row: "0.54 [.42,.59]"
+        assert re.search(r"\d\.\d\d \[-?\.?\d*\.?\d+,-?\d*\.?\d+\]", line), line
 
 
 def test_print_tables_accepts_rows_read_back_from_json(built):

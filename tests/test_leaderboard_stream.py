@@ -16,13 +16,13 @@ from test_records_stream import _records, _write_in_chunks
 def test_the_streamed_leaderboard_equals_the_one_built_from_whole_records(tmp_path, monkeypatch):
     """The old path (every record loaded whole, groups holding full session records) and the streamed
     one (key order from the store, sessions reduced to metrics and trace) write the same bytes."""
-    import hirlbench.report.leaderboard as lb
+    import hirlbench.report.grouping as grouping
 
     folder = tmp_path / "run"
     _write_in_chunks(RecordStore(folder), _records())
     streamed = build_leaderboard(stream_records(folder), tmp_path / "streamed", seed=0, **FAST)
     with monkeypatch.context() as m:
-        m.setattr(lb, "_slim", lambda rec: rec)
+        m.setattr(grouping, "_slim", lambda rec: rec)
         whole = build_leaderboard(load_records(folder), tmp_path / "whole", seed=0, **FAST)
     assert any("status" in r for r in json.loads(whole["json"].read_text()))  # the failed rows are in
     for kind in ("md", "csv", "json", "html", "fig4", "fig5"):

@@ -181,7 +181,7 @@ def test_consolidating_holds_a_block_of_each_part_not_every_record(tmp_path):
 
 
 def test_outdir_recognises_the_parts_the_store_writes(tmp_path):
-    from hirlbench.run.execute import outdir
+    from hirlbench.run import outdir
     assert outdir._PART_RE.pattern == PART_NAME.pattern
     store = RecordStore(tmp_path)
     store.add_chunk(_records()[:3])

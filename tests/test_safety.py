@@ -544,7 +544,7 @@ def test_a_resumed_run_retries_the_failed_sessions(hb, tmp_path, bad_plugin_regi
     ("feedback", "expected None, Feedback or Demonstration"),
 ])
 def test_both_backends_refuse_the_same_answers(answer, message):
-    from hirlbench.run.execute import session_seed
+    from hirlbench.run.keys import session_seed
     from hirlbench.sim.teaching import InvalidDecision
     from hirlbench.plugin.manager import get_registry
     from hirlbench.sim.session import run_session
@@ -653,7 +653,7 @@ def test_the_session_plan_is_generated_lazily():
 
 
 def test_jobs_beyond_the_cores_are_capped_with_a_note(hb, tmp_path):
-    from hirlbench.run.execute import machine_cores
+    from hirlbench.run.config import machine_cores
 
     code, _out, err = hb("run", "--teacher", "none", *BASE, "--jobs", "999", "--out", tmp_path / "run")
     assert code == 0, err
@@ -915,7 +915,7 @@ def test_a_learner_plugin_that_raises_fails_only_its_own_sessions(tmp_path):
         import hirlbench.sim.session as sess
         config = RunConfig(teachers=["none"], learners=["advise", "clumsy"], tasks=["reach"], sessions=2,
                            backend="kinematic", out=tmp_path / "run")
-        run_benchmark(config)
+        run_benchmark(config, leaderboard=False)
     finally:
         plugins_module.get_registry = original
     records = load_records(tmp_path / "run")

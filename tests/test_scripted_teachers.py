@@ -17,19 +17,10 @@ from hirlbench_learners.advise import AdviseQLearner, LearnerParams
 from hirlbench.plugin.manager import get_registry
 from hirlbench.sim.session import SessionConfig, run_session
 from hirlbench.sim.teaching import SessionContext, StepContext
-from hirlbench_teachers.scripted import (
-    A_REF,
-    BPrefTeacher,
-    EarlyAdvisingOracle,
-    HuangTeacher,
-    ImportanceAdvisingOracle,
-    MistakeCorrectingOracle,
-    expert_advantages,
-    expert_importance,
-    learner_importance,
-    move_improvements,
-    successor_outcomes,
-)
+from hirlbench_teachers.bpref import BPrefTeacher
+from hirlbench_teachers.expert import A_REF, expert_advantages, expert_importance, learner_importance, move_improvements, successor_outcomes
+from hirlbench_teachers.huang import HuangTeacher
+from hirlbench_teachers.oracles import EarlyAdvisingOracle, ImportanceAdvisingOracle, MistakeCorrectingOracle
 
 MOVES = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]])
 

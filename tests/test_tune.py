@@ -13,7 +13,9 @@ from hirlbench.cli import app
 from hirlbench.data.catalog import Dataset
 from hirlbench.fit.evaluate import split
 from hirlbench.plugin.manager import get_registry
-from hirlbench.fit.tune import TuneError, get_objective, macro_f1_objective, read_params_file, tune
+from hirlbench.errors import ParamsError
+from hirlbench.fit.tune import TuneError, get_objective, macro_f1_objective, tune
+from hirlbench.plugin.params import read_params_file
 
 runner = CliRunner()
 
@@ -98,7 +100,7 @@ def test_params_files_take_tune_output_or_a_plain_mapping(tmp_path):
     assert read_params_file(plain) == (None, {"C": 2.0})
     bad = tmp_path / "bad.json"
     bad.write_text("[1, 2]")
-    with pytest.raises(TuneError, match="must hold a JSON object"):
+    with pytest.raises(ParamsError, match="must hold a JSON object"):
         read_params_file(bad)
 
 

@@ -9,36 +9,26 @@ raises: a plugin that fails to load is reported by the command that uses the reg
 
 from __future__ import annotations
 
-import functools
 from enum import Enum
 
+import typer
+
+from hirlbench.plugin.manager import get_registry
 from hirlbench.plugin.registry import KINDS
-
-
-class Executor(str, Enum):
-    """Where ``hirlbench run`` runs its sessions."""
-
-    loky = "loky"
-    dask = "dask"
-
-
-class Decision(str, Enum):
-    """How a learned teacher turns predicted probabilities into one decision."""
-
-    argmax = "argmax"
-    sample = "sample"
-    both = "argmax,sample"
-
-
-class FitRows(str, Enum):
-    """Which rows a deployed model is fitted on."""
-
-    decision = "decision"
-    all = "all"
+from hirlbench.run.config import EXECUTORS, FIT_ROWS
+from hirlbench.sim.teaching import DECISION_MODES
 
 
 def _enum(name: str, values) -> type[Enum]:
     return Enum(name, {v: v for v in values}, type=str)  # type: ignore[return-value]
+
+
+#: ``--decision``: how a learned teacher turns predicted probabilities into one decision
+Decision = _enum("Decision", DECISION_MODES)
+#: ``--executor``: where ``hirlbench run`` runs its sessions
+Executor = _enum("Executor", EXECUTORS)
+#: ``--fit-rows``: which rows a deployed model is fitted on
+FitRows = _enum("FitRows", FIT_ROWS)
 
 
 #: :data:`hirlbench.fit.evaluate.PROTOCOLS`, written out so that building the command line does not
@@ -52,22 +42,15 @@ TuneProtocol = _enum("TuneProtocol", PROTOCOLS)
 Kind = _enum("Kind", KINDS)
 
 
-@functools.lru_cache(maxsize=1)
-def _registry():
-    from hirlbench.plugin.manager import get_registry
-
-    return get_registry()
-
-
 def task_names() -> list[str]:
     """Every registered task, in registration order (the default task list of every command)."""
-    return _registry().default_tasks()
+    return get_registry().default_tasks()
 
 
 def backend_names() -> list[str]:
     """Every backend some registered task declares, in order of first appearance."""
     seen: dict[str, None] = {}
-    for spec in _registry().items("tasks"):
+    for spec in get_registry().items("tasks"):
         seen.update(dict.fromkeys(spec.backends))
     return list(seen)
 
@@ -82,7 +65,7 @@ Backend = _enum("Backend", backend_names())
 def objective_names() -> list[str]:
     """``hirlbench tune --objective``: one per registered predictive metric (ranking ones first) and
     the realism objective; the names of :func:`hirlbench.fit.tune.objectives` (tests/test_cli.py checks)."""
-    reg = _registry()
+    reg = get_registry()
     predictive = reg.ranking("predictive") + [m for m in reg.metrics_of("predictive") if m.rank is None]
     return [m.name for m in predictive] + ["realism"]
 
@@ -101,3 +84,19 @@ def split_tasks(value: str | None) -> list[str]:
     if value is None:
         return task_names()
     return [t.strip() for t in value.split(",") if t.strip()]
+
+
+def split_choices(values: list[str] | None, choices: type[Enum], option: str) -> list[str]:
+    """A repeatable option's values, each of which may be a comma list (``--decision argmax,sample``
+    or ``--decision argmax --decision sample``), in order and once each; a value outside
+    ``choices`` is refused in one sentence naming the option."""
+    allowed = [c.value for c in choices]
+    out: list[str] = []
+    for value in values or []:
+        for item in str(value).split(","):
+            item = item.strip()
+            if item not in allowed:
+                raise typer.BadParameter(f"{item!r} is not one of {', '.join(allowed)}", param_hint=option)
+            if item not in out:
+                out.append(item)
+    return out

@@ -7,10 +7,8 @@ from pathlib import Path
 from typing import Any, Optional
 
 import typer
-from rich import box
-from rich.table import Table
-
 from hirlbench.cli.choices import Protocol
+from hirlbench.report.tables import table_one
 from hirlbench.ui import console, fail, progress, registry
 
 PROTOCOL_HELP = "paper (random 80/20 over timesteps, as the paper), grouped (participants held out), decision (grouped, decision points only) or all"
@@ -55,69 +53,14 @@ def _learned_specs(names: list[str], all_learned: bool) -> list[Any]:
 
 
 def _params_by_teacher(files: list[Path], specs: list[Any]) -> dict[str, dict]:
-    """Params per teacher: tune's files apply to the teacher they name, plain mappings to all."""
-    from hirlbench.fit.evaluate import EvaluationError, resolve_params
-    from hirlbench.fit.tune import read_params_file
+    """Params per teacher (:func:`hirlbench.plugin.params.params_by_teacher`), checked before any fit."""
+    from hirlbench.fit.evaluate import resolve_params
+    from hirlbench.plugin.params import params_by_teacher
 
-    names = [s.name for s in specs]
-    out: dict[str, dict] = {name: {} for name in names}
-    for path in files:
-        teacher, params = read_params_file(path)
-        if teacher is not None and teacher not in out:
-            raise EvaluationError(
-                f"params file {str(path)!r} is for teacher {teacher!r}, which is not among --teacher {', '.join(names)}"
-            )
-        for name in [teacher] if teacher else names:
-            out[name].update(params)
+    out = params_by_teacher(files, [s.name for s in specs])
     for spec in specs:
         resolve_params(spec, out[spec.name])  # an unknown parameter fails before any fit
     return out
-
-
-def predictive_metrics() -> list[Any]:
-    """The registered predictive metrics, the ranking ones first (the columns of every Table I)."""
-    reg = registry()
-    return reg.ranking("predictive") + [m for m in reg.metrics_of("predictive") if m.rank is None]
-
-
-def short_label(metric: Any) -> str:
-    """A metric's name in Table I: its column label without the parenthesis, else its name in words."""
-    return metric.label.split(" (")[0] if metric.label else metric.name.replace("_", " ")
-
-
-def _table(records: list[dict], protocol: str) -> Table:
-    """The paper's Table I for one protocol; macro-F1 and balanced accuracy under each model name."""
-    first = records[0]
-    table = Table(
-        title=f"Table I - protocol {protocol}",
-        caption=(
-            f"dataset {first['dataset']} ({first['dataset_sha256'][:12]}), seed {first['seed']}, "
-            + (f"cross-fitted over {first['folds']} folds of participants (out-of-fold scores), "
-               f"train {first['n_train']:,} rows / {first['n_train_participants']} participants per fold, "
-               if first.get("folds") else f"train {first['n_train']:,} rows / {first['n_train_participants']} participants, ")
-            + f"test {first['n_test']:,} rows / {first['n_test_participants']} participants"
-        ),
-        title_justify="left",
-        caption_justify="left",
-        box=box.SIMPLE_HEAD,
-    )
-    table.add_column("Model", overflow="fold", min_width=15)
-    table.add_column("Class", no_wrap=True)
-    for col in ("Precision", "Recall", "F1", "Support"):
-        table.add_column(col, justify="right", no_wrap=True)
-    for i, rec in enumerate(records):
-        if i:
-            table.add_section()
-        name = f"{rec['teacher']} (ceiling)" if rec.get("reference") else rec["teacher"]
-        scores = [f"{short_label(m)} {rec[m.name]:.{m.digits}f}" for m in predictive_metrics() if m.name in rec]
-        if rec.get("fold_macro_f1_sd") is not None and scores:
-            scores[0] += f"; folds sd {rec['fold_macro_f1_sd']:.2f}"
-        model = [f"[bold]{name}[/]", *(f"[dim]{line}[/]" for line in scores)]
-        for label, (cls, row) in zip(model, rec["per_class"].items()):
-            table.add_row(
-                label, cls, f"{row['precision']:.2f}", f"{row['recall']:.2f}", f"{row['f1']:.2f}", f"{row['support']:,}"
-            )
-    return table
 
 
 def evaluate(
@@ -156,7 +99,7 @@ def evaluate(
         print(json.dumps(records, indent=2))
         return
     for proto in protocols:
-        console.print(_table([r for r in records if r["protocol"] == proto], proto))
+        console.print(table_one([r for r in records if r["protocol"] == proto], proto))
     if any(r.get("reference") for r in records):
         console.print(
             "generator (ceiling): a predictor that knows the generating process's true decision "

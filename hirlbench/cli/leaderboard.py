@@ -14,7 +14,7 @@ from hirlbench.ui import console, fail
 def leaderboard(
     records_dir: Path = typer.Argument(Path("hirlbench-results"), help="A run folder with records.jsonl."),
     out: Optional[Path] = typer.Option(None, "--out", help="Where to write the leaderboard (default: the run folder)."),
-    seed: int = typer.Option(0, "--seed", min=0, help="Bootstrap seed."),
+    seed: Optional[int] = typer.Option(None, "--seed", min=0, help="Bootstrap seed (default: the run's --seed, read from its records)."),
     as_json: bool = typer.Option(False, "--json", help="Print the files written and the leaderboard rows as one JSON object."),
 ) -> None:
     """Rebuild leaderboard.md/csv/json/html and the figures from the records alone."""
@@ -32,7 +32,7 @@ def leaderboard(
     target = check_output_folder(out or records_dir, what="--out" if out else "run folder")
     with FolderLock(target):
         claim(target)
-        result = build_leaderboard(gathered, target, seed=seed)
+        result = build_leaderboard(gathered, target, seed=gathered.seed or 0 if seed is None else seed)
     if as_json:
         print(json.dumps(leaderboard_report(result), indent=2))
         return

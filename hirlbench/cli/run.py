@@ -8,28 +8,11 @@ from typing import Any, List, Optional
 
 import typer
 
-from hirlbench.cli.choices import Backend, Decision, Executor, FitRows, default_backend, split_tasks, tasks_help
+from hirlbench.cli.choices import (
+    Backend, Decision, Executor, FitRows, default_backend, split_choices, split_tasks, tasks_help,
+)
 from hirlbench.sim.guard import DEFAULT_DECISION_TIME_LIMIT_S
 from hirlbench.ui import console, err_console, fail, progress, registry
-
-
-def _load_params(params_file: Optional[Path], teachers: list[str]) -> dict[str, dict]:
-    """--params FILE (read by the one params-file reader, tune's): teacher -> params."""
-    if params_file is None:
-        return {}
-    from hirlbench.fit.tune import TuneError, read_params_file
-
-    try:
-        owner, params = read_params_file(params_file)
-    except TuneError as exc:
-        fail(str(exc))
-    if owner is not None:
-        if owner not in teachers:
-            fail(f"--params file {str(params_file)!r} is for teacher {owner!r}, which is not in this run")
-        return {owner: params}
-    if len(teachers) == 1:
-        return {teachers[0]: params}
-    fail(f"--params file {str(params_file)!r} must be a `hirlbench tune` result or, with one --teacher, a JSON object of parameters")
 
 
 def run(
@@ -42,10 +25,10 @@ def run(
     sessions: int = typer.Option(30, "--sessions", min=1, help="Sessions per teacher and task."),
     seed: int = typer.Option(0, "--seed", min=0, help="Root seed (same seed, same numbers, whatever --jobs)."),
     dataset: Optional[str] = typer.Option(None, "--dataset", help="Dataset name or file (default: the bundled hirl-synth-v2)."),
-    decision: Decision = typer.Option(Decision.argmax, "--decision", help="Learned teachers: argmax (the paper's), sample, or argmax,sample for both."),
-    params_file: Optional[Path] = typer.Option(None, "--params", help="Teacher parameters (a `hirlbench tune` result)."),
+    decision: List[str] = typer.Option(["argmax"], "--decision", metavar="MODE[,MODE]", help="Learned teachers: argmax (the paper's) or sample (repeatable, or a comma list, for both)."),
+    params_files: List[Path] = typer.Option([], "--params", help="JSON params file: a `hirlbench tune` result (for the teacher it names) or a plain mapping (for every --teacher); repeatable, later files win."),
     backend: Backend = typer.Option(default_backend(), "--backend", help="The tasks' simulator (`hirlbench list tasks --json` shows each task's backends)."),
-    jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="Worker processes."),
+    jobs: Optional[int] = typer.Option(None, "--jobs", "-j", min=1, help="Worker processes for the fold fits and the sessions (default: every core, at most 8; the records are the same for any number)."),
     executor: Executor = typer.Option(Executor.loky, "--executor", help="loky (this machine) or dask (a Dask cluster, with --scheduler)."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Dask scheduler address (with --executor dask)."),
     out: Path = typer.Option(Path("hirlbench-results"), "--out", help="Output folder (hirlbench's own: a folder with other files is refused without --force)."),
@@ -64,6 +47,8 @@ def run(
     records, the others ran and the leaderboard marks it failed); 2: a mistake in the request,
     reported before anything was written.
     """
+    from hirlbench.report.leaderboard import print_tables
+    from hirlbench.report.tables import table_one
     from hirlbench.run.execute import RunConfig, run_benchmark
 
     reg = registry()
@@ -83,41 +68,30 @@ def run(
         fail("no registered task declares a backend; `hirlbench plugins` shows what loaded")
     config = RunConfig(
         teachers=names, tasks=task_list, sessions=sessions, seed=seed, dataset=dataset,
-        decision=decision.value, params=_load_params(params_file, names), backend=backend.value, jobs=jobs,
-        executor=executor.value, scheduler=scheduler, out=out, resume=resume, compiled=not no_compile,
-        folds=folds, fit_rows=fit_rows.value, force=force, decision_time_limit_s=decision_time_limit, learners=learners,
+        decision=split_choices(decision, Decision, "--decision"), params=_params(params_files, names),
+        backend=backend.value, jobs=jobs, executor=executor.value, scheduler=scheduler, out=out, resume=resume,
+        compiled=not no_compile, folds=folds, fit_rows=fit_rows.value, force=force,
+        decision_time_limit_s=decision_time_limit, learners=learners,
     )
-    reported: dict = {}
     with progress() as bar:
-        task_id = bar.add_task("checking inputs, fitting teachers", total=None)
-
-        def start(total: int) -> None:
-            bar.update(task_id, description="teaching sessions", total=total, completed=0)
-
-        gathered: list = []
-
-        def gather(records) -> None:  # the records as the run merges them: no second read of the file
-            from hirlbench.report.leaderboard import gather_records
-
-            gathered.append(gather_records(records))
-
-        def finish() -> None:  # under the folder's lock: the leaderboard is part of the run's output
-            bar.stop()
-            reported.update(_report(out, seed, quiet=as_json, gathered=gathered[0] if gathered else None))
-
-        summary = run_benchmark(config, on_start=start, on_done=lambda n: bar.advance(task_id, n), on_finish=finish,
-                                on_records=gather)
+        result = run_benchmark(config, _Bar(bar))
+    report = leaderboard_report(result.leaderboard)
     if as_json:
-        print(json.dumps({**summary, "leaderboard": reported}, indent=2, default=str))
-    for note in summary["notes"]:
+        print(json.dumps({**result.as_dict(), "leaderboard": report}, indent=2, default=str))
+    else:
+        for proto in dict.fromkeys(r["protocol"] for r in result.predictive):
+            console.print(table_one([r for r in result.predictive if r["protocol"] == proto], proto))
+        print_tables(result.leaderboard["rows"], console)
+        console.print(f"leaderboard and figures written to {out}/", highlight=False)
+    for note in result.notes:
         err_console.print(f"note: {note}", highlight=False)
     err_console.print(
-        f"{summary['sessions_run']} sessions run, {summary['sessions_skipped']} already done, "
-        f"{summary['seconds']} s; records: {summary['records']}",
+        f"{result.sessions_run} sessions run, {result.sessions_skipped} already done, "
+        f"{result.seconds} s on {result.jobs} worker(s); records: {result.records}",
         highlight=False,
     )
-    if summary["failures"]:
-        for f in summary["failures"]:
+    if result.failures:
+        for f in result.failures:
             err_console.print(
                 f"[bold red]failed:[/] teacher {f['teacher']!r} of plugin {f['plugin']!r} in {f['sessions']} "
                 f"session(s): {f['reason']}",
@@ -126,52 +100,28 @@ def run(
         raise typer.Exit(1)
 
 
-def _report(out: Path, seed: int, quiet: bool = False, gathered: Any = None) -> dict:
-    """Build the leaderboard from the folder's records (or what :func:`gather_records` already
-    gathered of them); print Table I and the tables unless ``quiet``."""
-    from hirlbench.report.leaderboard import build_leaderboard, gather_records, print_tables, stream_records
+def _params(files: list[Path], teachers: list[str]) -> dict[str, dict]:
+    """--params files as teacher -> params (only the teachers a file gives parameters to)."""
+    from hirlbench.plugin.params import params_by_teacher
 
-    if gathered is None:
-        gathered = gather_records(stream_records(out))  # one streamed pass; sessions kept as metrics + trace
-    if not quiet:
-        _print_table_one(gathered.predictive)
-    result = build_leaderboard(gathered, out, seed=seed)
-    if not quiet:
-        print_tables(result["rows"], console)
-        console.print(f"leaderboard and figures written to {out}/", highlight=False)
-    return leaderboard_report(result)
+    return {name: p for name, p in params_by_teacher(files, teachers).items() if p}
+
+
+class _Bar:
+    """The run's progress on a rich progress bar: fitting first, then the sessions."""
+
+    def __init__(self, bar: Any) -> None:
+        self.bar = bar
+        self.task = bar.add_task("checking inputs, fitting teachers", total=None)
+
+    def start(self, total: int) -> None:
+        self.bar.update(self.task, description="teaching sessions", total=total, completed=0)
+
+    def advance(self, n: int) -> None:
+        self.bar.advance(self.task, n)
 
 
 def leaderboard_report(result: dict) -> dict:
     """What ``--json`` prints of a built leaderboard: its files and the rows of leaderboard.json."""
     files = {k: str(v) for k, v in result.items() if isinstance(v, Path)}
-    return {"files": files, "rows": json.loads(Path(files["json"]).read_text())}
-
-
-def _print_table_one(records: list[dict]) -> None:
-    """The paper's Table I (grouped protocol) from the predictive records."""
-    from rich.table import Table
-
-    preds = [r for r in records if r.get("kind") == "predictive"]
-    if not preds:
-        return
-    first = preds[0]
-    table = Table(title=f"Table I: predicting human teaching decisions ({first['protocol']} protocol, "
-                        f"cross-fitted over {first.get('folds')} folds of participants: out-of-fold scores)",
-                  title_justify="left")
-    for col in ("model", "class", "precision", "recall", "F1"):
-        table.add_column(col, justify="left" if col in ("model", "class") else "right")
-    from hirlbench.sim.teaching import LABELS
-
-    from hirlbench.cli.evaluate import short_label
-
-    headline = registry().headline("predictive")
-    for rec in preds:
-        for i, cls in enumerate(LABELS):  # the paper's order: nothing, demonstration, feedback
-            m = rec["per_class"][cls]
-            table.add_row(rec["teacher"] if i == 0 else "", cls, f"{m['precision']:.2f}", f"{m['recall']:.2f}", f"{m['f1']:.2f}")
-        sd = rec.get("fold_macro_f1_sd")
-        table.add_row("", short_label(headline) + (f" (sd over folds {sd:.2f})" if sd is not None else ""), "", "",
-                      f"{rec[headline.name]:.{headline.digits}f}", end_section=True)
-    console.print(table)
-
+    return {"files": files, "rows": result["json_rows"]}

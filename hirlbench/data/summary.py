@@ -47,6 +47,23 @@ SESSION_COLUMNS: tuple[str, ...] = (
 )
 
 
+#: decimals of a trace's progress values and gaps (records keep them rounded)
+TRACE_DIGITS = 4
+
+
+def make_trace(demo_progress: list[float], feedback_progress: list[float], feedback_gaps: list[float]) -> dict[str, Any]:
+    """A session's trace (what realism and Fig. 5 read; docs/records.md): when demonstrations
+    started and feedback came, as session progress in [0, 1], the gaps between feedback events
+    (s), and the two counts. The one constructor for simulated and recorded sessions alike."""
+    return {
+        "demo_progress": demo_progress,
+        "feedback_progress": feedback_progress,
+        "feedback_gaps": feedback_gaps,
+        "demonstrations": len(demo_progress),
+        "feedback": len(feedback_progress),
+    }
+
+
 def session_table(df: pd.DataFrame) -> pd.DataFrame:
     """One row per session (in order of first appearance) with its outcomes derived from the rows.
 

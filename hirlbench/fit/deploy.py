@@ -27,9 +27,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from hirlbench.sim.teaching import DEMONSTRATION, FEEDBACK, Demonstration, Feedback, SessionContext, StepContext
-
-DECISION_MODES = ("argmax", "sample")
+from hirlbench.sim.teaching import (
+    DECISION_MODES, DEMONSTRATION, FEEDBACK, Demonstration, Feedback, SessionContext, StepContext,
+)
 MAX_DEMO_LENGTH = 12
 
 

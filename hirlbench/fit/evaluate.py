@@ -20,7 +20,7 @@ from __future__ import annotations
 import inspect
 import math
 import time
-from typing import Any, Mapping
+from typing import Any, Mapping, NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -37,8 +37,6 @@ from hirlbench.sim.teaching import LABEL_CODES, LABELS
 PROTOCOLS: tuple[str, ...] = ("paper", "grouped", "decision")
 TEST_FRACTION = 0.2
 DEFAULT_FOLDS = 5
-#: which rows a deployed decision model is fitted on: decision points (default) or every row (the paper's)
-FIT_ROWS: tuple[str, ...] = ("decision", "all")
 
 
 class EvaluationError(HirlbenchError, ValueError):
@@ -275,6 +273,23 @@ def evaluate_teacher(spec: TeacherSpec, dataset: Dataset | pd.DataFrame, protoco
     return fit_and_score(spec, dataset, protocol, seed, **options)[0]
 
 
+class FitResult(NamedTuple):
+    """What :func:`fit_and_score` returns: the predictive record, one fitted model per fold (one
+    for ``paper``), and the (train, test) row positions each was fitted and scored on."""
+
+    record: dict
+    models: list[Any]
+    splits: list[tuple[np.ndarray, np.ndarray]]
+
+
+def _fit_one(model: Any, X: np.ndarray, y: np.ndarray, spec: TeacherSpec, params: Mapping[str, Any]) -> tuple[Any, float]:
+    """Fit one fold's model; the model and its fit seconds (run in a worker when folds fit in parallel)."""
+    start = time.perf_counter()
+    with blame_params(spec, params):
+        model.fit(X, y)
+    return model, time.perf_counter() - start
+
+
 def fit_and_score(
     spec: TeacherSpec,
     dataset: Dataset | pd.DataFrame,
@@ -282,29 +297,44 @@ def fit_and_score(
     seed: int,
     params: Mapping[str, Any] | None = None,
     folds: int = DEFAULT_FOLDS,
-) -> tuple[dict, list[Any]]:
-    """:func:`evaluate_teacher`'s record and the fitted models, one per fold (one for ``paper``).
+    *,
+    features: np.ndarray | None = None,
+    n_jobs: int = 1,
+) -> FitResult:
+    """:func:`evaluate_teacher`'s record, the fitted models and their splits (:class:`FitResult`).
 
     Cross-fitted protocols pool the out-of-fold predictions; ``fold_participants`` lists each
     fold's held-out participants, so fold ``k``'s model is deployed only against them.
+    ``features``: the dataset's feature matrix if the caller has computed it already (the one
+    feature function's output); ``n_jobs`` > 1 fits the folds in that many processes (each fold's
+    model is built with its own parameters and seed, so the models are the same either way).
     """
     data = _as_dataset(dataset)
     frame = data.frame
     resolved = resolve_params(spec, params, seed)
     splits = fold_splits(frame, protocol, seed, folds)
-    X, y = compute_features(frame), label_codes(frame)
+    X = compute_features(frame) if features is None else features
+    y = label_codes(frame)
     participants = frame["participant_id"].astype(str)
-    models, tests, preds, fold_f1, fit_seconds = [], [], [], [], 0.0
+    built = []
     for train, test in splits:
         if len(train) == 0 or len(test) == 0:
             raise EvaluationError(f"the {protocol} split of dataset {data.name!r} left no rows on one side")
         with blame_params(spec, params or {}):
             model = resolve(spec.factory)(**resolved)
         check_built(spec, model, params or {})
-        start = time.perf_counter()
-        with blame_params(spec, params or {}):
-            model.fit(X[train], y[train])
-        fit_seconds += time.perf_counter() - start
+        built.append(model)
+    jobs = [(model, X[train], y[train]) for model, (train, _) in zip(built, splits)]
+    if n_jobs > 1 and len(jobs) > 1:
+        from joblib import Parallel, delayed
+
+        fitted = Parallel(n_jobs=min(n_jobs, len(jobs)), backend="loky")(
+            delayed(_fit_one)(m, Xt, yt, spec, params or {}) for m, Xt, yt in jobs)
+    else:
+        fitted = [_fit_one(m, Xt, yt, spec, params or {}) for m, Xt, yt in jobs]
+    models, tests, preds, fold_f1 = [], [], [], []
+    fit_seconds = sum(seconds for _, seconds in fitted)
+    for (model, _), (_, test) in zip(fitted, splits):
         y_pred = np.asarray(model.predict(X[test])).astype(int)
         models.append(model)
         tests.append(test)
@@ -313,7 +343,7 @@ def fit_and_score(
     test_all = np.concatenate(tests)
     pred_all = np.concatenate(preds)
     cross = protocol != "paper"
-    return {
+    return FitResult({
         "kind": "predictive",
         "teacher": spec.name,
         "teacher_version": spec.version,
@@ -333,7 +363,7 @@ def fit_and_score(
         "fit_seconds": round(fit_seconds, 4),
         "dataset": data.name,
         "dataset_sha256": data.sha256,
-    }, models
+    }, models, splits)
 
 
 def _split_sizes(splits: list, test: np.ndarray, participants: pd.Series, protocol: str) -> dict:

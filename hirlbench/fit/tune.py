@@ -107,7 +107,7 @@ def realism_objective(
     sessions by the registered realism score (the rank-1 realism metric); the objective is the
     mean over tasks.
     """
-    from hirlbench.run.execute import session_seed
+    from hirlbench.run.keys import session_seed
     from hirlbench.fit.compile import compile_model
     from hirlbench.fit.deploy import DeployedTeacher, content_policies
     from hirlbench.fit.evaluate import fit_and_score, grouped_participants
@@ -121,7 +121,7 @@ def realism_objective(
     inner = frame[frame["participant_id"].isin(outer_train)].reset_index(drop=True)
     inner_data = Dataset(name=dataset.name, path=dataset.path, sha256=dataset.sha256, frame=inner)
     folds = min(REALISM_FOLDS, inner["participant_id"].nunique())
-    record, models = fit_and_score(spec, inner_data, "decision", _inner_seed(seed, 0), params=dict(params) or None,
+    record, models, _ = fit_and_score(spec, inner_data, "decision", _inner_seed(seed, 0), params=dict(params) or None,
                                    folds=folds)
     who = inner["participant_id"].astype(str)
     deployed = [
@@ -375,23 +375,3 @@ def tune(
     path = out_dir / f"best-params-{spec.name}.json"
     atomic_write_text(path, json.dumps(record, indent=2) + "\n")
     return {**record, "path": str(path)}
-
-
-def read_params_file(path: str | Path) -> tuple[str | None, dict[str, Any]]:
-    """(teacher or None, params) from a params file: tune's format or a plain JSON mapping."""
-    path = Path(path)
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise TuneError(f"params file {str(path)!r} does not exist") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise TuneError(f"params file {str(path)!r} cannot be read ({exc})") from None
-    except json.JSONDecodeError as exc:
-        raise TuneError(f"params file {str(path)!r} is not valid JSON ({exc.msg} at line {exc.lineno})") from None
-    if not isinstance(data, dict):
-        raise TuneError(f"params file {str(path)!r} must hold a JSON object, not a {type(data).__name__}")
-    if "params" in data and "teacher" in data:
-        if not isinstance(data["params"], dict) or not isinstance(data["teacher"], str):
-            raise TuneError(f"params file {str(path)!r}: 'teacher' must be a name and 'params' an object")
-        return data["teacher"], dict(data["params"])
-    return None, data

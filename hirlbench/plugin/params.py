@@ -14,9 +14,11 @@ from __future__ import annotations
 
 import contextlib
 import inspect
+import json
 import math
 import re
-from typing import Any, Iterator, Mapping
+from pathlib import Path
+from typing import Any, Iterable, Iterator, Mapping, Sequence
 
 from hirlbench.errors import ParamsError
 
@@ -165,3 +167,42 @@ def blame_params(spec: Any, params: Mapping[str, Any], what: str = "teacher") ->
         shown = f"parameter {name!r}" if name else "a parameter"
         value = f" = {params[name]!r}" if name in params else ""
         raise ParamsError(f"{_kind(what, spec)}: {shown}{value} is not valid: {message}") from exc
+
+
+# -- parameter files ---------------------------------------------------------------------------
+
+
+def read_params_file(path: str | Path) -> tuple[str | None, dict[str, Any]]:
+    """(teacher or None, params) from a params file: ``hirlbench tune``'s format
+    (``{"teacher": NAME, "params": {...}}``) or a plain JSON mapping of parameters."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ParamsError(f"params file {str(path)!r} does not exist") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ParamsError(f"params file {str(path)!r} cannot be read ({exc})") from None
+    except json.JSONDecodeError as exc:
+        raise ParamsError(f"params file {str(path)!r} is not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    if not isinstance(data, dict):
+        raise ParamsError(f"params file {str(path)!r} must hold a JSON object, not a {type(data).__name__}")
+    if "params" in data and "teacher" in data:
+        if not isinstance(data["params"], dict) or not isinstance(data["teacher"], str):
+            raise ParamsError(f"params file {str(path)!r}: 'teacher' must be a name and 'params' an object")
+        return data["teacher"], dict(data["params"])
+    return None, data
+
+
+def params_by_teacher(files: Iterable[str | Path], teachers: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """Teacher -> parameters from ``--params`` files, in order (a later file's value wins): a
+    ``hirlbench tune`` result applies to the teacher it names (which must be one of
+    ``teachers``), a plain mapping to every one of ``teachers``. Teachers no file names get ``{}``."""
+    out: dict[str, dict[str, Any]] = {name: {} for name in teachers}
+    for path in files:
+        owner, params = read_params_file(path)
+        if owner is not None and owner not in out:
+            raise ParamsError(f"params file {str(path)!r} is for teacher {owner!r}, which is not among "
+                              f"--teacher {', '.join(teachers)}")
+        for name in [owner] if owner else teachers:
+            out[name].update(params)
+    return out

@@ -21,6 +21,7 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
+from hirlbench.plugin import manager
 from hirlbench.plugin.registry import DatasetSpec, MetricSpec, TaskSpec, TeacherSpec, resolve
 from hirlbench.sim.teaching import N_ACTIONS
 
@@ -31,12 +32,6 @@ class ContractError(AssertionError):
 
 def _fail(what: str, problem: str) -> None:
     raise ContractError(f"{what}: {problem}")
-
-
-def _registry():
-    from hirlbench.plugin.manager import get_registry
-
-    return get_registry()
 
 
 # -- teachers ----------------------------------------------------------------------------------
@@ -89,7 +84,7 @@ def check_teacher(spec: TeacherSpec, task: str | None = None, seed: int = 0, tim
     if spec.family == "learned":
         _check_learned(spec)
         return
-    reg = _registry()
+    reg = manager.get_registry()
     task = task or reg.default_tasks()[0]
     try:
         built = spec.build()
@@ -107,7 +102,7 @@ def _teacher_session(spec: TeacherSpec, task: str, seed: int, time_limit_s: floa
     from hirlbench.fit.deploy import content_policies
     from hirlbench.sim.session import SessionConfig, run_session
 
-    reg = _registry()
+    reg = manager.get_registry()
     task_spec = reg.task(task)
     env = task_spec.make(backend=task_spec.fastest_backend)
     extra = {}
@@ -245,7 +240,7 @@ def check_learner(spec: Any, seed: int = 0) -> None:
         json.dumps(params_dict(learner.params))
     except TypeError as exc:
         raise ContractError(f"learner {spec.name!r}: params are not JSON-able ({exc})") from None
-    res = run_sessions(_registry().default_tasks()[0], [_ProbeTeacher(), _ProbeTeacher()], [seed, seed + 1],
+    res = run_sessions(manager.get_registry().default_tasks()[0], [_ProbeTeacher(), _ProbeTeacher()], [seed, seed + 1],
                        SessionConfig(learner=spec, time_limit_s=30))
     if any(r["outcome"]["steps"] <= 0 for r in res):
         raise ContractError(f"learner {spec.name!r}: a session did not run")
@@ -314,7 +309,7 @@ def check_dataset(spec: DatasetSpec) -> None:
     if not Path(spec.path).exists():
         _fail(what, f"its file {spec.path!r} does not exist")
     try:
-        load_dataset(spec.path, known_tasks=_registry().names("tasks"))
+        load_dataset(spec.path, known_tasks=manager.get_registry().names("tasks"))
     except DatasetError as exc:
         _fail(what, str(exc))
 
@@ -335,5 +330,5 @@ def parametrize_with_checks(kind: str, items: Iterable[Any] | None = None):
     """
     import pytest
 
-    specs = list(items) if items is not None else _registry().items(kind)
+    specs = list(items) if items is not None else manager.get_registry().items(kind)
     return pytest.mark.parametrize("spec, check", [(s, CHECKS[kind]) for s in specs], ids=[s.name for s in specs])

@@ -84,9 +84,11 @@ def session_trace(rows: pd.DataFrame) -> dict[str, Any]:
     human sessions, so both sides of every realism comparison are computed alike.
     Progress is ``t_session / session length`` in [0, 1].
     """
+    from hirlbench.data.summary import TRACE_DIGITS, make_trace
+
     n = len(rows)
     if n == 0:
-        return {"demo_progress": [], "feedback_progress": [], "feedback_gaps": [], "demonstrations": 0, "feedback": 0}
+        return make_trace([], [], [])
     t = rows["t_session"].to_numpy(dtype=float)
     length = float(t.max()) if t.max() > 0 else 1.0
     label = rows["label"].to_numpy()
@@ -96,13 +98,8 @@ def session_trace(rows: pd.DataFrame) -> dict[str, Any]:
     starts = is_demo.copy()  # a demonstration row that does not continue the previous row's
     starts[1:] &= ~((demo_id[1:] == demo_id[:-1]) & (episode[1:] == episode[:-1]) & is_demo[:-1])
     fb = label == "feedback"
-    return {
-        "demo_progress": np.round(t[starts] / length, 4).tolist(),
-        "feedback_progress": np.round(t[fb] / length, 4).tolist(),
-        "feedback_gaps": np.round(np.diff(t[fb]), 4).tolist(),
-        "demonstrations": int(starts.sum()),
-        "feedback": int(fb.sum()),
-    }
+    return make_trace(np.round(t[starts] / length, TRACE_DIGITS).tolist(), np.round(t[fb] / length, TRACE_DIGITS).tolist(),
+                      np.round(np.diff(t[fb]), TRACE_DIGITS).tolist())
 
 
 def human_sessions(frame: pd.DataFrame) -> list[dict[str, Any]]:

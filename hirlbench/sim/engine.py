@@ -32,6 +32,7 @@ import pandas as pd
 
 from hirlbench.data.features import FEATURES, compute_features
 from hirlbench.data.schema import REQUIRED_COLUMNS
+from hirlbench.data.summary import TRACE_DIGITS, make_trace
 from hirlbench.sim.teaching import (
     DEMONSTRATION, FEEDBACK, LABELS, BatchAnswers, Demonstration, Feedback, StepContext, batched_decide, check_answers,
     validate_decision,
@@ -542,23 +543,17 @@ def _traces(n, session_step, sps, demo_events, fb_events) -> list[dict[str, Any]
     length = np.where(t_max > 0, t_max, 1.0)
     d_who, d_when, d_cuts = _by_session(n, demo_events)
     f_who, f_when, f_cuts = _by_session(n, fb_events)
-    demo = np.round(d_when / length[d_who], 4).tolist()
-    fb = np.round(f_when / length[f_who], 4).tolist()
-    gaps = np.round(np.diff(f_when), 4).tolist()  # across a session boundary too: those are never cut out
+    demo = np.round(d_when / length[d_who], TRACE_DIGITS).tolist()
+    fb = np.round(f_when / length[f_who], TRACE_DIGITS).tolist()
+    gaps = np.round(np.diff(f_when), TRACE_DIGITS).tolist()  # across a session boundary too: those are never cut out
     d_cuts, f_cuts = d_cuts.tolist(), f_cuts.tolist()
     out = []
     for i in range(n):
         if steps[i] == 0:
-            out.append({"demo_progress": [], "feedback_progress": [], "feedback_gaps": [], "demonstrations": 0, "feedback": 0})
+            out.append(make_trace([], [], []))
             continue
         d0, d1, f0, f1 = d_cuts[i], d_cuts[i + 1], f_cuts[i], f_cuts[i + 1]
-        out.append({
-            "demo_progress": demo[d0:d1],
-            "feedback_progress": fb[f0:f1],
-            "feedback_gaps": gaps[f0:max(f1 - 1, f0)],
-            "demonstrations": d1 - d0,
-            "feedback": f1 - f0,
-        })
+        out.append(make_trace(demo[d0:d1], fb[f0:f1], gaps[f0:max(f1 - 1, f0)]))
     return out
 
 

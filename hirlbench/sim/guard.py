@@ -21,8 +21,10 @@ import threading
 import time
 from typing import Any
 
-from hirlbench.errors import HirlbenchError, PluginError
-from hirlbench.sim.teaching import BatchAnswers, InvalidDecision, batched_decide, check_answers, validate_decision
+from hirlbench.errors import PluginError
+from hirlbench.sim.teaching import (
+    BatchAnswers, InvalidDecision, batched_decide, check_answers, short_repr, validate_decision,
+)
 
 #: seconds one ``decide`` call may take before the teacher's session fails (``--decision-time-limit``)
 DEFAULT_DECISION_TIME_LIMIT_S = 10.0
@@ -109,30 +111,8 @@ class GuardedTeacher:
             raise self.fail(f"reset raised {type(exc).__name__}: {_one_line(exc)}") from exc
 
     def _timed(self, what: str, limit: float | None, call: Any, *args: Any, call_no: int | None = None) -> Any:
-        """``call(*args)`` within ``limit`` seconds (None: no limit).
-
-        Where the watchdog runs, a call past its deadline is interrupted; elsewhere it is measured
-        when it returns. A timeout, an exception or an over-long call raises :meth:`fail` with a
-        sentence naming ``what`` (and ``call_no``, when given).
-        """
-        started = time.monotonic()
-        try:
-            if self._watch and limit is not None:
-                _WATCHDOG.call += 1
-                _WATCHDOG.deadline = started + limit
-            try:
-                result = call(*args)
-            finally:
-                _WATCHDOG.deadline = None
-        except _DecisionTimeout:
-            raise self.fail(f"{what} took longer than the time limit of {limit:g} s{_nth(call_no)}") from None
-        except Exception as exc:
-            raise self.fail(f"{what} raised {type(exc).__name__}: {_one_line(exc)}{_nth(call_no)}") from exc
-        if limit is not None:
-            elapsed = time.monotonic() - started
-            if elapsed > limit:
-                raise self.fail(f"{what} took {elapsed:.3g} s, over the time limit of {limit:g} s{_nth(call_no)}")
-        return result
+        """``call(*args)`` within ``limit`` seconds (None: no limit): :func:`timed_call`."""
+        return timed_call(what, limit, call, args, watch=self._watch, fail=self.fail, call_no=call_no)
 
     def decide(self, step_context: Any) -> Any:
         self.calls += 1
@@ -206,11 +186,11 @@ class GuardedPredictor:
             if arr is None or arr.ndim != 2 or arr.shape[1] != 3 or (rows is not None and arr.shape[0] != rows) \
                     or not np.isfinite(arr).all() or (arr < -1e-9).any() or (arr > 1 + 1e-9).any():
                 raise PluginError(self.plugin, self.name,
-                                  f"predict_proba returned {_short_repr(out)}; expected one row of 3 probabilities per input row")
+                                  f"predict_proba returned {short_repr(out)}; expected one row of 3 probabilities per input row")
             return out
         arr = np.asarray(out) if _numeric(out) else None
         if arr is None or not np.isin(arr, (0, 1, 2)).all() or (attr == "predict_label" and arr.ndim != 0):
-            raise PluginError(self.plugin, self.name, f"{attr} returned {_short_repr(out)}; expected label codes 0, 1 or 2")
+            raise PluginError(self.plugin, self.name, f"{attr} returned {short_repr(out)}; expected label codes 0, 1 or 2")
         return out
 
 
@@ -236,6 +216,36 @@ def guarded_factory(spec: Any, params: dict[str, Any], time_limit_s: float | Non
     return build
 
 
+def timed_call(what: str, limit: float | None, call: Any, args: tuple, *, watch: bool, fail: Any,
+               call_no: int | None = None, passthrough: tuple[type[BaseException], ...] = ()) -> Any:
+    """``call(*args)`` within ``limit`` seconds (None: no limit), for every guard of a plugin's calls.
+
+    Where the watchdog runs (``watch``), a call past its deadline is interrupted; elsewhere it is
+    measured when it returns. A timeout, an exception (other than ``passthrough`` ones) or an
+    over-long call raises ``fail(reason)`` with a sentence naming ``what`` (and ``call_no``).
+    """
+    started = time.monotonic()
+    try:
+        if watch and limit is not None:
+            _WATCHDOG.call += 1
+            _WATCHDOG.deadline = started + limit
+        try:
+            result = call(*args)
+        finally:
+            _WATCHDOG.deadline = None
+    except _DecisionTimeout:
+        raise fail(f"{what} took longer than the time limit of {limit:g} s{_nth(call_no)}") from None
+    except passthrough:
+        raise
+    except Exception as exc:  # noqa: BLE001 - a plugin's failure is reported, not propagated
+        raise fail(f"{what} raised {type(exc).__name__}: {_one_line(exc)}{_nth(call_no)}") from exc
+    if limit is not None:
+        elapsed = time.monotonic() - started
+        if elapsed > limit:
+            raise fail(f"{what} took {elapsed:.3g} s, over the time limit of {limit:g} s{_nth(call_no)}")
+    return result
+
+
 def _one_line(exc: BaseException) -> str:
     text = " ".join(str(exc).split()) or type(exc).__name__
     return text if len(text) <= 200 else text[:197] + "..."
@@ -257,34 +267,13 @@ class GuardedLearners:
         self.inner, self.spec = inner, spec
         self._watch = _WATCHDOG.start(self.time_limit_s)
 
-    def _fail(self, reason: str):
-        from hirlbench.errors import PluginError
-
+    def _fail(self, reason: str) -> PluginError:
         return PluginError(self.spec.plugin, self.spec.name, f"learner {self.spec.name!r}: {reason}", kind="learner")
 
     def _call(self, name: str, *args):
-        from hirlbench.errors import PluginError
-
         n = len(args[0]) if args and hasattr(args[0], "__len__") else 1
-        limit = self.time_limit_s * max(n, 1)
-        started = time.monotonic()
-        try:
-            if self._watch:
-                _WATCHDOG.call += 1
-                _WATCHDOG.deadline = started + limit
-            try:
-                out = getattr(self.inner, name)(*args)
-            finally:
-                _WATCHDOG.deadline = None
-        except _DecisionTimeout:
-            raise self._fail(f"{name} took longer than the time limit of {limit:g} s") from None
-        except PluginError:
-            raise
-        except Exception as exc:  # noqa: BLE001 - a plugin's failure is reported, not propagated
-            raise self._fail(f"{name} raised {type(exc).__name__}: {exc}") from None
-        if time.monotonic() - started > limit:
-            raise self._fail(f"{name} took {time.monotonic() - started:.3g} s, over the time limit of {limit:g} s")
-        return out
+        return timed_call(name, self.time_limit_s * max(n, 1), getattr(self.inner, name), args, watch=self._watch,
+                          fail=self._fail, passthrough=(PluginError,))
 
     def _moves(self, name: str, idx, s):
         import numpy as np

@@ -62,12 +62,14 @@ class SessionConfig:
         spec = self.learner_spec()
         return params_dict(spec.build(rng=np.random.default_rng(0), **dict(self.learner_params)).params)
 
-    def as_dict(self) -> dict[str, Any]:
+    def as_dict(self, learner: dict[str, Any] | None = None) -> dict[str, Any]:
+        """The budgets and the learner's params as recorded (``learner``: those params if already
+        resolved, so no learner is built for them)."""
         return {
             "demo_budget": self.demo_budget,
             "feedback_budget": self.feedback_budget,
             "eval_episodes": self.eval_episodes,
-            "learner": self.resolved_learner_params(),
+            "learner": self.resolved_learner_params() if learner is None else learner,
             "time_limit_s": self.time_limit_s,
         }
 

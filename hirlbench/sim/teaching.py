@@ -24,6 +24,8 @@ LABEL_CODES: dict[str, int] = {name: code for code, name in enumerate(LABELS)}
 #: the moves of every task: 0..5 (the six axis directions of the end effector)
 N_ACTIONS = 6
 GREEDY_TIE = 1e-12  #: probabilities within this of the maximum are tied
+#: how a deployed learned teacher turns its predicted probabilities into one decision (``--decision``)
+DECISION_MODES: tuple[str, ...] = ("argmax", "sample")
 
 
 @dataclass(frozen=True)
@@ -132,12 +134,13 @@ def validate_decision(decision: Any) -> Feedback | Demonstration | None:
                 )
         return decision
     raise InvalidDecision(
-        f"decide returned {_short_repr(decision)} (a {type(decision).__name__}); "
+        f"decide returned {short_repr(decision)} (a {type(decision).__name__}); "
         "expected None, Feedback or Demonstration"
     )
 
 
-def _short_repr(value: Any) -> str:
+def short_repr(value: Any) -> str:
+    """``repr(value)``, cut to 60 characters (for error messages about a plugin's answer)."""
     text = repr(value)
     return text if len(text) <= 60 else text[:57] + "..."
 

@@ -173,10 +173,23 @@ def _describe(shares: list[dict[str, Any]]) -> str:
     return ", ".join(f"{d['module']} {d['share']:.0%}" for d in shares)
 
 
-def _timed_chunk(task: str, teacher: str, indices) -> float:
-    """Busy seconds of one :func:`hirlbench.run.execute._bench_chunk` call (in whichever process runs it)."""
-    from hirlbench.run.execute import _bench_chunk
+def _bench_chunk(task: str, teacher: str, indices) -> int:
+    """Scripted-teacher sessions on the pybullet backend, on the run's per-process env; returns moves."""
+    from hirlbench.plugin.manager import get_registry
+    from hirlbench.run.execute import _env
+    from hirlbench.run.keys import session_seed
+    from hirlbench.sim.session import run_session
 
+    env = _env(task, "pybullet")
+    moves = 0
+    for i in indices:
+        tutor = get_registry().teacher(teacher).build()
+        moves += run_session(env, tutor, seed=session_seed(0, task, i), record_rows=True).outcome["steps"]
+    return moves
+
+
+def _timed_chunk(task: str, teacher: str, indices) -> float:
+    """Busy seconds of one :func:`_bench_chunk` call (in whichever process runs it)."""
     started = time.perf_counter()
     _bench_chunk(task, teacher, indices)
     return time.perf_counter() - started
@@ -240,7 +253,8 @@ def sessions_per_hour(
 
     from joblib import Parallel, delayed
 
-    from hirlbench.run.execute import KINEMATIC_CHUNK, session_seed
+    from hirlbench.run.execute import KINEMATIC_CHUNK
+    from hirlbench.run.keys import session_seed
 
     workers = workers or os.cpu_count() or 1
     batch_size = batch_size or KINEMATIC_CHUNK
@@ -291,7 +305,7 @@ def run_bench(quick: bool = False) -> dict[str, Any]:
         run_session(env, get_registry().teacher("none").build(), seed=0, record_rows=True)
         env.close()
 
-    from hirlbench.run.execute import session_seed
+    from hirlbench.run.keys import session_seed
 
     seeds = [session_seed(0, detour, i) for i in range(250)]
     plan = learned_plan("layered_rf")
@@ -421,11 +435,11 @@ def measure_throughput(
     see :func:`learned_plan`; fitting is not timed) or a :class:`LearnedPlan`. The vectorised
     run (``"vectorised"``: the task's batch env) runs ``n_sessions``; one session at a time on one
     env (``"kinematic"``, ``"pybullet"``) runs the first ``scalar_sessions[backend]`` of the same seeds (default: up to 100 and 20),
-    env construction not timed. Seeds are ``hirlbench run``'s (``hirlbench.run.execute.session_seed``).
+    env construction not timed. Seeds are ``hirlbench run``'s (``hirlbench.run.keys.session_seed``).
     Returns per backend sessions, seconds, sessions/s, steps/s and mean steps, plus the
     speed-ups of the vectorised loop.
     """
-    from hirlbench.run.execute import session_seed
+    from hirlbench.run.keys import session_seed
     from hirlbench.fit.deploy import DeployedTeacher
     from hirlbench.plugin.manager import get_registry
     from hirlbench.sim.session import SessionConfig, run_session, run_sessions
@@ -496,7 +510,7 @@ def measure_scaling(
     Runs ``sizes`` sessions at the task's own time limit, and ``max(sizes)`` sessions at each of
     ``time_limits``; reports seconds, session-steps and microseconds per session-step.
     """
-    from hirlbench.run.execute import session_seed
+    from hirlbench.run.keys import session_seed
     from hirlbench.sim.session import SessionConfig, run_sessions
 
     task = task or _task()

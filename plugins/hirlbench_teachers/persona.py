@@ -40,7 +40,7 @@ from hirlbench import Demonstration, Feedback, SessionContext, StepContext
 from hirlbench.sim.rng import BlockUniforms
 from hirlbench.sim.teaching import DEMONSTRATION, FEEDBACK, BatchAnswers
 from hirlbench_teachers.persona_base import PersonaBase
-from hirlbench_teachers.scripted import decide_with_rows, move_improvements
+from hirlbench_teachers.expert import decide_with_rows, move_improvements
 
 #: Loftin et al.'s trainer strategies plus a demonstration-leaning style
 STYLES: tuple[str, ...] = ("reward_focused", "punishment_focused", "balanced", "inactive", "demonstration_leaning")

@@ -62,7 +62,7 @@ def run(backend: str, teachers, tasks, decision: str = "argmax,sample", **config
     with tempfile.TemporaryDirectory() as out:
         cfg = RunConfig(teachers=list(teachers), tasks=list(tasks), sessions=SESSIONS, seed=SEED,
                         decision=decision, backend=backend, out=Path(out), folds=FOLDS, **config)
-        run_benchmark(cfg)
+        run_benchmark(cfg, leaderboard=False)
         records = RecordStore(Path(out)).read()
     # round-trip through JSON so values compare as the fixture stores them
     return {identity(r): json.loads(json.dumps(comparable(r))) for r in records if r["kind"] == "session"}
