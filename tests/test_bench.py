@@ -28,3 +28,12 @@ def test_sessions_per_hour_runs_every_session_on_the_workers():
     assert res["sessions"] == 60 and res["workers"] == 2
     assert res["sessions_per_hour"] == pytest.approx(60 / res["seconds"] * 3600)
     assert 0 < res["busy_share"] <= 1.0
+
+
+def test_the_bench_says_which_host_it_ran_on():
+    from hirlbench.tools.bench import host_info
+
+    host = host_info()
+    assert host["cores"] >= 1 and host["cpu_count"] >= 1
+    assert isinstance(host["cpu_model"], str) and host["python"].startswith("3.")
+    assert host["load_at_start"] is None or len(host["load_at_start"]) == 3

@@ -38,27 +38,29 @@ def bench(
     from rich.table import Table
 
     a, lim = result["absolute"], result["limits"]
-    table = Table(title="hirlbench bench", title_justify="left")
+    host = result["host"]
+    table = Table(title=f"hirlbench bench on {host['cpu_model'] or 'an unknown CPU'}, {host['cores']} cores, "
+                        f"load at start {host['load_at_start']}", title_justify="left")
     for col in ("measure", "ratio", "target", "absolute", "what limits it (measured)"):
         table.add_column(col)
     table.add_row("(a) loop moves/s vs raw panda-gym steps/s", f"{result['loop_overhead']:.2f}x", ">= 500 moves/s",
                   f"{a['loop_moves_per_s']:.0f} vs {a['raw_panda_steps_per_s']:.0f}", lim["loop_overhead"])
     for name, v in a["decision_latency"].items():
         low, high = v["speedup_range"]
-        table.add_row(f"(b) decision latency {name}", f"{v['speedup']:.0f}x", ">= 400x (worst forest)",
+        table.add_row(f"(b) decision latency {name}", f"{v['speedup']:.0f}x", ">= 500x (worst forest)",
                       f"{v['sklearn_us']:.0f} us -> {v['compiled_us']:.1f} us ({'/'.join(v['backends'])}); "
                       f"{v['rounds']} rounds {low:.0f}-{high:.0f}x")
-    table.add_row("(b) decision_speedup", f"{result['decision_speedup']:.0f}x", ">= 400x", "", lim["decision_speedup"])
+    table.add_row("(b) decision_speedup", f"{result['decision_speedup']:.0f}x", ">= 500x", "", lim["decision_speedup"])
     for key, k in (("kinematic_speedup", a["kinematic"]), ("kinematic_speedup_scripted", a["kinematic_scripted"])):
         table.add_row(f"(c) kinematic vs pybullet sessions/s ({k['teacher']}, {k['task']})",
-                      f"{result[key]:.0f}x", ">= 60x" if key == "kinematic_speedup" else ">= 200x",
+                      f"{result[key]:.0f}x", ">= 60x" if key == "kinematic_speedup" else ">= 300x",
                       f"{k['vectorised']['sessions_per_s']:.0f} vs {k['pybullet']['sessions_per_s']:.1f}", lim[key])
     p = a["parallel"]
     table.add_row(f"(d) {p['workers']} workers vs 1 (pybullet)", f"{result['parallel_speedup']:.2f}x", ">= 1.8x",
                   f"{p['one_worker_s']:.1f} s -> {p['n_workers_s']:.1f} s for {p['sessions']} sessions", lim["parallel_speedup"])
     h = a["sessions_per_hour"]
     table.add_row(f"(e) sessions/hour ({h['teacher']}, {h['task']}, kinematic, {h['workers']} workers)",
-                  f"{result['sessions_per_hour']:,.0f}", ">= 1,000,000", f"{h['sessions']} sessions in {h['seconds']:.1f} s",
+                  f"{result['sessions_per_hour']:,.0f}", ">= 4,000,000", f"{h['sessions']} sessions in {h['seconds']:.1f} s",
                   lim["sessions_per_hour"])
     f = a["kernel_first_call"]
     table.add_row("forest kernel first call", "", "", f"compile {f['compile_s']:.1f} s, from cache {f['cached_s']:.2f} s", "")

@@ -278,8 +278,32 @@ def sessions_per_hour(
             "busy_share": busy / (workers * wall)}
 
 
+def host_info() -> dict[str, Any]:
+    """The machine a bench ran on: CPU model, cores this process may use, load average at start
+    (1, 5, 15 min), Python and platform; ratios from different hosts differ (docs/benchmark.md)."""
+    import platform
+
+    from hirlbench.run.config import machine_cores
+
+    model = platform.processor() or ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        load = [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        load = None
+    return {"cpu_model": model, "cores": machine_cores(), "cpu_count": os.cpu_count(), "load_at_start": load,
+            "python": platform.python_version(), "platform": platform.platform()}
+
+
 def run_bench(quick: bool = False) -> dict[str, Any]:
     """All four measurements; ``quick`` uses fewer repetitions."""
+    host = host_info()
     raw = raw_panda_steps_per_second(1000 if quick else 3000)
     loop = loop_moves_per_second(sessions=2 if quick else 4)
     latency = decision_latency(("layered_rf", "logistic") if quick else DEFAULT_DECISION_TEACHERS)
@@ -341,6 +365,9 @@ def run_bench(quick: bool = False) -> dict[str, Any]:
         "kinematic_speedup_scripted": kin_s["speedup_vs_pybullet"],
         "parallel_speedup": par["speedup"],
         "sessions_per_hour": sph["sessions_per_hour"],
+        "decision_speedup_range": rf[worst]["speedup_range"],
+        "decision_us": {k: v["compiled_us"] for k, v in latency.items()},
+        "host": host,
         "limits": limits,
         "absolute": {
             "raw_panda_steps_per_s": raw,
