@@ -25,7 +25,7 @@ def _help(*args: str) -> str:
 
 def test_run_help_shows_the_allowed_values_of_every_choice_option():
     text = _help("run")
-    for shown in ("<argmax|sample|argmax,sample>", "<pybullet|kinematic>", "<loky|dask>", "<decision|all>",
+    for shown in ("<argmax|sample>[,...]", "<pybullet|kinematic>", "<loky|dask>", "<decision|all>",
                   "reach, reach_obstacle, sequential"):
         assert shown in text, shown
 

@@ -178,7 +178,7 @@ EXPECTED = {
     "no tasks": "--tasks names no task",
     "unknown task": "did you mean 'reach'",
     "unknown teacher": "did you mean 'oracle'",
-    "bad decision mode": "'maybe' is not one of 'argmax', 'sample', 'argmax,sample'",
+    "bad decision mode": "'maybe' is not one of argmax, sample",
     "one-participant dataset": "need at least 5 participants, the dataset has 1",
     "resume with another seed": "were made with --seed 0, not 7",
     "resume with another dataset": "were made on another dataset",

@@ -16,11 +16,12 @@ PROTOCOL_HELP = "paper (random 80/20 over timesteps, as the paper), grouped (par
 
 def _user_errors() -> tuple[type[BaseException], ...]:
     from hirlbench.data.errors import DatasetError
+    from hirlbench.errors import ParamsError
     from hirlbench.fit.evaluate import EvaluationError
     from hirlbench.plugin.registry import UnknownNameError
     from hirlbench.ui import UserError
 
-    return (DatasetError, EvaluationError, UnknownNameError, UserError)
+    return (DatasetError, EvaluationError, ParamsError, UnknownNameError, UserError)
 
 
 def _protocols(protocols: list[str]) -> list[str]:

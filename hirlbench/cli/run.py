@@ -25,7 +25,7 @@ def run(
     sessions: int = typer.Option(30, "--sessions", min=1, help="Sessions per teacher and task."),
     seed: int = typer.Option(0, "--seed", min=0, help="Root seed (same seed, same numbers, whatever --jobs)."),
     dataset: Optional[str] = typer.Option(None, "--dataset", help="Dataset name or file (default: the bundled hirl-synth-v2)."),
-    decision: List[str] = typer.Option(["argmax"], "--decision", metavar="MODE[,MODE]", help="Learned teachers: argmax (the paper's) or sample (repeatable, or a comma list, for both)."),
+    decision: List[str] = typer.Option(["argmax"], "--decision", metavar="<argmax|sample>[,...]", help="Learned teachers: argmax (the paper's) or sample; repeatable, or a comma list (argmax,sample) for both."),
     params_files: List[Path] = typer.Option([], "--params", help="JSON params file: a `hirlbench tune` result (for the teacher it names) or a plain mapping (for every --teacher); repeatable, later files win."),
     backend: Backend = typer.Option(default_backend(), "--backend", help="The tasks' simulator (`hirlbench list tasks --json` shows each task's backends)."),
     jobs: Optional[int] = typer.Option(None, "--jobs", "-j", min=1, help="Worker processes for the fold fits and the sessions (default: every core, at most 8; the records are the same for any number)."),
