@@ -22,7 +22,7 @@ def leaderboard(
     from hirlbench.report.leaderboard import build_leaderboard, gather_records, print_tables, stream_records
 
     try:
-        gathered = gather_records(stream_records(records_dir))  # read (and checked) before anything is written
+        gathered = gather_records(stream_records(records_dir), steps=records_dir)  # read (and checked) before anything is written
     except ValueError as exc:
         fail(str(exc))
     if not gathered.n_records:

@@ -228,6 +228,13 @@ class DeployedTeacher:
         label = int(decide_labels(self.predictor, self.decision, ctx.features.reshape(1, -1), [self.rng])[0])
         return answer(label, ctx, self.policy, self.rng, self.sources)
 
+    def decision_distribution(self, rows: Any, recorded: Any) -> np.ndarray:
+        """The fitted model's probabilities (``predict_proba``) at each recorded row's six features."""
+        from hirlbench.data.features import compute_features
+
+        proba = np.asarray(self.predictor.predict_proba(compute_features(rows)), dtype=float)
+        return proba / proba.sum(axis=1, keepdims=True)
+
     @staticmethod
     def decide_batch(teachers: "list[DeployedTeacher]", batch: Any) -> dict[int, Any]:
         """:meth:`decide` for many sessions of one deployed model: one model call for all of them."""

@@ -99,6 +99,13 @@ class Teacher(Protocol):
         Draw randomness only from ``session_context.rng``, so a session seed fixes every answer.
         A teacher may also expose ``sources`` (a ``Counter`` of where its answers came from),
         which runs record as ``content_sources``.
+
+        Optional, not part of the Protocol's required methods: ``decision_distribution(rows,
+        recorded: RecordedSession) -> np.ndarray`` of shape (len(rows), 3), the probabilities of
+        none / demonstration / feedback the teacher gives at each row of a recorded session
+        (schema v1, in order; each row the moment before its step, given the recorded history).
+        ``decision_nll`` reads it at people's decision points; raise ``ValueError`` where it is not
+        defined (docs/plugin-hooks.md).
         """
 
 

@@ -96,6 +96,36 @@ def check_teacher(spec: TeacherSpec, task: str | None = None, seed: int = 0, tim
     rows = [_teacher_session(spec, task, seed, time_limit_s) for _ in range(2)]
     if not rows[0].equals(rows[1]):
         _fail(what, f"two sessions with seed {seed} on {task!r} differ: draw randomness from session_context.rng")
+    if callable(getattr(built, "decision_distribution", None)):
+        _check_distribution(built, what, task)
+
+
+def _check_distribution(teacher: Any, what: str, task: str) -> None:
+    """The optional ``decision_distribution(rows, recorded)`` on a recorded session of the default
+    dataset: an (n, 3) array of probabilities in [0, 1] whose rows sum to 1."""
+    import numpy as np
+
+    from hirlbench.data.judge import optimal_moves
+    from hirlbench.fit.deploy import content_policies
+    from hirlbench.sim.teaching import RecordedSession
+
+    frame = _registry_default_frame()
+    rows = frame[frame["task"] == task]
+    if rows.empty:
+        return
+    first = rows[rows["session_id"] == rows["session_id"].iloc[0]].sort_values(["episode", "step"])
+    recorded = RecordedSession(task, optimal_moves(manager.get_registry(), [task]).get(task), int(first["demo_budget"].iloc[0]),
+                               int(first["feedback_budget"].iloc[0]), extra={"content_policy": content_policies(frame)[task]})
+    try:
+        proba = np.asarray(teacher.decision_distribution(first, recorded), dtype=float)
+    except Exception as exc:  # noqa: BLE001 - the point is to report it
+        _fail(what, f"decision_distribution raised {type(exc).__name__}: {exc}")
+    if proba.shape != (len(first), 3):
+        _fail(what, f"decision_distribution returned shape {proba.shape} for {len(first)} rows; expected ({len(first)}, 3)")
+    if not np.all(np.isfinite(proba)) or proba.min() < 0 or proba.max() > 1:
+        _fail(what, "decision_distribution returned values outside [0, 1] (or NaN)")
+    if not np.allclose(proba.sum(axis=1), 1.0, atol=1e-6):
+        _fail(what, "decision_distribution's rows do not sum to 1")
 
 
 def _teacher_session(spec: TeacherSpec, task: str, seed: int, time_limit_s: float):

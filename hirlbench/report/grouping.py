@@ -40,6 +40,7 @@ class Group:
     sessions: list[dict] = field(default_factory=list)
     human: list[dict] = field(default_factory=list)
     predictive: dict | None = None
+    likelihood: dict | None = None  # the likelihood record of its teacher and task (decision_nll)
     row: dict | None = None  # filled by the row builder: this group's leaderboard row
     human_row: dict | None = None  # and its section's human reference row
 
@@ -73,7 +74,7 @@ def _by_key(records: Iterable[dict]) -> list[dict]:
 
 
 #: what the metrics read of a session record (docs/metrics-and-leaderboard.md): the leaderboard keeps only these
-SESSION_FIELDS = ("metrics", "trace")
+SESSION_FIELDS = ("metrics", "trace", "fold", "key")
 
 
 @dataclass
@@ -90,14 +91,19 @@ class RunRecords:
     seed: int | None = None  #: the run's ``--seed`` (the first record's ``run.seed``): the bootstrap's seed
 
 
-def gather_records(records: Iterable[dict]) -> RunRecords:
+def gather_records(records: Iterable[dict], steps: str | Path | None = None) -> RunRecords:
     """Read ``records`` once. A sequence (a list) is sorted by key first (stable); any other iterable
-    (:func:`stream_records`) must come in key order, as the leaderboard's numbers depend on it."""
+    (:func:`stream_records`) must come in key order, as the leaderboard's numbers depend on it.
+
+    ``steps``: the run folder whose ``steps/`` files give every session its intervention ``events``
+    (:func:`hirlbench.run.steps.attach_events`), which the conditional realism reads; without them
+    that score is undefined (the marginal one is not)."""
     if isinstance(records, abc.Sequence):
         records = _by_key(records)
     groups: dict[tuple, Group] = {}
     humans: list[dict] = []
     predictive: list[dict] = []
+    likelihood: list[dict] = []
     failed: dict[tuple, dict] = {}
     last, n, seed = "", 0, None
     for rec in records:
@@ -114,9 +120,27 @@ def gather_records(records: Iterable[dict]) -> RunRecords:
             humans.append(rec)
         elif kind == "predictive":
             predictive.append(rec)
+        elif kind == "likelihood":
+            likelihood.append(rec)
         elif kind == "error":
             _add_failure(failed, rec)
-    return RunRecords(_attach(list(groups.values()), humans, predictive), list(failed.values()), predictive, n, seed)
+    if steps is not None:
+        from hirlbench.run.steps import MAX_EVENT_SESSIONS, attach_events
+
+        attach_events(steps, (s for g in groups.values() for s in g.sessions), humans, max_sessions=MAX_EVENT_SESSIONS)
+    gathered = _attach(list(groups.values()), humans, predictive)
+    _attach_likelihood(gathered, likelihood)
+    return RunRecords(gathered, list(failed.values()), predictive, n, seed)
+
+
+def _attach_likelihood(groups: list[Group], likelihood: list[dict]) -> None:
+    """Give each group the ``likelihood`` record of its teacher, version, task and dataset (docs/records.md)."""
+    index = {}
+    for rec in likelihood:
+        t = rec.get("teacher") or {}
+        index[(t.get("name"), t.get("version"), (rec.get("task") or {}).get("name"), _dataset_of(rec).get("sha256"))] = rec
+    for g in groups:
+        g.likelihood = index.get((g.teacher, g.teacher_version, g.task, g.dataset_sha256))
 
 
 def _add_session(groups: dict[tuple, Group], rec: dict) -> None:

@@ -22,6 +22,8 @@ RANK_COLUMNS: tuple[tuple[str, str, str, int], ...] = (
     ("of ceiling", "realism_share_of_ceiling", "num", 2),
     ("p rank", "p_rank", "num", 2),
 )
+#: the held-out likelihood of people's decisions (hirlbench.run.likelihood), after the realism columns
+LIKELIHOOD_COLUMNS: tuple[tuple[str, str, str, int], ...] = (("decision NLL", "decision_nll", "num", 3),)
 DASH = "—"
 LEARNER_COLUMN = ("learner", "learner", "text", 0)
 #: the identifying columns the terminal table keeps
@@ -45,7 +47,8 @@ def display_columns(rows: Sequence[dict], registry: Any = None) -> tuple[tuple[s
     identity = IDENTITY_COLUMNS
     if any("learner" in row for row in rows):
         identity = identity[:2] + (LEARNER_COLUMN,) + identity[2:]
-    return (*identity, _metric_column(score, "ci"), *RANK_COLUMNS, *down, *pred, *tests)
+    real = [_metric_column(m, "num") for m in registry.metrics_of("realism") if m.label and m.name != score.name]
+    return (*identity, _metric_column(score, "ci"), *RANK_COLUMNS, *real, *LIKELIHOOD_COLUMNS, *down, *pred, *tests)
 
 
 def terminal_columns(rows: Sequence[dict], registry: Any = None) -> list[tuple[str, str, str, int]]:

@@ -136,6 +136,9 @@ def score_groups(
         predictive = g.predictive or {}
         row.update({column: _num(predictive.get(name)) for name, column in predictive_columns})
         row.update(_tests(g.sessions, g.human, down_fns, tests))
+        likely = g.likelihood or {}
+        row["decision_nll"] = _num(likely.get("decision_nll"))
+        row["decision_nll_constant_rate"] = _num(likely.get("constant_rate_nll"))
         values = {name: _num(real_fns[name](g.sessions, g.human)) if g.human else None for name in components}
         row.update(values)
         row["realism_components"] = values
@@ -152,6 +155,7 @@ def score_groups(
         row.update(_downstream(ref.human, down_fns, columns, seed, n_resamples))
         row.update({column: None for _, column in predictive_columns})
         row.update({name: None for name in (*(t[0] for t in tests), *components)})
+        row.update(decision_nll=None, decision_nll_constant_rate=None)
         return {**row, **recorded}
 
     sections: dict[tuple, list[Group]] = defaultdict(list)

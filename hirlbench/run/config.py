@@ -70,6 +70,7 @@ class RunConfig:
     learner_params: dict[str, dict] = field(default_factory=dict)  #: learner -> params overrides
     force: bool = False  #: write into a folder that holds files hirlbench did not write
     decision_time_limit_s: float | None = DEFAULT_DECISION_TIME_LIMIT_S  #: per ``decide`` call; None: none
+    steps: bool = True  #: write every session's rows to ``steps/`` (hirlbench.run.steps): the conditional realism reads them
 
     @property
     def decisions(self) -> tuple[str, ...]:

@@ -107,12 +107,13 @@ def run_chunk(plan: TeacherPlan, task: str, indices: Sequence[int], ctx: RunCont
     extra = {"content_policy": content}
     source = _teacher_source(plan, content, ctx)
     started = time.perf_counter()
+    rows = ctx.steps_dir is not None
     done: list[Any] = []
     if plan.failure is not None:
         done = [PluginError(plan.plugin, plan.name, plan.failure)] * len(indices)
     elif spec.batched(backend):
         try:
-            results = run_sessions(spec, source, seeds, config, session_ids=ids, extra=extra)
+            results = run_sessions(spec, source, seeds, config, session_ids=ids, extra=extra, record_rows=rows)
         except PluginError as exc:  # a lock-step batch fails as a whole
             done = [exc] * len(indices)
         else:
@@ -122,12 +123,19 @@ def run_chunk(plan: TeacherPlan, task: str, indices: Sequence[int], ctx: RunCont
         for ss, sid in zip(seeds, ids):
             t0 = time.perf_counter()
             try:
-                (r,) = run_sessions(env, source, [ss], config, task_name=task, session_ids=[sid], extra=extra)
+                (r,) = run_sessions(env, source, [ss], config, task_name=task, session_ids=[sid], extra=extra,
+                                    record_rows=rows)
             except PluginError as exc:
                 done.append(exc)
                 continue
             done.append((r, time.perf_counter() - t0))
-    return _records(plan, task, indices, seeds, done, ctx, learner, env.geometry())
+    records = _records(plan, task, indices, seeds, done, ctx, learner, env.geometry())
+    if rows:
+        from hirlbench.run.steps import write_job_steps
+
+        write_job_steps(ctx.steps_dir, [r["key"] for r in records],
+                        [res[0]["rows"] if isinstance(res, tuple) else None for res in done])
+    return records
 
 
 def _records(plan: TeacherPlan, task: str, indices, seeds, done, ctx: RunContext, learner: LearnerPlan,
@@ -244,6 +252,8 @@ def run_benchmark(config: RunConfig, progress: Progress | None = None, *, leader
     """
     from hirlbench.data.catalog import open_dataset
     from hirlbench.plugin import manager
+    from hirlbench.run.likelihood import likelihood_records
+    from hirlbench.run.steps import clear_steps, write_human_steps
 
     started = time.perf_counter()
     reg = manager.get_registry()
@@ -268,9 +278,15 @@ def run_benchmark(config: RunConfig, progress: Progress | None = None, *, leader
         claim(out)
         if not config.resume:
             store.reset()
+            clear_steps(out)
         done = store.keys()
         first = _human_records(dataset, tasks, task_versions, data.folds, config.seed, done)
-        store.add_chunk(first + [rec for rec in predictive if rec["key"] not in done])  # one part
+        if config.steps:
+            for rec in first:
+                write_human_steps(out, rec["key"], dataset.frame[dataset.frame["task"] == rec["task"]["name"]])
+        likely = likelihood_records(plans, dataset, data.folds, ctx.content, tasks, task_versions, config.seed, done,
+                                    notes)
+        store.add_chunk(first + [rec for rec in predictive if rec["key"] not in done] + likely)  # one part
         size = KINEMATIC_CHUNK if all(reg.task(t).batched(config.backend) for t in tasks) else CHUNK
         total = _sessions_to_run(ctx, plans, learners, tasks, config.sessions, done)
         if progress is not None:
@@ -295,7 +311,7 @@ def run_benchmark(config: RunConfig, progress: Progress | None = None, *, leader
             from hirlbench.report.leaderboard import build_leaderboard, gather_records
 
             read: list[Any] = []
-            path = store.consolidate(lambda recs: read.append(gather_records(recs)))
+            path = store.consolidate(lambda recs: read.append(gather_records(recs, steps=out)))
             gathered = read[0]
             board = build_leaderboard(gathered, out, seed=config.seed)
         else:

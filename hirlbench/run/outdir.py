@@ -30,7 +30,7 @@ MARKER = ".hirlbench-folder.json"
 LOCK_NAME = ".hirlbench.lock"
 #: what hirlbench writes into a run folder (a folder with only these is hirlbench's)
 OWN_NAMES = frozenset({
-    "records.jsonl", "parts", "leaderboard.md", "leaderboard.csv", "leaderboard.json",
+    "records.jsonl", "parts", "steps", "leaderboard.md", "leaderboard.csv", "leaderboard.json",
     "leaderboard.html", "fig4.png", "fig5.png", MARKER, LOCK_NAME,
 })
 #: temp files of ``results.atomic_write_bytes`` (``.<name>.<random>.tmp``)
@@ -210,7 +210,7 @@ def clean_temp_files(folder: str | Path) -> list[Path]:
     """Delete ``.<name>.<random>.tmp`` files left by a killed run (call with the lock held)."""
     folder = Path(folder)
     removed = []
-    for where in (folder, folder / "parts"):
+    for where in (folder, folder / "parts", folder / "steps"):
         if where.is_dir():
             for p in where.iterdir():
                 if p.is_file() and TEMP_RE.match(p.name):

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
@@ -95,6 +96,7 @@ class RunContext:
     dataset: dict[str, Any]  #: the dataset's provenance (name, path, sha256)
     time_limit_s: float | None  #: per ``decide`` call
     parent_pid: int = field(default_factory=os.getpid)
+    steps_dir: str | None = None  #: where jobs write their sessions' rows (``steps/``), None: not kept
 
     def key(self, plan: TeacherPlan, task: str, index: int, learner: LearnerPlan) -> SessionKey:
         """The key of session ``index`` of ``plan`` teaching ``learner`` on ``task``."""
@@ -215,4 +217,5 @@ def run_context(config: RunConfig, dataset: Any, data: FitData, task_versions: d
         content=[content_policies(frame[~who.isin(held)]) for held in data.folds],
         folds=config.folds, task_versions=task_versions, dataset=dataset.provenance(),
         time_limit_s=config.decision_time_limit_s,
+        steps_dir=str(Path(config.out).resolve()) if config.steps else None,
     )

@@ -98,8 +98,32 @@ class StepContext:
     cum_reward: float
 
 
+@dataclass
+class RecordedSession:
+    """What a teacher is told when asked to state its decision distribution on a recorded session
+    (the optional ``decision_distribution(rows, recorded)``; docs/plugin-hooks.md).
+
+    ``rows`` are the session's schema-v1 rows in order (docs/dataset-schema.md); ``optimal`` maps
+    each state key of the task to its shortest-path actions (``optimal_actions_by_state()``);
+    ``extra`` holds what a run gives teachers (``content_policy``: the training folds' policy).
+    """
+
+    task_name: str
+    optimal: Any  #: {state_key: frozenset of shortest-path actions}, or None when the task cannot say
+    demo_budget: int
+    feedback_budget: int
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
 class Teacher(Protocol):
-    """A runtime teacher."""
+    """A runtime teacher.
+
+    Optional: ``decision_distribution(rows, recorded: RecordedSession) -> (n, 3) array``, the
+    probabilities of none / demonstration / feedback the teacher gives at each of the recorded
+    session's ``rows`` (each row: the moment before its step, with the recorded history before
+    it). Only decision points are scored (rows that are not the continuation of a
+    demonstration); it is what ``decision_nll`` reads.
+    """
 
     def reset(self, session_context: SessionContext) -> None: ...
 

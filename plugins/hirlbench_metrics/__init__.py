@@ -13,6 +13,7 @@ from hirlbench import MetricSpec, hookimpl
 _PREFIX = {
     "downstream": "hirlbench_metrics.downstream:",
     "realism": "hirlbench_metrics.realism:",
+    "c2st": "hirlbench_metrics.c2st:",
     "predictive": "hirlbench_metrics.predictive:",
 }
 _COST = "a cost, compared with humans for realism"
@@ -43,9 +44,14 @@ _DOWNSTREAM = (
      dict(label="greedy path ratio")),
 )
 _REALISM = (
-    ("realism_score", True, "1 - mean of the defined KS components (1 = indistinguishable from humans)",
-     dict(rank=1, column="realism", label="realism", terminal=True, ceiling=_PREFIX["realism"] + "human_ceiling",
-          rank_confidence=_PREFIX["realism"] + "rank_confidence")),
+    ("realism_score", True, "conditional realism: clip(2 (1 - c2st_auc), 0, 1); 1 = a classifier cannot tell the "
+     "teacher's intervention events from people's", dict(
+         fn=_PREFIX["c2st"] + "realism_score", rank=1, column="realism", label="realism", terminal=True,
+         ceiling=_PREFIX["c2st"] + "human_ceiling", rank_confidence=_PREFIX["c2st"] + "rank_confidence")),
+    ("c2st_auc", False, "classifier two-sample AUC, teacher's sessions vs people's of the same fold (0.5 = indistinguishable)",
+     dict(fn=_PREFIX["c2st"] + "c2st_auc", label="c2st AUC", digits=3)),
+    ("realism_marginal", True, "the marginal score: 1 - mean of the defined KS components",
+     dict(fn=_PREFIX["realism"] + "realism_score", label="realism (marginal)")),
     ("ks_count_demonstration", False, "KS statistic, demonstrations per session, simulated vs human", {}),
     ("ks_count_feedback", False, "KS statistic, feedback signals per session, simulated vs human", {}),
     ("ks_timing_demonstration", False, "KS statistic, normalised progress of demonstration starts (pooled)", {}),
@@ -66,5 +72,7 @@ _PREDICTIVE = (
 def register_metrics(register):
     for kind, table in (("downstream", _DOWNSTREAM), ("realism", _REALISM), ("predictive", _PREDICTIVE)):
         for name, higher, description, layout in table:
-            register(MetricSpec(name=name, fn=_PREFIX[kind] + name, kind=kind, higher_is_better=higher,
+            layout = dict(layout)
+            fn = layout.pop("fn", _PREFIX[kind] + name)
+            register(MetricSpec(name=name, fn=fn, kind=kind, higher_is_better=higher,
                                 description=description, **layout))

@@ -34,6 +34,15 @@ class HumanRateTeacher:
         label = int(self.rng.choice(3, p=self.p))
         return answer(label, ctx, self.policy, self.rng, self.sources)
 
+    def decision_distribution(self, rows: Any, recorded: Any) -> np.ndarray:
+        """The label shares of the run's content policy (the training folds' data) at every row."""
+        policy = recorded.extra.get("content_policy")
+        if policy is None:
+            raise ValueError("teacher 'human_rate' needs a dataset's content policy to state its distribution")
+        share = policy.label_share
+        p = np.array([share["none"], share["demonstration"], share["feedback"]], dtype=float)
+        return np.tile(p / p.sum(), (len(rows), 1))
+
     @staticmethod
     def decide_batch(teachers: "list[HumanRateTeacher]", batch: Any) -> dict[int, Any]:
         """:meth:`decide` for many sessions: the label draws as one inverse-CDF step."""

@@ -54,6 +54,32 @@ def advise(ctx: StepContext, demo_length: int):
     return Feedback(-1) if ctx.feedback_budget_left > 0 else None
 
 
+#: the oracles' stated decision distribution puts 1 − ε on their decision and ε/3 on each label
+ORACLE_EPSILON = 0.05
+
+
+def advise_distribution(rows: Any, recorded: Any, epsilon: float = ORACLE_EPSILON) -> np.ndarray:
+    """:func:`advise`'s decision at each recorded row as probabilities: (1 − ε) on it, ε / 3 on each label.
+
+    The learner's move of a row is its ``action`` on ``none`` and ``feedback`` rows; on a
+    demonstration's row the learner's own choice was not recorded (the demonstration replaced it)
+    and is taken as off the shortest path (what makes the oracle demonstrate). Budgets left are the
+    session's budgets minus the row's ``cum_demo_steps`` / ``cum_feedback``.
+    """
+    n = len(rows)
+    optimal = recorded.optimal or {}
+    keys = rows["state_key"].astype(str).tolist()
+    acts = rows["action"].astype(int).tolist()
+    demo_row = (rows["label"].astype(str) == "demonstration").to_numpy()
+    good = np.array([a in optimal.get(k, ()) for k, a in zip(keys, acts)], dtype=bool) & ~demo_row
+    fb_left = (recorded.feedback_budget - rows["cum_feedback"].to_numpy()) > 0
+    demo_left = (recorded.demo_budget - rows["cum_demo_steps"].to_numpy()) > 0
+    label = np.where(good, np.where(fb_left, 2, 0), np.where(demo_left, 1, np.where(fb_left, 2, 0)))
+    out = np.full((n, 3), epsilon / 3.0)
+    out[np.arange(n), label] += 1.0 - epsilon
+    return out
+
+
 class EarlyAdvisingOracle:
     """Torrey & Taylor's early advising with a perfect expert, until the budgets are spent.
 
@@ -69,6 +95,11 @@ class EarlyAdvisingOracle:
 
     def decide(self, ctx: StepContext):
         return advise(ctx, self.demo_length)
+
+    def decision_distribution(self, rows: Any, recorded: Any) -> np.ndarray:
+        """:func:`advise_distribution`: its decision with probability 1 − ε (ε = ``ORACLE_EPSILON``)."""
+        return advise_distribution(rows, recorded)
+
 
     @staticmethod
     def decide_batch(teachers: "list[EarlyAdvisingOracle]", batch: Any) -> dict:

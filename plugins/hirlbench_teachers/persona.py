@@ -259,6 +259,17 @@ class PersonaTeacher(PersonaBase):
         self._trace[ctx.session_step] = (1.0 - p_demo - p_fb, p_demo, p_fb, delay)
         return answer
 
+    def decision_distribution(self, rows: Any, recorded: Any) -> np.ndarray:
+        """The generator's own probabilities at each recorded row: the ``p_none``, ``p_demonstration``,
+        ``p_feedback`` columns of the synthetic data it generated, i.e. the recorded person's own
+        persona (a per-person ceiling of ``decision_nll``, unranked). Data without those columns
+        (people's data) cannot be scored: a ``ValueError`` says so."""
+        cols = ("p_none", "p_demonstration", "p_feedback")
+        missing = [c for c in cols if c not in rows]
+        if missing:
+            raise ValueError(f"persona states its decision distribution only on rows it generated: the rows have no {missing[0]!r} column")
+        return rows[list(cols)].to_numpy(dtype=float)
+
     @staticmethod
     def decide_batch(teachers: "list[PersonaTeacher]", batch: Any) -> Any:
         """:meth:`decide` for many sessions in array operations (per session on a non-grid env).

@@ -1,0 +1,32 @@
+"""Scores of stated decision distributions (docs/metrics-and-leaderboard.md, "decision_nll").
+
+One function computes the per-decision negative log-likelihood wherever hirlbench reports it: the
+leaderboard's ``decision_nll`` column and ``hirlbench evaluate``'s ``nll``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+N_LABELS = 3  #: 0 none, 1 demonstration, 2 feedback
+NLL_FLOOR = 1e-12  #: probabilities are clipped here before the log
+
+
+def decision_nll(proba: Any, y: Any) -> float:
+    """Mean negative log-likelihood (nats) per decision of the observed labels: ``-mean(log P[i, y_i])``.
+
+    ``proba``: (n, 3) probabilities of none / demonstration / feedback (used as given); ``y``: the
+    n observed label codes 0..2. Probabilities are clipped at 1e-12. NaN for no decisions.
+    """
+    P = np.asarray(proba, dtype=float)
+    y = np.asarray(y, dtype=np.int64).ravel()
+    if P.ndim != 2 or P.shape[1] != N_LABELS or len(P) != len(y):
+        raise ValueError(f"decision_nll needs (n, 3) probabilities and n labels, got {P.shape} and {y.shape}")
+    if len(y) == 0:
+        return float("nan")
+    if y.min() < 0 or y.max() >= N_LABELS:
+        raise ValueError(f"decision_nll labels must be 0, 1 or 2, got {sorted(set(y.tolist()))}")
+    p = np.clip(P[np.arange(len(y)), y], NLL_FLOOR, 1.0)
+    return float(-np.mean(np.log(p)))

@@ -1,0 +1,284 @@
+"""Conditional realism: a classifier two-sample test between people's and a teacher's intervention events.
+
+docs/metrics-and-leaderboard.md ("Realism", "Why the headline is what it is"). Each session dict
+(a simulated session, or one of a ``human`` record's) carries ``events``: its rows of
+:func:`hirlbench.data.events.event_table` (one per intervention event, state-conditioned features)
+as a float array, and ``fold``: the cross-fitting fold of its participant (people) or of its
+session index (simulated: ``i % folds``, the fold whose model played it).
+
+The test (:func:`c2st_scores`): a scikit-learn ``HistGradientBoostingClassifier`` learns to tell
+a teacher's events (1) from people's (0). Cross-validation is **by fold**: fold k's sessions of
+both sides are scored by a classifier fitted on the other folds' sessions, so every session is
+scored out of sample and no person or simulated session is in both. Events are weighted so every
+session weighs 1 and both sides weigh the same. A session's score is the mean log-odds of its
+events. ``c2st_auc`` is the AUC of those scores over sessions, counting only **pairs of one
+person and one simulated session of the same fold** (held-out judging: a learned teacher's
+fold-k sessions are compared with fold-k's people, whom its model never saw; a fold-wide shift
+of one classifier's scores cannot move it either). 0.5 = indistinguishable, 1 = always told
+apart. The headline ``realism_score = clip(2 (1 − AUC), 0, 1)``.
+
+Intervals resample sessions of both sides (within folds) with the classifier's scores fixed
+(the classifier is fitted once per row: refitting per resample would cost 200 fits).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+NAN = float("nan")
+from hirlbench.run.steps import MAX_EVENT_SESSIONS as MAX_SESSIONS  # noqa: E402  (sessions of a row that enter the test)
+#: people-vs-people splits of the ceiling (each is one classifier fit per fold)
+CEILING_SPLITS = 10
+_PARAMS = dict(max_iter=100, learning_rate=0.1, max_leaf_nodes=15, min_samples_leaf=10, l2_regularization=1.0)
+_CACHE: dict[tuple, tuple] = {}
+
+
+def _events(s: Mapping[str, Any]) -> np.ndarray | None:
+    ev = s.get("events")
+    return None if ev is None else np.asarray(ev, dtype=float)
+
+
+def _folds(sessions: Sequence[Mapping[str, Any]]) -> np.ndarray:
+    """The fold of each session: its recorded ``fold`` (an int, or ``{"index": k}``), -1 when unknown."""
+    out = np.full(len(sessions), -1, dtype=np.int64)
+    for i, s in enumerate(sessions):
+        f = s.get("fold")
+        if isinstance(f, Mapping):
+            f = f.get("index")
+        if f is not None:
+            out[i] = int(f)
+    return out
+
+
+def c2st_scores(sim: Sequence[Mapping[str, Any]], human: Sequence[Mapping[str, Any]], seed: int = 0) -> dict[str, np.ndarray]:
+    """Out-of-fold scores of every session with events: ``{"human": (scores, folds, positions),
+    "sim": (...)}`` as arrays; a session's score is the mean log-odds "simulated" of its events.
+
+    Cached per (sim, human) pair of lists for the life of the lists' ids (a leaderboard asks for
+    the point estimate, the interval, the AUC column and the rank confidence of one row).
+    """
+    key = (id(sim), len(sim), id(human), len(human), seed)
+    hit = _CACHE.get(key)
+    if hit is not None and hit[0] is sim and hit[1] is human:
+        return hit[2]
+    out = _fit(sim, human, seed)
+    if len(_CACHE) > 256:
+        _CACHE.clear()
+    _CACHE[key] = (sim, human, out)
+    return out
+
+
+def _side(sessions, label: float):
+    folds = _folds(sessions)
+    X, sess, pos = [], [], []
+    for i, s in enumerate(sessions):
+        ev = _events(s)
+        if ev is None or len(ev) == 0 or folds[i] < 0:
+            continue
+        X.append(ev)
+        sess.append(np.full(len(ev), len(pos)))
+        pos.append(i)
+    if not X:
+        return None
+    X = np.concatenate(X)
+    sess = np.concatenate(sess)
+    return X, sess, np.asarray(pos, dtype=np.int64), folds[np.asarray(pos, dtype=np.int64)], label
+
+
+def _fit(sim, human, seed: int) -> dict[str, Any]:
+    from sklearn.ensemble import HistGradientBoostingClassifier
+    from threadpoolctl import threadpool_limits
+
+    h, s = _side(human, 0.0), _side(sim, 1.0)
+    empty = {"human": (np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64)),
+             "sim": (np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64))}
+    if h is None or s is None:
+        return empty
+    Xh, sh, ph, fh, _ = h
+    Xs, ss, ps, fs, _ = s
+    X = np.concatenate([Xh, Xs])
+    y = np.r_[np.zeros(len(Xh)), np.ones(len(Xs))]
+    sess = np.r_[sh, ss + len(ph)]
+    fold = np.r_[fh, fs][sess]
+    counts = np.bincount(sess)
+    side_sessions = np.r_[np.full(len(ph), len(ph)), np.full(len(ps), len(ps))]
+    w = 1.0 / (counts[sess] * side_sessions[sess])  # every session weighs 1, both sides the same in total
+    logit = np.full(len(y), np.nan)
+    with threadpool_limits(1):  # one core per process: a worker pool of runs shares the machine
+        for k in np.unique(fold):
+            test = fold == k
+            train = ~test
+            if len(np.unique(y[test])) < 2 or len(np.unique(y[train])) < 2:
+                continue
+            clf = HistGradientBoostingClassifier(random_state=seed, **_PARAMS)
+            clf.fit(X[train], y[train], sample_weight=w[train] / w[train].mean())
+            p = np.clip(clf.predict_proba(X[test])[:, 1], 1e-6, 1 - 1e-6)
+            logit[test] = np.log(p / (1 - p))
+    total = np.bincount(sess, weights=np.nan_to_num(logit), minlength=len(counts))
+    scored = np.bincount(sess, weights=~np.isnan(logit), minlength=len(counts))
+    score = np.where(scored > 0, total / np.maximum(scored, 1), np.nan)
+    nh = len(ph)
+    keep_h, keep_s = ~np.isnan(score[:nh]), ~np.isnan(score[nh:])
+    return {"human": (score[:nh][keep_h], fh[keep_h], ph[keep_h]),
+            "sim": (score[nh:][keep_s], fs[keep_s], ps[keep_s])}
+
+
+def fold_auc(score_h: np.ndarray, fold_h: np.ndarray, score_s: np.ndarray, fold_s: np.ndarray) -> float:
+    """AUC over (person, simulated session) pairs of the same fold: P(sim scored above person), ties ½."""
+    correct, pairs = 0.0, 0.0
+    for k in np.intersect1d(fold_h, fold_s):
+        a, b = score_h[fold_h == k], score_s[fold_s == k]
+        both = np.concatenate([a, b])
+        ranks = _rankdata(both)
+        correct += ranks[len(a):].sum() - len(b) * (len(b) + 1) / 2.0
+        pairs += len(a) * len(b)
+    return correct / pairs if pairs else NAN
+
+
+def _rankdata(x: np.ndarray) -> np.ndarray:
+    """Average ranks (1-based), as ``scipy.stats.rankdata``."""
+    order = np.argsort(x, kind="mergesort")
+    xs = x[order]
+    ranks = np.empty(len(x))
+    ranks[order] = np.arange(1, len(x) + 1)
+    _, inv, cnt = np.unique(xs, return_inverse=True, return_counts=True)
+    if (cnt > 1).any():
+        sums = np.bincount(inv, weights=np.arange(1, len(x) + 1))
+        ranks[order] = (sums / cnt)[inv]
+    return ranks
+
+
+def auc_to_realism(auc: float) -> float:
+    """``clip(2 (1 − AUC), 0, 1)``: 1 when the classifier does no better than chance, 0 when it always wins."""
+    return NAN if auc != auc else float(min(1.0, max(0.0, 2.0 * (1.0 - auc))))
+
+
+def c2st_auc(sim: Sequence[Mapping[str, Any]], human: Sequence[Mapping[str, Any]]) -> float:
+    """The classifier two-sample AUC between ``sim``'s and ``human``'s sessions (NaN without events)."""
+    sc = c2st_scores(sim, human)
+    return fold_auc(sc["human"][0], sc["human"][1], sc["sim"][0], sc["sim"][1])
+
+
+def realism_score(sim: Sequence[Mapping[str, Any]], human: Sequence[Mapping[str, Any]]) -> float:
+    """The headline realism: ``clip(2 (1 − c2st_auc), 0, 1)``."""
+    return auc_to_realism(c2st_auc(sim, human))
+
+
+def _prepare(sim: Sequence[Mapping[str, Any]], human: Sequence[Mapping[str, Any]]) -> Callable[[np.ndarray, np.ndarray], float]:
+    """``f(idx_sim, idx_human)``: the realism of a resample of the two lists, the scores held fixed."""
+    sc = c2st_scores(sim, human)
+    return _resampler(sc)
+
+
+def _resampler(sc: dict[str, Any]) -> Callable[[np.ndarray, np.ndarray], float]:
+    score_h, fold_h, pos_h = sc["human"]
+    score_s, fold_s, pos_s = sc["sim"]
+    at_h = _position_map(pos_h)
+    at_s = _position_map(pos_s)
+
+    def f(idx_a: np.ndarray, idx_b: np.ndarray) -> float:
+        ia = at_s(idx_a)
+        ib = at_h(idx_b)
+        return auc_to_realism(fold_auc(score_h[ib], fold_h[ib], score_s[ia], fold_s[ia]))
+
+    return f
+
+
+def _position_map(pos: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+    """Session positions of a resample -> indices into the scored arrays (unscored sessions dropped)."""
+    size = int(pos.max()) + 1 if len(pos) else 0
+    lookup = np.full(size, -1, dtype=np.int64)
+    lookup[pos] = np.arange(len(pos))
+
+    def at(idx: np.ndarray) -> np.ndarray:
+        idx = np.asarray(idx, dtype=np.int64)
+        idx = idx[idx < size]
+        got = lookup[idx]
+        return got[got >= 0]
+
+    return at
+
+
+realism_score.prepare = _prepare  # type: ignore[attr-defined]
+
+
+def human_ceiling(human: Sequence[Mapping[str, Any]], n_sim: int, *, n_splits: int = 200, seed: int = 0,
+                  confidence: float = 0.95) -> dict[str, Any]:
+    """The realism people reach against other people, at a teacher's sample sizes.
+
+    ``min(n_splits, CEILING_SPLITS)`` times, the people of every fold are split at random into two
+    halves and the halves are tested against each other by the same procedure (:func:`c2st_scores`);
+    each split's AUC − ½ is rescaled from the halves' sizes ``(a, b)`` to ``(n_sim, n_human)`` by
+    the null scaling of the AUC's standard deviation, ``sqrt((1/n_sim + 1/n_human) / (1/a + 1/b))``.
+    ``sigma`` is the root mean square of those rescaled deviations (around ½, the null's centre):
+    how far a perfect generator's AUC strays from ½ at these sizes. With AUC ~ N(½, sigma²) the
+    realism ``clip(2 (1 − AUC), 0, 1)`` of a perfect generator has mean ``1 − 2 sigma / sqrt(2 pi)``
+    (the estimate) and its central ``confidence`` interval is ``[1 − 2 z sigma, 1]`` (z the normal
+    quantile): a perfect generator lands inside it that often. A normal model rather than the
+    splits' own quantiles, because the splits re-use the same people: ten of them would give a
+    falsely narrow interval.
+    """
+    people = [s for s in human if _events(s) is not None and len(_events(s)) and _folds([s])[0] >= 0]
+    n = len(people)
+    if n < 4 or n_sim <= 0:
+        return {"estimate": NAN, "low": NAN, "high": NAN, "n_splits": 0}
+    folds = _folds(people)
+    rng = np.random.default_rng(seed)
+    devs = []
+    for _ in range(min(n_splits, CEILING_SPLITS)):
+        side = np.zeros(n, dtype=bool)
+        for k in np.unique(folds):
+            members = rng.permutation(np.flatnonzero(folds == k))
+            side[members[: len(members) // 2]] = True
+        if rng.random() < 0.5:  # which half plays "people" is a coin flip too
+            side = ~side
+        a = [people[i] for i in np.flatnonzero(~side)]
+        b = [people[i] for i in np.flatnonzero(side)]
+        sc = _fit(b, a, int(rng.integers(2**31)))
+        auc = fold_auc(sc["human"][0], sc["human"][1], sc["sim"][0], sc["sim"][1])
+        if auc != auc:
+            continue
+        scale = math.sqrt((1.0 / n_sim + 1.0 / n) / (1.0 / len(a) + 1.0 / len(b)))
+        devs.append((auc - 0.5) * scale)
+    if not devs:
+        return {"estimate": NAN, "low": NAN, "high": NAN, "n_splits": 0}
+    from scipy.stats import norm
+
+    sigma = float(np.sqrt(np.mean(np.square(devs))))
+    z = float(norm.ppf(1 - (1 - confidence) / 2))
+    return {"estimate": 1.0 - 2.0 * sigma / math.sqrt(2.0 * math.pi), "low": max(0.0, 1.0 - 2.0 * z * sigma),
+            "high": 1.0, "sigma_auc": sigma, "n_splits": len(devs)}
+
+
+def rank_confidence(sim_sets: Sequence[Sequence[Mapping[str, Any]]], human: Sequence[Mapping[str, Any]],
+                    *, n_resamples: int = 200, seed: int = 0, confidence: float = 0.95) -> list[dict[str, Any]]:
+    """Per teacher: the central ``confidence`` range of its rank by realism over resamples of the
+    sessions (people shared by all teachers in a resample, each teacher's own sessions), and the
+    share of resamples holding its point rank. Scores are fixed (one fit per teacher)."""
+    fns = [_resampler(c2st_scores(s, human)) for s in sim_sets]
+    point = np.array([f(np.arange(len(s)), np.arange(len(human))) for f, s in zip(fns, sim_sets)])
+    rank_of = _ranks(point)
+    rng = np.random.default_rng(seed)
+    draws = np.empty((n_resamples, len(fns)))
+    for r in range(n_resamples):
+        ib = rng.integers(len(human), size=len(human)) if len(human) else np.zeros(0, np.int64)
+        for j, (f, s) in enumerate(zip(fns, sim_sets)):
+            ia = rng.integers(len(s), size=len(s)) if len(s) else np.zeros(0, np.int64)
+            draws[r, j] = f(ia, ib)
+    ranks = np.array([_ranks(d) for d in draws])
+    lo_q, hi_q = (1 - confidence) / 2, 1 - (1 - confidence) / 2
+    out = []
+    for j in range(len(fns)):
+        lo, hi = np.quantile(ranks[:, j], [lo_q, hi_q], method="nearest") if len(ranks) else (rank_of[j], rank_of[j])
+        out.append({"rank": int(rank_of[j]), "rank_low": int(min(lo, rank_of[j])), "rank_high": int(max(hi, rank_of[j])),
+                    "p_rank": float(np.mean(ranks[:, j] == rank_of[j])) if len(ranks) else 1.0})
+    return out
+
+
+def _ranks(values: np.ndarray) -> np.ndarray:
+    """1 = highest; NaN last; ties share the better rank."""
+    v = np.where(np.isnan(values), -np.inf, values)
+    return np.array([1 + int(np.sum(v > x)) for x in v])

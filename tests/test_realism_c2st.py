@@ -1,0 +1,150 @@
+"""Issue 22: the conditional realism (classifier two-sample test), step records, decision_nll.
+
+The regression test of the issue: the state-blind replay teacher (tests/replay_teacher.py), which
+matches people's counts, timing and valence by construction, must score far below the data's
+generator under the headline realism, while the marginal score cannot tell them apart as well.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+import replay_teacher  # noqa: E402
+
+from hirlbench.data.events import EVENT_FEATURES, event_table  # noqa: E402
+from hirlbench.fit.scores import decision_nll  # noqa: E402
+
+
+def _people(task="reach"):
+    from hirlbench.data.catalog import open_dataset
+
+    frame = open_dataset(None).frame
+    return frame[frame["task"] == task]
+
+
+def _optimal(task="reach"):
+    from hirlbench.data.judge import optimal_moves
+    from hirlbench.plugin.manager import get_registry
+
+    return optimal_moves(get_registry(), [task])[task]
+
+
+def test_decision_nll_is_the_mean_negative_log_likelihood_clipped_at_1e_12():
+    P = np.array([[0.8, 0.1, 0.1], [0.0, 0.5, 0.5], [0.2, 0.3, 0.5]])
+    y = np.array([0, 0, 2])
+    want = -(np.log(0.8) + np.log(1e-12) + np.log(0.5)) / 3
+    assert decision_nll(P, y) == pytest.approx(want)
+    with pytest.raises(ValueError):
+        decision_nll(P, [0, 1])
+    with pytest.raises(ValueError):
+        decision_nll(P, [0, 1, 3])
+
+
+def test_event_table_has_one_row_per_event_and_one_for_a_silent_session():
+    rows = _people().copy()
+    sid = rows.loc[rows["label"] != "none", "session_id"].value_counts().index[0]  # the busiest session
+    one = rows[rows["session_id"] == sid]
+    ev = event_table(one, _optimal())
+    n_fb = int((one["label"] == "feedback").sum())
+    n_demo = one.loc[one["label"] == "demonstration", "demo_id"].nunique()
+    assert n_fb and n_demo and len(ev) == n_fb + n_demo and list(ev.columns) == ["session_id", *EVENT_FEATURES]
+    assert set(ev["label"]) <= {1.0, 2.0}
+    assert ((ev["feedback_value"] != 0) == (ev["label"] == 2)).all()
+    silent = one.assign(label="none", feedback_value=pd.NA, demo_id=None, session_id="silent")
+    ev2 = event_table(pd.concat([one, silent]), _optimal())
+    assert (ev2["session_id"] == "silent").sum() == 1
+    assert ev2.loc[ev2["session_id"] == "silent", "label"].iloc[0] == 0
+
+
+def test_a_run_writes_step_rows_in_schema_v1_for_every_session(tmp_path):
+    from hirlbench.data.schema import REQUIRED_COLUMNS
+    from hirlbench.run.execute import RunConfig, run_benchmark
+    from hirlbench.run.records import RecordStore
+
+    out = tmp_path / "run"
+    run_benchmark(RunConfig(teachers=["oracle"], tasks=["reach"], sessions=3, backend="kinematic", out=out))
+    records = [r for r in RecordStore(out).read() if r["kind"] == "session"]
+    files = sorted((out / "steps").glob("*.parquet"))
+    sim = pd.concat([pd.read_parquet(f) for f in files if not f.name.startswith("human-")])
+    assert set(REQUIRED_COLUMNS) <= set(sim.columns)
+    assert sorted(sim["record_key"].unique()) == sorted(r["key"] for r in records)
+    for r in records:
+        rows = sim[sim["record_key"] == r["key"]]
+        assert len(rows) == r["metrics"]["steps"]
+        assert int((rows["label"] == "feedback").sum()) == r["metrics"]["feedback"]
+    human = [f for f in files if f.name.startswith("human-")]
+    assert len(human) == 1 and len(pd.read_parquet(human[0])) == len(_people())
+
+
+def test_no_steps_leaves_the_conditional_realism_undefined_and_the_marginal_defined(tmp_path):
+    from hirlbench.report.leaderboard import gather_records, score_groups, stream_records
+    from hirlbench.run.execute import RunConfig, run_benchmark
+
+    out = tmp_path / "run"
+    run_benchmark(RunConfig(teachers=["oracle"], tasks=["reach"], sessions=3, backend="kinematic", out=out, steps=False))
+    assert not (out / "steps").exists()
+    rows = score_groups(gather_records(stream_records(out), steps=out).groups)
+    oracle = next(r for r in rows if r["teacher"] == "oracle")
+    assert oracle["realism"] is None and oracle["c2st_auc"] is None and oracle["realism_marginal"] is not None
+
+
+@pytest.fixture(scope="module")
+def replay_run(tmp_path_factory):
+    """persona, human_rate, oracle and the replay teacher, 30 kinematic sessions of reach."""
+    from hirlbench.plugin import manager
+    from hirlbench.report.leaderboard import gather_records, score_groups, stream_records
+    from hirlbench.run.execute import RunConfig, run_benchmark
+
+    registry = replay_teacher.registry_with_replay()
+    mp = pytest.MonkeyPatch()
+    mp.setattr(manager, "get_registry", lambda: registry)
+    out = tmp_path_factory.mktemp("replay") / "run"
+    try:
+        run_benchmark(RunConfig(teachers=["persona", "human_rate", "oracle", "replay_schedule"], tasks=["reach"],
+                                sessions=30, backend="kinematic", out=out, seed=0))
+        rows = score_groups(gather_records(stream_records(out), steps=out).groups, realism_resamples=50,
+                            registry=registry)
+    finally:
+        mp.undo()
+    return {r["teacher"]: r for r in rows}
+
+
+def test_the_replay_teacher_is_far_below_the_generator_and_the_ceiling(replay_run):
+    persona, replay, oracle, human = (replay_run[t] for t in ("persona", "replay_schedule", "oracle", "human"))
+    assert replay["realism_share_of_ceiling"] <= 0.6
+    assert persona["realism"] > replay["realism"]
+    assert human["realism_ci_low"] <= persona["realism"]
+    assert oracle["c2st_auc"] > 0.9 and oracle["realism"] < human["realism_ci_low"]
+    for row in (persona, replay, oracle):
+        assert row["realism_marginal"] is not None and "ks_count_feedback" in row["realism_components"]
+
+
+def test_decision_nll_is_lowest_for_the_generator_and_human_rate_is_the_constant_rate(replay_run):
+    persona, rate, oracle = (replay_run[t] for t in ("persona", "human_rate", "oracle"))
+    assert persona["decision_nll"] < rate["decision_nll"] < oracle["decision_nll"]
+    assert replay_run["replay_schedule"]["decision_nll"] is None  # it states no distribution
+    assert rate["decision_nll_constant_rate"] == pytest.approx(persona["decision_nll_constant_rate"])
+
+
+def test_check_teacher_checks_the_stated_distribution():
+    from hirlbench.plugin.testing import ContractError, check_teacher
+    from hirlbench import TeacherSpec
+
+    class Wrong:
+        def reset(self, ctx):
+            pass
+
+        def decide(self, ctx):
+            return None
+
+        def decision_distribution(self, rows, recorded):
+            return np.full((len(rows), 3), 0.5)
+
+    with pytest.raises(ContractError, match="sum to 1"):
+        check_teacher(TeacherSpec(name="wrong_dist", factory=Wrong, family="scripted", description="x"), task="reach")
