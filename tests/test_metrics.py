@@ -230,8 +230,11 @@ def test_registered_realism_metrics_agree_with_the_report():
     reg = _registry()
     sim, human = _population(seed=4), _population(seed=5, shift=1)
     report = realism_report(sim, human)
-    for name in ("realism_score", *KS_COMPONENTS):
+    assert reg.metric("realism_marginal")(sim, human) == report["realism_score"]  # the marginal score (issue 22)
+    for name in KS_COMPONENTS:
         assert reg.metric(name)(sim, human) == report[name], name
+    # the headline needs step rows (events); without them it is undefined, not the marginal score
+    assert np.isnan(reg.metric("realism_score")(sim, human))
 
 
 # --------------------------------------------------------------------------- predictive
