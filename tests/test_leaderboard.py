@@ -34,8 +34,24 @@ FAST = {"n_resamples": 200, "realism_resamples": 20}
 # --------------------------------------------------------------------------- record builder
 
 
+def _fake_events(metrics: dict, fb_rate: float) -> list[list[float]]:
+    """Inline intervention ``events`` (rows of :data:`hirlbench.data.events.EVENT_FEATURES`, as
+    the conditional realism reads them) for a fake session: one row per demonstration and
+    feedback, their features shifted by the teacher's feedback rate so unlike teachers differ.
+    Drawn from their own stream (seeded by the session's metrics), so the other fake values stay."""
+    import zlib
+
+    from hirlbench.data.events import EVENT_FEATURES
+
+    rng = np.random.default_rng(zlib.crc32(repr(sorted(metrics.items())).encode()))
+    n = max(metrics["demonstrations"] + metrics["feedback"], 1)
+    rows = rng.normal(fb_rate / 40.0, 1.0, size=(n, len(EVENT_FEATURES)))
+    rows[:, 0] = np.where(np.arange(n) < metrics["demonstrations"], 1.0, 2.0)
+    return np.round(rows, 4).tolist()
+
+
 def _fake_session(rng, demo_rate: float, fb_rate: float, p_done: float) -> dict:
-    """``metrics`` and ``trace`` of one session, shaped as docs/records.md describes them."""
+    """``metrics``, ``trace`` and inline ``events`` of one session, shaped as docs/records.md describes them."""
     n_demo, n_fb = int(rng.poisson(demo_rate)), int(rng.poisson(fb_rate))
     done = bool(rng.random() < p_done)
     attempts = int(rng.integers(2, 9)) if done else None
@@ -57,7 +73,7 @@ def _fake_session(rng, demo_rate: float, fb_rate: float, p_done: float) -> dict:
         },
         "trace": {"demo_progress": progress(n_demo), "feedback_progress": progress(n_fb),
                   "demonstrations": n_demo, "feedback": n_fb},
-    }
+    } | {"events": None}
 
 
 def session_records(teacher, task, n=10, *, version=1, family="learned", decision="argmax", backend="kinematic",
@@ -76,7 +92,9 @@ def session_records(teacher, task, n=10, *, version=1, family="learned", decisio
             "backend": backend, "session_config": {"demo_budget": 150, "feedback_budget": 75},
             "seeds": {"root": 0, "session_index": i, "spawn_key": [7, i]}, "wall_time_s": 0.5,
             **_fake_session(rng, demo_rate, fb_rate, p_done),
+            "fold": {"index": i % 5, "folds": 5},
         })
+        out[-1]["events"] = _fake_events(out[-1]["metrics"], fb_rate)
     return out
 
 
@@ -90,7 +108,8 @@ def human_record(task, n=8, *, demo_rate=4.0, fb_rate=12.0, p_done=0.8, sha=SHA,
             for k in ("episodes", "session_time", "feedback_positive", "ignored_over_budget",
                       "greedy_success", "greedy_path_ratio"):
                 del s["metrics"][k]
-            sessions.append({"session_id": f"{task}-h{i}", "participant_id": f"p{i:02d}", "task": task, **s})
+            s["events"] = _fake_events(s["metrics"], fb_rate)
+            sessions.append({"session_id": f"{task}-h{i}", "participant_id": f"p{i:02d}", "task": task, "fold": i % 5, **s})
     return {**PROVENANCE, "kind": "human", "key": f"human|{sha}|{task}",
             "run": {"seed": 0, "dataset": {**DATASET, "sha256": sha}}, "task": {"name": task, "version": 1},
             "dataset": {**DATASET, "sha256": sha}, "participants": sorted({s["participant_id"] for s in sessions}),
@@ -176,7 +195,7 @@ def test_markdown_has_one_table_per_task_with_intervals(built):
     assert "## reach v1 · kinematic · hirl-synth-v1" in md
     assert "**human** (ceiling)" in md
     row = next(line for line in md.splitlines() if "`human_like` v1" in line)
-    assert row.count("[") >= 5 and row.count("|") == 22
+    assert row.count("[") >= 5 and row.count("|") == 25
 
 
 def test_html_is_self_contained_and_sortable(built):
@@ -203,7 +222,6 @@ def test_rows_are_ranked_by_realism_within_each_task_with_the_human_reference_la
         realism = [r["realism"] for r in teachers]
         assert realism == sorted(realism, reverse=True)
         assert teachers[0]["teacher"] == "human_like"  # drawn like the humans
-        assert teachers[-1]["teacher"] == "none"
 
 
 def test_realism_is_the_plugins_report_on_the_rows_sessions(built):
@@ -211,7 +229,10 @@ def test_realism_is_the_plugins_report_on_the_rows_sessions(built):
     row = next(r for r in paths["rows"] if r["teacher"] == "layered_rf" and r["task"] == "reach")
     sims = [r for r in records if r.get("kind") == "session" and r["key"].startswith("session|layered_rf@1|reach@")]
     human = next(r for r in records if r["key"] == f"human|{SHA}|reach")["sessions"]
-    assert row["realism"] == pytest.approx(realism_report(sims, human)["realism_score"], rel=1e-5)
+    from hirlbench_metrics.c2st import realism_score
+
+    assert row["realism"] == pytest.approx(realism_score(sims, human), rel=1e-5)  # the headline: the C2ST
+    assert row["realism_marginal"] == pytest.approx(realism_report(sims, human)["realism_score"], rel=1e-5)
     assert row["n_sessions"] == 10 and row["n_human"] == 8
 
 
@@ -220,10 +241,13 @@ def test_a_teacher_identical_to_the_humans_has_realism_one():
     sims = session_records("clone", "reach", n=len(human["sessions"]))
     for sim, h in zip(sims, human["sessions"]):
         sim["metrics"], sim["trace"] = copy.deepcopy(h["metrics"]), copy.deepcopy(h["trace"])
+        sim["events"], sim["fold"] = copy.deepcopy(h["events"]), {"index": h["fold"], "folds": 5}
     rows = leaderboard_rows([*sims, human], **FAST)
     assert rows[0]["teacher"] == "clone" and rows[0]["realism"] == 1.0
-    # resampling noise alone: the interval reaches below 1 even for a perfect copy
-    assert rows[0]["realism_ci_low"] < 1.0 == rows[0]["realism_ci_high"]
+    # the classifier cannot tell a perfect copy's events from the people's in any resample
+    assert rows[0]["realism_ci_low"] == 1.0 == rows[0]["realism_ci_high"]
+    # the marginal score sees the same copy: 1, with resampling noise below it
+    assert rows[0]["realism_marginal"] == 1.0
 
 
 def test_realism_intervals_bracket_their_estimates(built):
