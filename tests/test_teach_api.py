@@ -33,7 +33,8 @@ LOCAL = "http://127.0.0.1"
 
 
 def _study(tmp_path, **kw) -> Study:
-    cfg = dict(tasks=("reach",), out=tmp_path / "study", pace_s=0.25, time_limit_s=6.0, idle_pause_s=60.0)
+    cfg = dict(tasks=("reach",), out=tmp_path / "study", pace_s=0.25, time_limit_s=6.0, idle_pause_s=60.0,
+               credit="next", practice_moves=0)
     cfg.update(kw)
     return Study(StudyConfig(**cfg), get_registry())
 
@@ -213,7 +214,8 @@ def test_a_killed_server_leaves_a_valid_recording_that_a_restart_continues(tmp_p
     import httpx
 
     out = tmp_path / "study"
-    proc, url = _start_server(out, "--pace", "0.1", "--time-limit", "600", "--seed", "1")
+    proc, url = _start_server(out, "--pace", "0.1", "--time-limit", "600", "--seed", "1", "--credit", "next",
+                              "--practice-moves", "0")
     try:
         r = httpx.post(f"{url}/api/runs", json={"participant_id": "p1", "consent": True})
         rid, key = r.json()["run_id"], {"X-Tab-Key": r.json()["tab_key"]}
@@ -246,9 +248,14 @@ def test_a_killed_server_leaves_a_valid_recording_that_a_restart_continues(tmp_p
 @pytest.mark.parametrize("args, words", [
     (["--task", "reech"], "reach"),
     (["--learner", "dqn"], "unknown learner 'dqn'"),
-    (["--pace", "0"], "--pace must be a positive"),
+    (["--pace", "0"], "--pace must be a number of seconds in (0, 60]"),
+    (["--pace", "inf"], "--pace must be a number of seconds in (0, 60]"),
+    (["--pace", "nan"], "--pace must be a number of seconds"),
+    (["--time-limit", "inf"], "--time-limit must be a number of seconds in (0, 86400]"),
+    (["--credit", "later"], "--credit must be one of past, next"),
     (["--participant", "a b"], "participant ID must be"),
-    (["--token", "short"], "at least 16"),
+    (["--token", "short"], "16-200 printable ASCII"),
+    (["--token", "caf\u00e9-0123456789abcdef"], "16-200 printable ASCII"),
 ])
 def test_bad_options_are_one_sentence_and_exit_2(tmp_path, args, words):
     r = subprocess.run([*HIRLBENCH, "teach", "--port", "0", "--out", str(tmp_path / "o"), *args],
@@ -342,3 +349,61 @@ def test_teach_accepts_any_registered_learner_and_names_an_unknown_one(tmp_path)
                           "--out", str(tmp_path / "study")], capture_output=True, text=True, timeout=120)
     assert out.returncode == 2 and "did you mean 'q_learning'" in out.stderr and "Traceback" not in out.stderr
     assert not (tmp_path / "study").exists()
+
+
+# --- "past" credit: a press judges the move just made ---------------------------------------------
+
+
+def test_practice_fits_the_delay_model_and_a_past_press_lands_on_the_move_it_names(tmp_path):
+    study = _study(tmp_path, credit="past", practice_moves=5, practice_gap_s=(0.3, 0.4), pace_s=0.3,
+                   time_limit_s=30.0, feedback_budget=3)
+    client = TestClient(create_app(study), base_url=LOCAL)
+    rid, key = _join(client)
+    assert client.post(f"{LOCAL}/api/runs/{rid}/start", json={}, headers=key).status_code == 409  # practice first
+    assert client.post(f"/api/runs/{rid}/practice", json={}, headers=key).status_code == 200
+    answered, delays = set(), [0.8, 0.9, 1.0, 1.1, 1.2]
+    st = _state(client, rid, key)
+    while st["phase"] == "practice":
+        f = st["frame"]
+        if f and f["move"]["session_step"] and f["version"] not in answered and len(answered) < len(delays):
+            r = _answer(client, rid, key, {"kind": "practice", "frame": f["version"], "delay_s": delays[len(answered)]})
+            assert r.status_code == 202, r.text
+            answered.add(f["version"])
+            assert _answer(client, rid, key, {"kind": "practice", "frame": f["version"], "delay_s": 0.5}).status_code == 409
+        time.sleep(0.02)
+        st = _state(client, rid, key)
+    model = st["delay_model"]
+    assert st["practiced"] and model["source"] == "practice" and model["n"] == 5
+    assert model["median_s"] == pytest.approx(float(np.exp(np.mean(np.log(delays)))), abs=1e-3)
+    assert client.post(f"/api/runs/{rid}/start", json={}, headers=key).status_code == 200
+    # judge the move shown by a frame a few frames back: the credited row is that move's row
+    st = _wait(client, rid, key, lambda s: s["frame"] and s["frame"]["session_step"] >= 4)
+    f = st["frame"]
+    assert f["move"]["session_step"] == f["session_step"] - 1  # the frame shows the move just made
+    r = _answer(client, rid, key, {"kind": "feedback", "value": -1, "frame": f["version"], "delay_s": 0.75})
+    assert r.status_code == 202, r.text
+    judged = f["move"]
+    again = _answer(client, rid, key, {"kind": "feedback", "value": 1, "frame": f["version"], "delay_s": 0.7})
+    assert again.status_code == 409 and "already has your judgement" in again.json()["error"]
+    st = _state(client, rid, key)
+    assert st["last_answer"]["session_step"] == judged["session_step"]
+    assert f"move {judged['step']} of attempt {judged['episode']}" in st["note"]
+    # a frame that never showed a move, an unknown frame, a bad delay: refused
+    assert _answer(client, rid, key, {"kind": "feedback", "value": 1, "frame": 10**6, "delay_s": 1.0}).status_code == 409
+    assert _answer(client, rid, key, {"kind": "feedback", "value": 1, "frame": f["version"], "delay_s": -1}).status_code == 422
+    assert _answer(client, rid, key, {"kind": "feedback", "value": 1, "frame": f["version"], "delay_s": "1"}).status_code == 422
+    _wait(client, rid, key, lambda s: s["version"] >= f["version"] + 2)  # the credit reaches the session
+    study.stop()
+    _wait(client, rid, key, lambda s: s["phase"] == "stopped")
+    rows = load_dataset(study.recorder.path)
+    fb = rows[rows["label"] == "feedback"]
+    assert len(fb) == 1
+    row = fb.iloc[0]
+    assert (int(row.episode), int(row.step), int(row.action)) == (judged["episode"], judged["step"], judged["action"])
+    assert int(row.feedback_value) == -1 and row.reaction_delay_s == pytest.approx(0.75)
+    before = np.concatenate([[0], np.cumsum(rows["label"].to_numpy() == "feedback")[:-1]])
+    assert (rows["cum_feedback"].to_numpy() == before).all()
+    log = [json.loads(line) for line in (study.recorder.log_path).read_text().splitlines()]
+    assert [e["delay_model"]["n"] for e in log if e["event"] == "practice"] == [5]
+    ended = [e for e in log if e["event"] == "session_ended"][0]
+    assert ended["judgements_credited"] == 1 and ended["judgements_dropped"] == 0

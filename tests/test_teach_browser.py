@@ -76,7 +76,8 @@ def _post(page, path: str, body: str, tab_key: str | None) -> tuple[int, dict]:
 
 def test_a_short_session_in_chromium_records_the_clicks_on_the_right_rows(tmp_path):
     out = tmp_path / "study"
-    proc, url = _start(out, "--pace", "0.6", "--time-limit", "20", "--feedback-budget", "2", "--seed", "5")
+    proc, url = _start(out, "--pace", "0.6", "--time-limit", "20", "--feedback-budget", "2", "--seed", "5",
+                       "--credit", "next", "--practice-moves", "0")
     feedback: list[tuple[int, int, int, str]] = []  # (episode, step, value, move shown)
     moves: list[tuple[int, int, int]] = []  # (episode, step, action)
     try:

@@ -17,6 +17,7 @@ app = typer.Typer(
 groups = {
     "dataset": typer.Typer(help="Inspect, validate and generate teaching datasets.", no_args_is_help=True),
     "tasks": typer.Typer(help="Check that a task plugin's backends behave as its spec says.", no_args_is_help=True),
+    "teach": typer.Typer(invoke_without_command=True),  # its callback is `hirlbench teach` itself
 }
 for _name, _group in groups.items():
     app.add_typer(_group, name=_name)
@@ -36,13 +37,15 @@ COMMANDS = (
     (None, "leaderboard", cli_leaderboard.leaderboard),
     (None, "bench", cli_bench.bench),
     (None, "plugins", cli_plugins.plugins_cmd),
-    (None, "teach", cli_teach.teach),
+    ("teach", "init", cli_teach.init),
+    ("teach", "pilot", cli_teach.pilot),
     ("dataset", "info", cli_dataset.info),
     ("dataset", "validate", cli_dataset.validate),
     ("dataset", "generate", cli_dataset.generate),
     ("tasks", "check", cli_tasks.check),
 )
 
+groups["teach"].callback(help=cli_teach.teach.__doc__)(cli_teach.teach)
 for _group, _name, _fn in COMMANDS:
     (groups[_group] if _group else app).command(_name)(_fn)
 

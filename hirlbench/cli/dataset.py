@@ -37,6 +37,9 @@ def info(
     ds = _open(dataset)
     optimal = optimal_moves(registry(), ds.frame["task"].unique())
     stats = {"dataset": ds.name, "path": ds.path, "sha256": ds.sha256, **summarize(ds.frame, optimal=optimal)}
+    from hirlbench.teach.record import count_stopped
+
+    stats = count_stopped(stats, ds.frame, ds.path)  # a teach folder: stopped sessions apart from Time
     if as_json:
         print(json.dumps(stats, indent=2, default=str))
         return
@@ -44,6 +47,10 @@ def info(
     console.print(
         f"rows {stats['rows']:,}   participants {stats['participants']}   sessions {stats['sessions']}"
     )
+    if "sessions_stopped" in stats:
+        console.print(f"outcomes: Done {stats['outcomes']['Done']}, Time {stats['outcomes']['Time']}, "
+                      f"stopped before their end {stats['sessions_stopped']} (server stopped or page closed)",
+                      highlight=False)
     shares = stats["label_share"]
     console.print("labels: " + ", ".join(f"{k} {v:.1%}" for k, v in shares.items()))
     pos, agree = stats["feedback_positive_share"], stats["feedback_agrees_with_judged_move"]

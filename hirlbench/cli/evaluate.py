@@ -9,7 +9,7 @@ from typing import Any, Optional
 import typer
 from hirlbench.cli.choices import Protocol
 from hirlbench.report.tables import table_one
-from hirlbench.ui import console, fail, progress, registry
+from hirlbench.ui import console, err_console, fail, progress, registry
 
 PROTOCOL_HELP = "paper (random 80/20 over timesteps, as the paper), grouped (participants held out), decision (grouped, decision points only) or all"
 
@@ -96,6 +96,10 @@ def evaluate(
                     records.append(ceiling)
     except _user_errors() as exc:
         fail(str(exc))
+    used = min((r["folds"] for r in records if r.get("folds")), default=folds)
+    if used < folds:  # participant_folds gives a small study one fold per participant
+        err_console.print(f"note: --folds {folds} reduced to {used}: the dataset has {used} participants",
+                          highlight=False, soft_wrap=True)
     if as_json:
         print(json.dumps(records, indent=2))
         return

@@ -104,14 +104,17 @@ def participant_folds(frame: pd.DataFrame, folds: int = DEFAULT_FOLDS, seed: int
 
     Stratified by the set of tasks a participant did: each stratum is shuffled (seeded) and dealt
     round-robin, continuing where the previous stratum stopped, so every fold holds participants
-    of every task whenever a task has at least ``folds`` participants.
+    of every task whenever a task has at least ``folds`` participants. A small study with fewer
+    participants than ``folds`` (at least 2) gets one fold per participant: the callers report
+    ``len(result)`` folds (a record's ``folds``), so the adaptation is visible.
     """
     tasks_of = frame.groupby(frame["participant_id"].astype(str))["task"].agg(lambda t: tuple(sorted(set(map(str, t)))))
     n = len(tasks_of)
     if folds < 2:
         raise EvaluationError(f"cross-fitting needs at least 2 folds, got {folds}")
-    if n < folds:
-        raise EvaluationError(f"{folds} folds need at least {folds} participants, the dataset has {n}")
+    if n < 2:
+        raise EvaluationError(f"cross-fitting needs at least 2 participants, the dataset has {n}")
+    folds = min(folds, n)  # a small study: one fold per participant
     rng = np.random.default_rng(seed)
     out: list[list[str]] = [[] for _ in range(folds)]
     k = 0

@@ -270,6 +270,11 @@ def run_benchmark(config: RunConfig, progress: Progress | None = None, *, leader
     notes: list[str] = []
     jobs = _jobs(config, notes)
     data = fit_data(dataset, config)
+    if len(data.folds) < config.folds:  # a small study: one fold per participant, said in the notes
+        notes.append(f"--folds {config.folds} reduced to {len(data.folds)}: the dataset has {len(data.folds)} participants")
+        import dataclasses
+
+        config = dataclasses.replace(config, folds=len(data.folds))
     plans, predictive = plan_teachers(config, dataset, data, n_jobs=jobs, notes=notes)
     ctx = run_context(config, dataset, data, task_versions)
     learners = plan_learners(config)

@@ -11,7 +11,8 @@ finished session is masked out. n = 1 is a single session on any env (the pybull
    function on a dict of arrays): one ``decide_batch(teachers, batch)`` call where the teacher's
    class has it, else ``decide(context)`` per session. ``Feedback`` judges the learner's action;
    a ``Demonstration`` replaces it and plays on, one move per step, until it ends or its
-   episode does; an answer over budget is ignored and counted;
+   episode does; a ``PastFeedback`` judges an earlier step's move (teachers that declare a
+   ``feedback_window``); an answer over budget is ignored and counted;
 3. the env moves; the learner observes the transition, then the feedback (or, optionally, the
    demonstrated move);
 4. a session is *Done* at the first goal reached by a learner-chosen move, *Time* at its time
@@ -34,7 +35,7 @@ from hirlbench.data.features import FEATURES, compute_features
 from hirlbench.data.schema import REQUIRED_COLUMNS
 from hirlbench.data.summary import TRACE_DIGITS, make_trace
 from hirlbench.sim.teaching import (
-    DEMONSTRATION, FEEDBACK, LABELS, BatchAnswers, Demonstration, Feedback, StepContext, batched_decide, check_answers,
+    DEMONSTRATION, FEEDBACK, LABELS, BatchAnswers, Demonstration, Feedback, PastFeedback, StepContext, batched_decide, check_answers,
     validate_decision,
 )
 
@@ -61,6 +62,7 @@ class Engine:
     record_rows: bool = False
     on_row: Callable[[dict[str, Any]], None] | None = None  #: called with each schema row as its step runs
     decide_batch: Any = None  #: set by run_engine: the teachers' common ``decide_batch``, if any
+    feedback_window: int = 0  #: set by run_engine: the teachers' largest ``feedback_window`` (PastFeedback)
     teacher_state: dict | None = None  #: per-run state of batched teachers (:meth:`StepBatch.run_state`)
 
 
@@ -84,6 +86,7 @@ class _Book:
         self.demo_events: list[tuple[np.ndarray, np.ndarray]] = []  # (sessions, t_session) per chunk
         self.fb_events: list[tuple[np.ndarray, np.ndarray]] = []
         self.chunks: list[dict[str, np.ndarray]] = []
+        self.past: _PastSteps | None = None  # the last steps' state, action, label (PastFeedback)
 
     def enqueue(self, i: int, moves: Sequence[int]) -> None:
         """The rest of a demonstration, played one move per following step."""
@@ -93,6 +96,21 @@ class _Book:
         self.queue[i, :rest] = moves
         self.qpos[i] = 0
         self.qlen[i] = rest
+
+
+class _PastSteps:
+    """The last ``window`` steps of every session (state, executed action, label), for PastFeedback."""
+
+    def __init__(self, n: int, window: int):
+        self.size = window + 1
+        self.s = np.zeros((n, self.size), I64)
+        self.a = np.zeros((n, self.size), I64)
+        self.label = np.zeros((n, self.size), np.int8)
+        self.credits: list[tuple[int, int, int]] = []  # (session, session step, value) in the order given
+
+    def keep(self, act: np.ndarray, sst: np.ndarray, s: np.ndarray, action: np.ndarray, label: np.ndarray) -> None:
+        col = sst % self.size
+        self.s[act, col], self.a[act, col], self.label[act, col] = s, action, label
 
 
 # --- what a teacher sees ------------------------------------------------------------------------
@@ -287,7 +305,10 @@ def run_engine(eng: Engine) -> list[dict[str, Any]]:
     """Run the sessions to their end; one result dict per session (outcome, trace, sources, rows)."""
     n = eng.env.n
     eng.decide_batch = batched_decide(eng.teachers)
+    eng.feedback_window = max((int(getattr(t, "feedback_window", 0) or 0) for t in eng.teachers), default=0)
     book = _Book(n, eng.max_steps)
+    if eng.feedback_window > 0:
+        book.past = _PastSteps(n, eng.feedback_window)
     everyone = np.arange(n)
     while True:
         act = np.flatnonzero(book.active) if book.n_active < n else everyone
@@ -359,6 +380,8 @@ def _advance(eng: Engine, book: _Book, act: np.ndarray, sel) -> None:
                     action = learner_action.copy()  # keep what the learner chose for the batch's readers
                 _apply(eng, book, int(d[w]), w if kk is None else int(kk[w]), w, decision, batch, action, label, fbval, sst)
     rew, term, trunc = env.step_index(act, action)[:3]
+    if book.past is not None:
+        book.past.keep(act, sst, s, action, label)
     s2 = env.state_ids(act)
     eng.learner.observe(act, s, action, rew, s2, term)
     intervened = _any(label)
@@ -401,6 +424,47 @@ def _apply(eng: Engine, book: _Book, i: int, j: int, w: int, decision: Any, batc
             fbval[j] = decision.value
         else:
             book.ign_fb[i] += 1
+    elif isinstance(decision, PastFeedback):
+        _credit_past(eng, book, i, int(sst[j]), decision, batch.col("feedback_budget_left")[w] > 0)
+
+
+def _credit_past(eng: Engine, book: _Book, i: int, now: int, decision: PastFeedback, budget_left: bool) -> None:
+    """Session ``i``, deciding session step ``now``, judges the move of an earlier step (docs/engine.md)."""
+    from hirlbench.sim.teaching import InvalidDecision
+
+    k, past = decision.session_step, book.past
+    if past is None or not 1 <= now - k <= eng.feedback_window:
+        raise InvalidDecision(
+            f"decide returned PastFeedback on session step {k} at step {now}; the teacher's feedback_window "
+            f"({eng.feedback_window}) allows steps {max(now - eng.feedback_window, 1)}..{now - 1}"
+        )
+    col = k % past.size
+    if past.label[i, col]:
+        raise InvalidDecision(f"decide returned PastFeedback on session step {k}, which already carries a label")
+    if not budget_left:
+        book.ign_fb[i] += 1
+        return
+    past.label[i, col] = FEEDBACK
+    one = np.array([i])
+    eng.learner.receive_feedback(one, past.s[i, col:col + 1], past.a[i, col:col + 1], np.array([decision.value], I64))
+    book.cum_fb[i] += 1  # the rows from step k + 1 on count it (the step's own row counts what came before)
+    book.n_fb_pos[i] += decision.value > 0
+    book.fb_events.append((one, np.array([(k - 1) * float(eng.env.seconds_per_step)])))
+    past.credits.append((i, k, decision.value))
+    if eng.record_rows:
+        _relabel(book, i, k, now, decision.value)
+
+
+def _relabel(book: _Book, i: int, k: int, now: int, value: int) -> None:
+    """The recorded rows after PastFeedback on session ``i``'s step ``k``: that row carries it, the rows
+    between count it. Every running session steps once per loop step, so step k is chunk k - 1."""
+    for step in range(k, now):
+        c = book.chunks[step - 1]
+        w = int(np.searchsorted(c["i"], i))
+        if step == k:
+            c["label"][w], c["fbval"][w] = FEEDBACK, value
+        else:
+            c["cum_fb"][w] += 1
 
 
 def _apply_answers(eng: Engine, book: _Book, d: np.ndarray, kk, ans: BatchAnswers, batch: StepBatch,
@@ -504,7 +568,8 @@ def _greedy_evaluation(eng: Engine) -> tuple[list[float], list[float | None]]:
 
 def _results(eng: Engine, book: _Book, greedy) -> list[dict[str, Any]]:
     n, sps = eng.env.n, float(eng.env.seconds_per_step)
-    traces = _traces(n, book.session_step, sps, book.demo_events, book.fb_events)
+    traces = _traces(n, book.session_step, sps, book.demo_events, book.fb_events,
+                     by_time=book.past is not None and bool(book.past.credits))
     frames = _frames(eng, book.chunks) if eng.record_rows else [None] * n
     out = []
     for i in range(n):
@@ -532,7 +597,7 @@ def _results(eng: Engine, book: _Book, greedy) -> list[dict[str, Any]]:
     return out
 
 
-def _traces(n, session_step, sps, demo_events, fb_events) -> list[dict[str, Any]]:
+def _traces(n, session_step, sps, demo_events, fb_events, by_time: bool = False) -> list[dict[str, Any]]:
     """:func:`hirlbench.run.records.session_trace` from the loop's events (no rows needed).
 
     The rounding and differences run once over every session's events (element by element, so
@@ -542,7 +607,7 @@ def _traces(n, session_step, sps, demo_events, fb_events) -> list[dict[str, Any]
     t_max = (steps - 1) * float(sps)
     length = np.where(t_max > 0, t_max, 1.0)
     d_who, d_when, d_cuts = _by_session(n, demo_events)
-    f_who, f_when, f_cuts = _by_session(n, fb_events)
+    f_who, f_when, f_cuts = _by_session(n, fb_events, by_time)
     demo = np.round(d_when / length[d_who], TRACE_DIGITS).tolist()
     fb = np.round(f_when / length[f_who], TRACE_DIGITS).tolist()
     gaps = np.round(np.diff(f_when), TRACE_DIGITS).tolist()  # across a session boundary too: those are never cut out
@@ -557,14 +622,16 @@ def _traces(n, session_step, sps, demo_events, fb_events) -> list[dict[str, Any]
     return out
 
 
-def _by_session(n: int, events: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _by_session(n: int, events: list[tuple[np.ndarray, np.ndarray]],
+                by_time: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(session, time as float) of every event from (sessions, times) chunks, sorted by session and
-    within it in the order they happened, and where each session's events start (n + 1 cuts)."""
+    within it in the order they happened (``by_time``: by time, for PastFeedback's earlier steps),
+    and where each session's events start (n + 1 cuts)."""
     if not events:
         return np.zeros(0, I64), np.zeros(0), np.zeros(n + 1, I64)
     who = np.concatenate([e[0] for e in events])
     when = np.concatenate([e[1] for e in events])
-    order = np.argsort(who, kind="stable")
+    order = np.lexsort((when, who)) if by_time else np.argsort(who, kind="stable")
     who, when = who[order], np.asarray(when[order], dtype=float)
     return who, when, np.searchsorted(who, np.arange(n + 1))
 

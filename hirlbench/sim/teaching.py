@@ -54,7 +54,29 @@ class Demonstration:
         object.__setattr__(self, "actions", acts)
 
 
-Decision = Feedback | Demonstration | None
+@dataclass(frozen=True)
+class PastFeedback:
+    """Evaluative feedback on the move of an earlier step of this session: +1 good, -1 bad.
+
+    ``session_step`` names the judged step (1-based, as in ``StepContext.session_step``); it must
+    lie within the teacher's ``feedback_window`` steps before the step being decided, and that
+    step's row must not carry a label yet. The engine applies it to that step's state and
+    action (``receive_feedback``), counts it against the feedback budget now, and the step's row
+    carries it (docs/engine.md, "Feedback on a past step"). The step being decided runs the
+    learner's move, unjudged.
+    """
+
+    value: int
+    session_step: int
+
+    def __post_init__(self) -> None:
+        if self.value not in (1, -1):
+            raise ValueError(f"PastFeedback value must be +1 or -1, got {self.value!r}")
+        if isinstance(self.session_step, bool) or not isinstance(self.session_step, int) or self.session_step < 1:
+            raise ValueError(f"PastFeedback session_step must be a step number >= 1, got {self.session_step!r}")
+
+
+Decision = Feedback | Demonstration | PastFeedback | None
 
 
 @dataclass
@@ -134,7 +156,7 @@ class InvalidDecision(HirlbenchError, TypeError):
     """A teacher's ``decide`` returned something that is not a valid answer."""
 
 
-def validate_decision(decision: Any) -> Feedback | Demonstration | None:
+def validate_decision(decision: Any) -> Feedback | Demonstration | PastFeedback | None:
     """``decision`` if it is ``None``, a valid :class:`Feedback` or a valid :class:`Demonstration`.
 
     Anything else raises :class:`InvalidDecision` with the reason (the wrong type, a feedback
@@ -146,6 +168,13 @@ def validate_decision(decision: Any) -> Feedback | Demonstration | None:
         value = decision.value
         if isinstance(value, bool) or not isinstance(value, int) or value not in (1, -1):
             raise InvalidDecision(f"decide returned Feedback({value!r}); a feedback value must be +1 or -1")
+        return decision
+    if isinstance(decision, PastFeedback):
+        value, step = decision.value, decision.session_step
+        if isinstance(value, bool) or not isinstance(value, int) or value not in (1, -1):
+            raise InvalidDecision(f"decide returned PastFeedback({value!r}, ...); a feedback value must be +1 or -1")
+        if isinstance(step, bool) or not isinstance(step, int) or step < 1:
+            raise InvalidDecision(f"decide returned PastFeedback(..., session_step={step!r}); it must be a step number >= 1")
         return decision
     if isinstance(decision, Demonstration):
         actions = decision.actions
@@ -159,7 +188,7 @@ def validate_decision(decision: Any) -> Feedback | Demonstration | None:
         return decision
     raise InvalidDecision(
         f"decide returned {short_repr(decision)} (a {type(decision).__name__}); "
-        "expected None, Feedback or Demonstration"
+        "expected None, Feedback or Demonstration (or PastFeedback)"
     )
 
 

@@ -124,3 +124,57 @@ class Recorder:
         with self._lock:
             frame = load_dataset(self.path, known_tasks=self.known_tasks)
         return frame[frame["session_id"] == session_id].reset_index(drop=True)
+
+
+def stopped_sessions(data_path: str | os.PathLike[str]) -> dict[str, str] | None:
+    """Sessions of a ``hirlbench teach`` folder that did not run to their end: session id -> why.
+
+    Read from the folder's session log (:data:`LOG_FILE`, next to ``data_path``): a session that
+    was stopped (server stopped, page closed) or failed has a ``session_ended`` event saying so;
+    one that started and never ended (a killed server) is ``"unfinished"``. None when the folder
+    has no session log (not a teach folder).
+    """
+    log = Path(data_path).parent / LOG_FILE if not Path(data_path).is_dir() else Path(data_path) / LOG_FILE
+    if not log.is_file():
+        return None
+    started: dict[str, None] = {}
+    ended: dict[str, str] = {}
+    with log.open(encoding="utf-8", errors="replace") as fh:
+        for line in fh:
+            try:
+                event = json.loads(line)
+            except ValueError:
+                continue  # a line cut by a crash: the session it would end counts as unfinished
+            sid = event.get("session_id") if isinstance(event, dict) else None
+            if not isinstance(sid, str):
+                continue
+            if event.get("event") == "session_started":
+                started[sid] = None
+            elif event.get("event") == "session_ended":
+                ended[sid] = str(event.get("ended"))
+    return {sid: ("unfinished" if sid not in ended else ended[sid]) for sid in started
+            if ended.get(sid) != "finished"}
+
+
+def count_stopped(stats: dict[str, Any], frame: pd.DataFrame, data_path: str | os.PathLike[str]) -> dict[str, Any]:
+    """``dataset info``'s summary with a teach folder's stopped sessions counted apart from Time.
+
+    Adds ``sessions_stopped`` (and ``outcomes["Stopped"]``); a stopped session's rows end at the
+    stop, so its derived outcome (Time) is taken off ``outcomes["Time"]``. Unchanged elsewhere.
+    """
+    stopped = stopped_sessions(data_path)
+    if stopped is None:
+        return stats
+    from hirlbench.data.summary import session_table
+
+    table = session_table(frame) if len(frame) else None
+    ids = set() if table is None else {sid for sid, out in zip(table["session_id"], table["outcome"])
+                                       if sid in stopped and out == "Time"}
+    stats = dict(stats)
+    outcomes = dict(stats.get("outcomes", {}))
+    outcomes["Time"] = outcomes.get("Time", 0) - len(ids)
+    outcomes["Stopped"] = len(ids)
+    stats["outcomes"] = outcomes
+    stats["sessions_stopped"] = len(ids)
+    stats["stopped_sessions"] = {sid: stopped[sid] for sid in sorted(ids)}
+    return stats

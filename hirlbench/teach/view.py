@@ -74,6 +74,22 @@ def overlay(env: Any, geometry: dict[str, Any]) -> dict[str, Any] | None:
     }
 
 
+def trail(geometry: dict[str, Any], cell_from: Any, cell_to: Any) -> dict[str, Any] | None:
+    """Pixel positions of a move from ``cell_from`` to ``cell_to`` (grid cells), for the page's trail.
+
+    None when the task does not describe its geometry (the page then names the move only).
+    """
+    try:
+        origin = np.asarray(geometry["origin"], dtype=float)
+        size = float(geometry["cell_size"])
+        pts = origin + size * np.asarray([cell_from, cell_to], dtype=float)
+    except (KeyError, TypeError, ValueError):
+        return None
+    px = project(pts, origin)
+    return {"from": [round(float(px[0][0]), 1), round(float(px[0][1]), 1)],
+            "to": [round(float(px[1][0]), 1), round(float(px[1][1]), 1)]}
+
+
 #: unit moves of the six actions (+x, -x, +y, -y, +z, -z), docs/tasks.md
 MOVES = ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))
 ACTION_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z")

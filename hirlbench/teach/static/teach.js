@@ -6,12 +6,33 @@ const KEY_OF_ACTION = ["D", "Q", "E", "A", "W", "S"];           // action -> key
 const POLL_MS = 80;
 
 const S = { study: null, runId: null, tabKey: null, state: null, shownVersion: -1, imageVersion: -1,
-            image: null, busy: false, frameShownAt: 0, polling: false };
+            image: null, busy: false, frameShownAt: 0, polling: false,
+            shown: [],        // the last frames drawn: {version, at (performance.now() when drawn), move}
+            flash: null };    // the move just credited: {version, until}
 
 const $ = (id) => document.getElementById(id);
 
 function show(section) {
-  for (const id of ["consent", "intro", "teach", "done", "stopped"]) $(id).hidden = id !== section;
+  for (const id of ["consent", "intro", "practice-intro", "teach", "done", "stopped"]) $(id).hidden = id !== section;
+}
+
+// --- which move a press judges (the same rule as hirlbench/teach/credit.py) -------------------
+const MAX_DELAY_S = 4.0;
+function logDensity(d, m) {  // log f(d) of the log-normal delay model, up to a constant
+  if (d <= 0) return -Infinity;
+  const z = (Math.log(d) - Math.log(m.median_s)) / m.log_sd;
+  return -Math.log(d) - 0.5 * z * z;
+}
+// the shown frame whose move most likely caused a press at time t (ms): the highest delay density
+function creditFrame(t, model) {
+  let best = null, bestLl = -Infinity;
+  for (const f of S.shown) {
+    const d = (t - f.at) / 1000;
+    if (d <= 0 || d > MAX_DELAY_S) continue;
+    const ll = logDensity(d, model);
+    if (ll > bestLl) { best = f; bestLl = ll; }
+  }
+  return best;
 }
 
 function setError(msg) { $("error").textContent = msg || ""; }
@@ -37,17 +58,44 @@ async function init() {
   S.study = await api("GET", "/api/study");
   document.querySelectorAll(".pace").forEach((el) => { el.textContent = String(S.study.pace_s); });
   $("n-tasks").textContent = String(S.study.tasks.length);
+  const past = S.study.credit === "past";
+  document.querySelectorAll(".credit-past").forEach((el) => { el.hidden = !past; });
+  document.querySelectorAll(".credit-next").forEach((el) => { el.hidden = past; });
   const run = new URLSearchParams(location.search).get("run");
   if (run) { await reclaim(run); return; }
   if (S.study.participant) { $("pid").value = S.study.participant; $("pid").readOnly = true; }
+  if (S.study.title) { $("title").textContent = S.study.title; document.title = `${S.study.title} — hirlbench`; }
+  if (S.study.consent_text) setText($("consent-text"), S.study.consent_text);
+  if (S.study.instructions_text) document.querySelectorAll(".study-instructions").forEach((el) => setText(el, S.study.instructions_text));
+  const issued = S.study.participant_ids === "server";
+  $("pid-label").hidden = issued; $("pid").required = !issued;
+  $("pid-issued").hidden = !issued;
   show("consent");
+  $("resume-form").addEventListener("submit", async (ev) => {
+    ev.preventDefault();
+    setError("");
+    for (let i = 0; i < 8; i++) {  // the old page must go quiet first: a few seconds
+      try {
+        const r = await api("POST", "/api/resume", { participant_id: $("resume-id").value.trim() });
+        S.runId = r.run_id; S.tabKey = r.tab_key; showPid(r.participant_id); setError("");
+        history.replaceState(null, "", `?run=${encodeURIComponent(r.run_id)}`);
+        startPolling();
+        return;
+      } catch (e) {
+        setError(e.message);
+        if (e.status !== 409) return;
+        await new Promise((ok) => setTimeout(ok, 1000));
+      }
+    }
+  });
   $("consent-form").addEventListener("submit", async (ev) => {
     ev.preventDefault();
     setError("");
     if (!$("agree").checked) { setError("Please tick the consent box to take part."); return; }
     try {
-      const r = await api("POST", "/api/runs", { participant_id: $("pid").value.trim(), consent: true });
-      S.runId = r.run_id; S.tabKey = r.tab_key;
+      const body = issued ? { consent: true } : { participant_id: $("pid").value.trim(), consent: true };
+      const r = await api("POST", "/api/runs", body);
+      S.runId = r.run_id; S.tabKey = r.tab_key; showPid(r.participant_id);
       history.replaceState(null, "", `?run=${encodeURIComponent(r.run_id)}`);
       startPolling();
     } catch (e) { setError(e.message); }
@@ -79,6 +127,7 @@ async function poll() {
   try {
     const st = await api("GET", `/api/runs/${S.runId}/state`);
     S.state = st;
+    if (st.participant_id && S.pid !== st.participant_id) showPid(st.participant_id);
     await render(st);
   } catch (e) {
     setError(e.message);
@@ -87,12 +136,26 @@ async function poll() {
   setTimeout(poll, POLL_MS);
 }
 
+function taskOf(name) { return S.study.tasks.find((t) => t.name === name) || { name, instructions: "" }; }
+
+// plain text from the study file: paragraphs at blank lines, never HTML
+function setText(el, text) {
+  el.replaceChildren(...text.split(/\n\s*\n/).map((para) => { const p = document.createElement("p"); p.textContent = para.trim(); return p; }));
+}
+
+function showPid(pid) {
+  S.pid = pid;
+  document.querySelectorAll(".pid-line").forEach((el) => {
+    el.textContent = `Your participant ID: ${pid}. Note it: with it you can come back if this page closes.`;
+  });
+}
+
 function plural(n, word) { return `${n} ${word}${n === 1 ? "" : "s"}`; }
 
 function summaryTable(sessions) {
   if (!sessions.length) return "";
   const rows = sessions.map((s, i) => {
-    const name = S.study.tasks[s.index] ? S.study.tasks[s.index].name : s.task;
+    const name = s.task;
     const outcome = s.outcome === "Done" ? `reached the target (attempt ${s.attempts})` :
       s.outcome === "Time" ? "time ran out" : (s.ended || "");
     return `<tr><td>${i + 1}. ${name}</td><td>${outcome}</td><td>${s.interventions ?? 0}</td>` +
@@ -103,39 +166,62 @@ function summaryTable(sessions) {
 }
 
 async function render(st) {
-  if (st.phase === "ready" || st.phase === "between") {
-    show("intro");
-    const i = st.sessions.length;
-    const task = S.study.tasks[i];
-    $("intro-title").textContent = `Task ${i + 1} of ${S.study.tasks.length}: ${task.name}`;
-    $("intro-text").textContent = task.instructions;
-    $("last-summary").innerHTML = st.sessions.length ? `<h2>So far</h2>${summaryTable(st.sessions)}` : "";
-    $("start-task").textContent = `Start task ${i + 1}`;
+  if (st.phase === "ready" && S.study.practice_moves > 0 && !st.practiced && !st.sessions.length) {
+    show("practice-intro");
+    $("practice-n").textContent = String(S.study.practice_moves);
     return;
   }
-  if (st.phase === "finished") { show("done"); $("final-summary").innerHTML = summaryTable(st.sessions); return; }
+  if (st.phase === "practice") { await renderPractice(st); return; }
+  if (st.phase === "ready" || st.phase === "between") {
+    show("intro");
+    S.shown = [];
+    const i = st.sessions.length;
+    const task = taskOf(st.order[i]);
+    $("intro-title").textContent = `Task ${i + 1} of ${st.order.length}: ${task.name}`;
+    $("intro-text").textContent = task.instructions;
+    $("calibration").textContent = st.practiced && !st.sessions.length ? (st.note || "") : "";
+    $("last-summary").innerHTML = st.sessions.length ? `<h2>So far</h2>${summaryTable(st.sessions)}` : "";
+    $("start-task").textContent = `Start task ${i + 1}`;
+    const rest = st.break_left_s || 0;
+    $("start-task").disabled = rest > 0;
+    $("break").textContent = rest > 0 ? `Take a break: the next task can start in ${Math.ceil(rest)} s.` : "";
+    return;
+  }
+  if (st.phase === "finished") {
+    show("done"); $("final-summary").innerHTML = summaryTable(st.sessions);
+    const end = st.end || {};
+    $("end-code").hidden = !end.code; $("end-code-value").textContent = end.code || "";
+    $("end-link").hidden = !end.link; $("end-link-a").href = end.link || "#"; $("end-link-a").textContent = end.link || "";
+    return;
+  }
   if (st.phase === "stopped") { show("stopped"); $("stopped-text").textContent = st.stop_reason || "stopped"; return; }
   show("teach");
+  $("practice-controls").hidden = true;
+  document.querySelector(".counters").hidden = false; $("pace").hidden = false;
   const f = st.frame;
   if (!f) {
+    S.shown = [];
     $("note").textContent = "Preparing the task…";
     document.querySelectorAll("#teach .controls button").forEach((b) => { b.disabled = true; });
     return;
   }
   if (st.version !== S.imageVersion) await loadImage(st.version);
-  if (st.version !== S.shownVersion) { S.shownVersion = st.version; S.frameShownAt = performance.now(); }
   draw(f);
+  noteShown(st.version, f);
   $("later-targets").hidden = !(f.geometry && f.geometry.targets.length > 1);
-  const t = S.study.tasks[f.task_index];
+  const t = taskOf(f.task);
   $("task-line").textContent = `Task ${f.task_index + 1} of ${f.n_tasks}: ${t ? t.name : f.task}`;
   const takeover = f.mode === "takeover";
-  $("mode").textContent = st.paused ? "Paused: this page lost contact with the study server" :
+  const past = f.credit === "past";
+  $("mode").textContent = st.paused ? (document.hidden ? "Paused while this tab is hidden" : "Paused: this page lost contact with the study server") :
     takeover ? "You are in control: move the arm with the keys, then hand back" :
+    past ? (f.feedback_left > 0 ? "Robot in control: the orange trail is the move it just made. Good or bad?" :
+            "Robot in control: the orange trail is the move it just made (no judgements left).") :
     f.feedback_left > 0 ? "Robot in control: the orange arrow is its next move. Good or bad?" :
     "Robot in control: the orange arrow is its next move (no judgements left).";
   $("mode").className = "mode " + (takeover ? "you" : "robot");
-  const left = Math.max(0, Math.round(f.time_left));
-  $("time-left").textContent = `${Math.floor(left / 60)}:${String(left % 60).padStart(2, "0")}`;
+  const used = Math.round(f.t_session), limit = Math.round(f.time_limit);
+  $("time-left").textContent = `${clock(used)} of ${clock(limit)}`;
   $("fb-left").textContent = `${f.feedback_left} of ${f.feedback_budget}`;
   $("demo-left").textContent = `${f.demo_left} of ${f.demo_budget}`;
   $("where").textContent = `${f.episode} · ${f.step}`;
@@ -143,12 +229,43 @@ async function render(st) {
   $("watch-controls").hidden = takeover;
   $("takeover-controls").hidden = !takeover;
   const waiting = st.awaiting && !S.busy;
-  $("good").disabled = $("bad").disabled = !waiting || f.feedback_left <= 0;
+  $("good").disabled = $("bad").disabled = (past ? st.paused : !waiting) || f.feedback_left <= 0;
   $("takeover").disabled = !waiting || f.demo_left <= 0;
   document.querySelectorAll(".moves button, #handback").forEach((b) => { b.disabled = !waiting; });
   const frac = Math.min(1, (performance.now() - S.frameShownAt) / (f.pace_s * 1000));
   $("pace-bar").style.width = takeover || !st.awaiting ? "0" : `${(1 - frac) * 100}%`;
   $("note").textContent = st.note || "";
+}
+
+function clock(s) { return `${Math.floor(s / 60)}:${String(s % 60).padStart(2, "0")}`; }
+
+// a frame drawn for the first time: when (this page's clock) and which move it shows
+// (it also tells listeners: `teach:shown` events, which `hirlbench teach pilot` uses)
+function noteShown(version, f) {
+  if (version === S.shownVersion) return;
+  S.shownVersion = version; S.frameShownAt = performance.now();
+  document.dispatchEvent(new CustomEvent("teach:shown", { detail: { version, at: S.frameShownAt, frame: f, phase: S.state.phase } }));
+  if (f.move) {
+    S.shown.push({ version, at: S.frameShownAt, move: f.move });
+    const keep = (S.study && S.study.hold_steps) || 8;
+    while (S.shown.length > keep) S.shown.shift();
+  }
+}
+
+async function renderPractice(st) {
+  show("teach");
+  const f = st.frame;
+  $("watch-controls").hidden = true; $("takeover-controls").hidden = true;
+  $("practice-controls").hidden = false;
+  document.querySelector(".counters").hidden = true; $("pace").hidden = true;
+  $("task-line").textContent = "Practice: press the space bar (or G) as soon as you see the arm move";
+  $("mode").textContent = "Practice: nothing here is recorded as teaching";
+  $("mode").className = "mode robot";
+  if (!f) { $("note").textContent = "Preparing the practice…"; return; }
+  if (st.version !== S.imageVersion) await loadImage(st.version);
+  draw(f);
+  noteShown(st.version, f);
+  $("note").textContent = `Practice move ${f.index} of ${f.of}. ` + (st.note || "");
 }
 
 async function loadImage(version) {
@@ -196,16 +313,34 @@ function draw(f) {
     });
     if (f.mode === "takeover") {
       o.moves.forEach((p, a) => arrow(ctx, o.ee, p, "#1565c0", 2, KEY_OF_ACTION[a]));
+    } else if (f.move) {
+      if (f.move.trail) trail(ctx, f.move.trail, f.move.label === "demonstration" ? "#1565c0" : "#ef6c00");
     } else {
       arrow(ctx, o.ee, o.moves[f.learner_action], "#ef6c00", 4, null);
     }
   }
+  // the move a judgement was just credited to: named on the picture for a moment
+  if (S.flash && performance.now() < S.flash.until) {
+    ctx.font = "bold 15px sans-serif"; ctx.fillStyle = S.flash.value > 0 ? "#2e7d32" : "#c62828";
+    ctx.fillText(S.flash.text, 10, 22);
+  }
   drawPlan(f);
+}
+
+function trail(ctx, t, color) {
+  // the move just made: a dashed line from where the hand was, a dot where it arrived
+  ctx.strokeStyle = ctx.fillStyle = color; ctx.lineWidth = 4; ctx.setLineDash([7, 4]);
+  const [x0, y0] = t.from, [x1, y1] = t.to;
+  const dx = x1 - x0, dy = y1 - y0, len = Math.hypot(dx, dy) || 1, L = Math.max(len, 28) * 1.6;
+  ctx.beginPath(); ctx.moveTo(x1 - dx / len * L, y1 - dy / len * L); ctx.lineTo(x1, y1); ctx.stroke();
+  ctx.setLineDash([]);
+  ctx.beginPath(); ctx.arc(x1, y1, 6, 0, 2 * Math.PI); ctx.fill();
 }
 
 function drawPlan(f) {
   // top view of the grid, turned like the camera view: +x (key D) down-right, +y (key E) up-right
   const g = f.geometry, c = $("plan"), ctx = c.getContext("2d");
+  if (!c) return;
   ctx.setTransform(1, 0, 0, 1, 0, 0);
   ctx.clearRect(0, 0, c.width, c.height);
   if (!g) return;
@@ -243,15 +378,58 @@ function drawPlan(f) {
 }
 
 // --- answers -------------------------------------------------------------------------------
+async function judge(value) {
+  const st = S.state, pressed = performance.now();
+  if (!st || !st.frame) { judged(pressed, null, "nothing on screen"); return; }
+  if (st.frame.credit !== "past") {
+    const frame = st.version;
+    const err = await send("feedback", { value, delay_s: delaySince(pressed) });
+    judged(pressed, frame, err === undefined ? "not sent: the robot was not waiting" : err);
+    return;
+  }
+  const f = creditFrame(pressed, st.delay_model);
+  if (!f) { setError("No move had been made yet when you pressed."); judged(pressed, null, "no move yet"); return; }
+  try {
+    const r = await api("POST", `/api/runs/${S.runId}/input`,
+      { kind: "feedback", value, frame: f.version, delay_s: Math.max(0.001, (pressed - f.at) / 1000) });
+    setError("");
+    const m = f.move;
+    S.flash = { value, until: performance.now() + 1500,
+                text: `${value > 0 ? "Good" : "Bad"} → move ${m.step} (${m.action_name})` };
+    S.lastCredit = { frame: r.frame, move: m, pressed };
+    judged(pressed, f.version, null);
+  } catch (e) { setError(e.message); judged(pressed, f.version, e.message); }
+}
+
+// every judgement sent, as a `teach:judged` event: when the key went down, the frame it went to, refusal
+function judged(pressed, frame, error) {
+  document.dispatchEvent(new CustomEvent("teach:judged", { detail: { pressed, frame, error, confirmed: performance.now() } }));
+}
+
+function delaySince(pressed) { return Math.max(0.001, (pressed - S.frameShownAt) / 1000); }
+
+async function practicePress() {
+  const st = S.state, pressed = performance.now();
+  if (!st || st.phase !== "practice" || !st.frame || !st.frame.move || st.frame.move.session_step === null) return;
+  try {
+    await api("POST", `/api/runs/${S.runId}/input`, { kind: "practice", frame: st.version, delay_s: delaySince(pressed) });
+    setError("");
+  } catch (e) { setError(e.message); }
+}
+
+// an answer to the frame on screen; resolves to null when taken, the refusal's message otherwise
+// (undefined: not sent, the robot was not waiting)
 async function send(kind, extra) {
   const st = S.state;
-  if (!st || !st.awaiting || S.busy) return;
+  if (!st || !st.awaiting || S.busy) return undefined;
   S.busy = true;
   try {
     await api("POST", `/api/runs/${S.runId}/input`, Object.assign({ kind, frame: st.version }, extra || {}));
     setError("");
+    return null;
   } catch (e) {
     setError(e.message);
+    return e.message;
   } finally {
     S.busy = false;
   }
@@ -261,8 +439,13 @@ function onKey(ev) {
   if ($("teach").hidden || ev.ctrlKey || ev.metaKey || ev.altKey) return;
   const k = ev.key.toLowerCase();
   const takeover = S.state && S.state.frame && S.state.frame.mode === "takeover";
-  if (!takeover && k === "g") send("feedback", { value: 1 });
-  else if (!takeover && k === "b") send("feedback", { value: -1 });
+  if (S.state && S.state.phase === "practice") {
+    if (k === " " || k === "g") { ev.preventDefault(); if (!ev.repeat) practicePress(); }
+    return;
+  }
+  if (ev.repeat) { ev.preventDefault(); return; }
+  if (!takeover && k === "g") judge(1);
+  else if (!takeover && k === "b") judge(-1);
   else if (!takeover && k === "t") send("takeover");
   else if (takeover && k === "h") send("handback");
   else if (takeover && k in KEYS) send("move", { action: KEYS[k] });
@@ -270,8 +453,15 @@ function onKey(ev) {
   ev.preventDefault();
 }
 
-$("good").addEventListener("click", () => send("feedback", { value: 1 }));
-$("bad").addEventListener("click", () => send("feedback", { value: -1 }));
+$("good").addEventListener("click", () => judge(1));
+$("bad").addEventListener("click", () => judge(-1));
+$("practice-press").addEventListener("click", () => practicePress());
+$("start-practice").addEventListener("click", async () => {
+  try { setError(""); await api("POST", `/api/runs/${S.runId}/practice`, {}); } catch (e) { setError(e.message); }
+});
+document.addEventListener("visibilitychange", () => {
+  if (S.runId) api("POST", `/api/runs/${S.runId}/visibility`, { hidden: document.hidden }).catch(() => {});
+});
 $("takeover").addEventListener("click", () => send("takeover"));
 $("handback").addEventListener("click", () => send("handback"));
 document.querySelectorAll(".moves button").forEach((b) =>
