@@ -71,6 +71,25 @@ def _stop(proc: subprocess.Popen) -> None:
         proc.kill()
 
 
+def test_a_study_files_consent_text_is_shown(tmp_path):
+    (tmp_path / "study.toml").write_text(STUDY)
+    proc, url = _start(tmp_path / "study.toml")
+    try:
+        with sync_playwright() as p:
+            browser = launch(p)
+            page = browser.new_context(viewport={"width": 1024, "height": 640}).new_page()
+            page.goto(url)
+            page.wait_for_selector("#consent:not([hidden])")
+            paragraphs = page.eval_on_selector_all("#consent-text p", "ps => ps.map(p => p.textContent)")
+            title = page.inner_text("#title")
+            browser.close()
+    finally:
+        _stop(proc)
+    assert paragraphs == ["This consent text comes from the study file of the Example Lab.",
+                          "Contact: lab@example.org. Withdraw any time."]
+    assert title == "Robot teaching study B"
+
+
 def test_the_study_files_consent_text_and_a_counterbalanced_order_for_two_participants(tmp_path):
     (tmp_path / "study.toml").write_text(STUDY)
     proc, url = _start(tmp_path / "study.toml")
