@@ -233,6 +233,9 @@ def test_a_killed_server_leaves_a_valid_recording_that_a_restart_continues(tmp_p
     assert 7 <= len(rows) <= st["version"] and set(rows["participant_id"]) == {"p1"}
     check = subprocess.run([*HIRLBENCH, "dataset", "validate", str(out)], capture_output=True, text=True)
     assert check.returncode == 0, check.stderr
+    info = json.loads(subprocess.run([*HIRLBENCH, "dataset", "info", str(out), "--json"], capture_output=True,
+                                     text=True, check=True).stdout)
+    assert info["sessions_stopped"] == 1 and info["stopped_sessions"] == {rows["session_id"].iloc[0]: "unfinished"}
     # a restart on the same folder continues it; the participant who was cut off needs a new ID
     proc, url = _start_server(out)
     try:

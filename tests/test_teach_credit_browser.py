@@ -145,3 +145,24 @@ def test_a_press_is_credited_to_the_move_just_made_and_the_page_says_which(tmp_p
     assert (fb["reaction_delay_s"] >= 0.9).all()  # frame shown -> key press, measured in the browser
     check = subprocess.run([*HIRLBENCH, "dataset", "validate", str(out)], capture_output=True, text=True)
     assert check.returncode == 0, check.stderr
+
+
+def test_the_pilot_reports_credit_accuracy_the_bound_latencies_and_a_valid_folder(tmp_path):
+    out = tmp_path / "pilot"
+    r = subprocess.run([*HIRLBENCH, "teach", "pilot", "--participants", "2", "--task", "reach", "--time-limit", "20",
+                        "--pace", "0.8", "--practice-moves", "5", "--seed", "2", "--out", str(out), "--json"],
+                       capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr
+    report = json.loads(r.stdout)
+    assert report["participants"] == 2 and report["presses"] > 0 and report["credit"] == "past"
+    assert 0.0 <= report["credit_accuracy"] <= 1.0 and 0.0 < report["fixed_delay_bound"] <= 1.0
+    assert set(report["press_to_confirmation_ms"]) == {"p50", "p90", "p99"}
+    assert report["validation"]["valid"] and report["validation"]["rows"] == 40
+    assert all(p["calibrated"]["n"] >= 1 for p in report["per_participant"])
+    rows = load_dataset(out / "sessions.csv")
+    assert set(rows["participant_id"]) == {"pilot01", "pilot02"}
+    assert (rows["label"] == "feedback").sum() == sum(
+        1 for line in (out / "sessions.jsonl").read_text().splitlines()
+        for _ in range(json.loads(line).get("judgements_credited", 0)))
+    again = subprocess.run([*HIRLBENCH, "teach", "pilot", "--out", str(out)], capture_output=True, text=True, timeout=120)
+    assert again.returncode == 2 and "not empty" in again.stderr
