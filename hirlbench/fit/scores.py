@@ -30,3 +30,25 @@ def decision_nll(proba: Any, y: Any) -> float:
         raise ValueError(f"decision_nll labels must be 0, 1 or 2, got {sorted(set(y.tolist()))}")
     p = np.clip(P[np.arange(len(y)), y], NLL_FLOOR, 1.0)
     return float(-np.mean(np.log(p)))
+
+
+def brier(proba: Any, y: Any) -> float:
+    """Multi-class Brier score: mean over decisions of ``sum_k (P[i, k] - [y_i == k])**2`` (0..2; lower
+    is better), ``hirlbench evaluate``'s ``brier``. Same inputs and checks as :func:`decision_nll`."""
+    P = np.asarray(proba, dtype=float)
+    y = np.asarray(y, dtype=np.int64).ravel()
+    if P.ndim != 2 or P.shape[1] != N_LABELS or len(P) != len(y):
+        raise ValueError(f"brier needs (n, 3) probabilities and n labels, got {P.shape} and {y.shape}")
+    if len(y) == 0:
+        return float("nan")
+    if y.min() < 0 or y.max() >= N_LABELS:
+        raise ValueError(f"brier labels must be 0, 1 or 2, got {sorted(set(y.tolist()))}")
+    return float(np.mean(np.sum((P - np.eye(N_LABELS)[y]) ** 2, axis=1)))
+
+
+def label_shares(y: Any) -> np.ndarray:
+    """The share of each label code among ``y``: the ``constant_rate`` baseline's probabilities."""
+    y = np.asarray(y, dtype=np.int64).ravel()
+    if len(y) == 0:
+        raise ValueError("label shares of no rows are undefined")
+    return np.bincount(y, minlength=N_LABELS)[:N_LABELS] / len(y)
