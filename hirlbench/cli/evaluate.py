@@ -77,23 +77,32 @@ def evaluate(
     """Fit learned teachers and score them: per-class precision/recall/F1 (the paper's Table I)."""
     try:
         from hirlbench.data.catalog import open_dataset
-        from hirlbench.fit.evaluate import evaluate_teacher, generator_record
+        from hirlbench.fit.evaluate import constant_rate_record, content_valence_agreement, fit_and_score, generator_record
 
         protocols = _protocols([p.value for p in protocol])
         specs = _learned_specs(teacher, all_learned)
         overrides = _params_by_teacher(params, specs)
         data = open_dataset(dataset)
         records = []
+        valence: dict[str, dict] = {}  # by content option: the same cross-fitted content for every model
         with progress(transient=True) as bar:
             task = bar.add_task("evaluating", total=len(specs) * len(protocols))
             for proto in protocols:
                 for spec in specs:
                     bar.update(task, description=f"{spec.name} / {proto}")
-                    records.append(evaluate_teacher(spec, data, proto, seed, params=overrides[spec.name] or None, folds=folds))
+                    fit = fit_and_score(spec, data, proto, seed, params=overrides[spec.name] or None, folds=folds)
+                    record, models = fit.record, fit.models
+                    mode = getattr(models[0], "content", "model")
+                    if mode not in valence:
+                        valence[mode] = content_valence_agreement(models[0], data, seed, folds)
+                    record["content_valence_agreement"] = valence[mode]["agreement"]
+                    record["content_valence"] = valence[mode]
+                    records.append(record)
                     bar.advance(task)
                 ceiling = generator_record(data, proto, seed, folds)
                 if ceiling is not None:
                     records.append(ceiling)
+                records.append(constant_rate_record(data, proto, seed, folds))
     except _user_errors() as exc:
         fail(str(exc))
     if as_json:
@@ -101,11 +110,16 @@ def evaluate(
         return
     for proto in protocols:
         console.print(table_one([r for r in records if r["protocol"] == proto], proto))
-    if any(r.get("reference") for r in records):
+    if any(r["teacher"] == "generator" and r.get("reference") for r in records):
         console.print(
             "generator (ceiling): a predictor that knows the generating process's true decision "
             "probabilities (synthetic data only) - how far the features let any model get."
         )
+    console.print(
+        "constant_rate (baseline): the training folds' label shares as probabilities; nll is the "
+        "log-loss per decision (nats), brier the multi-class Brier score, both lower-is-better: a model "
+        "whose nll is not below constant_rate's has learned nothing about when people intervene."
+    )
     for rec in records:
         if rec["sampler_fallback"]:
             console.print(f"note: {rec['teacher']} ({rec['protocol']}): " + "; ".join(rec["sampler_fallback"]))

@@ -189,15 +189,25 @@ class CompiledModel:
             stages = (self.stage,)
         else:
             raise CompileError(f"cannot compile a {type(model).__name__}: not a hirlbench teacher model")
+        #: the post-processing of a tuned model (hirlbench.fit.calibration): the calibrator of the
+        #: composed probabilities, the fitted decision rule, the people of a personalised model;
+        #: applied by the same functions as the fitted model's, so exactness carries over
+        self.calibrator = getattr(model, "calibrator_", None)
+        rule = getattr(model, "decision_rule", None)
+        self.rule = rule() if callable(rule) else None
+        self.person_effects = getattr(model, "person_effects_", None)
+        self.content = getattr(model, "content", "model")
+        self._post = self.calibrator is not None or self.rule is not None or self.person_effects is not None
         #: every stage bit-identical to scikit-learn (a constant stage is exact too)
         self.exact = all(s is None or s.exact for s in stages)
         #: how each stage runs: "kernel", "onnx" or "constant"
         self.backends = tuple("constant" if s is None else s.backend for s in stages)
         # decide_labels is one kernel call: both stages binary forests (no Python between the
         # stages), or a flat forest that saw all three classes (its argmax is the label)
-        self._fused = (
-            self.kind == "layered" and self.backends == ("kernel", "kernel") and len(self.classes1) == len(self.classes2) == 2
-        ) or (self.kind == "flat" and self.backends == ("kernel",) and len(self.classes) == 3)
+        self._fused = not self._post and (
+            (self.kind == "layered" and self.backends == ("kernel", "kernel") and len(self.classes1) == len(self.classes2) == 2)
+            or (self.kind == "flat" and self.backends == ("kernel",) and len(self.classes) == 3)
+        )
 
     def __getstate__(self) -> dict[str, Any]:
         """What a worker gets: an exact model leaves its fitted reference behind (only the guard of an
@@ -213,19 +223,33 @@ class CompiledModel:
     def _p2(self, X: np.ndarray) -> np.ndarray:
         return _spread(self.stage2(X) if self.stage2 else None, self.classes2, X.shape[0], 2)[:, 1]
 
-    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+    def population_proba(self, X: np.ndarray) -> np.ndarray:
+        """The three probabilities before a personalised model's mixture over people (calibrated where
+        the model is)."""
         X = np.asarray(X, dtype=np.float64)
         n = X.shape[0]
         if self.kind == "flat":
-            return _spread(self.stage(X) if self.stage else None, self.classes, n, 3)
-        p1, p2 = self._p1(X), self._p2(X)
-        return np.column_stack([1.0 - p1, p1 * p2, p1 * (1.0 - p2)])
+            P = _spread(self.stage(X) if self.stage else None, self.classes, n, 3)
+        else:
+            p1, p2 = self._p1(X), self._p2(X)
+            P = np.column_stack([1.0 - p1, p1 * p2, p1 * (1.0 - p2)])
+        return P if self.calibrator is None else self.calibrator.transform(P)
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        P = self.population_proba(X)
+        if self.person_effects is None:
+            return P
+        from hirlbench.fit.calibration import person_mixture
+
+        return person_mixture(P, self.person_effects)
 
     __call__ = predict_proba
 
     def predict_labels(self, proba: np.ndarray, X: np.ndarray) -> np.ndarray:
         """Labels of rows ``X`` (with compiled probabilities ``proba``), by the fitted model's rule."""
         proba = np.atleast_2d(proba)
+        if self.rule is not None:
+            return self.rule_labels(proba, X)
         if self.exact:
             if self.staged:  # the fitted model's own comparisons, on its own (exact) stage outputs
                 X = np.atleast_2d(np.asarray(X, dtype=np.float64))
@@ -241,6 +265,26 @@ class CompiledModel:
             top2 = np.sort(proba, axis=1)[:, -2:]
             near = (top2[:, 1] - top2[:, 0]) < GUARD
         if near.any():
+            self.guarded_rows += int(near.sum())
+            labels[near] = self.reference.predict(np.atleast_2d(X)[near])
+        return labels
+
+    def rule_labels(self, proba: np.ndarray, X: np.ndarray) -> np.ndarray:
+        """Labels of a tuned model's rule on (calibrated) probabilities; with an ONNX stage, rows within
+        ``GUARD`` of one of the rule's boundaries are decided by the fitted model."""
+        from hirlbench.fit.calibration import staged_labels, weighted_labels
+
+        kind, values = self.rule
+        proba = np.atleast_2d(proba)
+        if kind == "staged":
+            labels = staged_labels(proba, values)
+            near = (np.abs(1.0 - proba[:, 0] - values[0]) < GUARD) | (
+                np.abs(proba[:, 1] - values[1] * (proba[:, 1] + proba[:, 2])) < GUARD)
+        else:
+            labels = weighted_labels(proba, values)
+            top2 = np.sort(proba * np.asarray(values), axis=1)[:, -2:]
+            near = (top2[:, 1] - top2[:, 0]) < GUARD
+        if not self.exact and near.any():
             self.guarded_rows += int(near.sum())
             labels[near] = self.reference.predict(np.atleast_2d(X)[near])
         return labels
@@ -262,6 +306,8 @@ class CompiledModel:
         Same labels, less work.
         """
         X = np.asarray(X, dtype=np.float64)
+        if self._post:  # calibrated probabilities, then the fitted rule (no early stop: every tree counts)
+            return self.predict_labels(self.predict_proba(X), X)
         if self.kind == "flat":
             if self._fused:  # the kernel's argmax, each row's walk stopping once it is certain
                 return self.stage.kernel.decide(X)

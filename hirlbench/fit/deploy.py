@@ -2,10 +2,14 @@
 
 The decision model says *whether and how* to intervene; the content policy says *what*:
 
-- feedback: the majority human label recorded for this (state, action), else for this state,
-  else the progress rule (good iff the move is on a shortest path to the current target, i.e.
-  it reduces the obstacle-aware grid distance to the goal; in free space exactly the moves that
-  reduce the Euclidean distance);
+- feedback (content ``"model"``, the default of the learned teachers since version 3): the sign
+  predicted by the **valence model** (:class:`ValenceModel`), a logistic regression fitted on the
+  training participants' feedback of this task from whether the judged move is good (on a
+  shortest path to the current target, the task's ``optimal_actions_by_state()``) and the six
+  decision features; content ``"lookup"``: the majority human label recorded for this (state,
+  action), else the valence model (never a coin flip). The paper's policy (majority for the
+  (state, action), else for the state, else the progress rule "good iff the move is on a
+  shortest path") is :meth:`ContentPolicy.feedback`, which ``human_rate`` keeps;
 - demonstration: a recorded human demonstration that started in this state, replayed, else a
   length drawn from a Gaussian fitted to the human demonstration lengths, with moves taken from
   the recorded demonstrations of the *most similar* state (same target index, nearest grid cell
@@ -22,7 +26,7 @@ from __future__ import annotations
 
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 import pandas as pd
@@ -31,6 +35,57 @@ from hirlbench.sim.teaching import (
     DECISION_MODES, DEMONSTRATION, FEEDBACK, Demonstration, Feedback, SessionContext, StepContext,
 )
 MAX_DEMO_LENGTH = 12
+#: what a learned teacher says when it gives feedback: the valence model, or the recorded lookup first
+CONTENT_MODES = ("model", "lookup")
+
+
+@dataclass
+class ValenceModel:
+    """P(feedback is +1) from whether the judged move is good and the six decision features.
+
+    A standardised logistic regression (scikit-learn, ``C=1``) fitted on feedback rows, kept as
+    plain arrays so one answer is a dot product. ``good`` is the first input column when the
+    task could say which moves are good (``uses_good``); otherwise only the six features. With
+    feedback of one sign only, the model is that sign (``constant``).
+    """
+
+    mean: np.ndarray
+    scale: np.ndarray
+    coef: np.ndarray
+    intercept: float
+    uses_good: bool
+    constant: int | None = None
+
+    @classmethod
+    def fit(cls, good: np.ndarray | None, features: np.ndarray, values: np.ndarray) -> "ValenceModel":
+        """Fit on feedback rows: ``good`` (bool per row, or None), features (n, 6), values (+1/-1)."""
+        values = np.asarray(values, dtype=int)
+        Z = _valence_inputs(good, features)
+        if len(values) == 0 or len(np.unique(values)) < 2:
+            sign = int(values[0]) if len(values) else 1
+            return cls(np.zeros(Z.shape[1]), np.ones(Z.shape[1]), np.zeros(Z.shape[1]), 0.0, good is not None, sign)
+        from sklearn.linear_model import LogisticRegression
+
+        mean, scale = Z.mean(axis=0), Z.std(axis=0)
+        scale = np.where(scale > 0, scale, 1.0)
+        model = LogisticRegression(C=1.0, max_iter=1000).fit((Z - mean) / scale, values > 0)
+        return cls(mean, scale, model.coef_[0].astype(float), float(model.intercept_[0]), good is not None)
+
+    def positive(self, good: np.ndarray | None, features: np.ndarray) -> np.ndarray:
+        """The predicted signs (+1 iff P(+1) >= 0.5) of rows (``good`` ignored unless ``uses_good``)."""
+        features = np.atleast_2d(features)
+        if self.constant is not None:
+            return np.full(len(features), self.constant, dtype=int)
+        Z = _valence_inputs(np.asarray(good) if self.uses_good else None, features)
+        z = ((Z - self.mean) / self.scale) @ self.coef + self.intercept
+        return np.where(z >= 0.0, 1, -1)
+
+
+def _valence_inputs(good: np.ndarray | None, features: np.ndarray) -> np.ndarray:
+    features = np.atleast_2d(np.asarray(features, dtype=float))
+    if good is None:
+        return features
+    return np.column_stack([np.asarray(good, dtype=float).reshape(-1), features])
 
 
 @dataclass
@@ -44,11 +99,18 @@ class ContentPolicy:
     demo_length_sd: float
     label_share: dict[str, float] = field(default_factory=dict)  #: at decision points
     demo_action_share: tuple[float, ...] = (1 / 6,) * 6  #: frequencies of demonstrated moves
+    valence: ValenceModel | None = None  #: the learned feedback-sign model (None: built without one)
 
     @classmethod
-    def from_frame(cls, frame: pd.DataFrame) -> "ContentPolicy":
-        """Majority feedback labels, demonstrations by start state and the demo-length Gaussian."""
-        fb = frame.loc[frame["label"] == "feedback", ["state_key", "action", "feedback_value"]]
+    def from_frame(cls, frame: pd.DataFrame, optimal: Mapping[str, Any] | None = None) -> "ContentPolicy":
+        """Majority feedback labels, demonstrations by start state, the demo-length Gaussian and the
+        valence model (``optimal``: ``{state_key: good moves}`` of this task, or None)."""
+        from hirlbench.data.features import compute_features
+
+        fb_rows = frame[frame["label"] == "feedback"]
+        good = None if optimal is None else move_good(fb_rows, optimal)
+        valence = ValenceModel.fit(good, compute_features(fb_rows), fb_rows["feedback_value"].astype(int).to_numpy())
+        fb = fb_rows[["state_key", "action", "feedback_value"]]
         values = fb["feedback_value"].astype(int)
         by_sa = _majority(values.groupby([fb["state_key"], fb["action"].astype(int)]).sum())
         by_s = _majority(values.groupby(fb["state_key"]).sum())
@@ -72,6 +134,7 @@ class ContentPolicy:
             demo_length_sd=float(np.std(lengths)) if len(lengths) > 1 else 1.0,
             label_share={k: float(share.get(k, 0.0)) for k in ("none", "demonstration", "feedback")},
             demo_action_share=tuple((moves / moves.sum()).tolist()) if moves.sum() else (1 / 6,) * 6,
+            valence=valence,
         )
 
     def feedback(self, env: Any, state: str, action: int) -> tuple[int, str]:
@@ -83,6 +146,17 @@ class ContentPolicy:
         if value is not None:
             return value, "state"
         return (1 if action in env.optimal_actions() else -1), "progress"
+
+    def learned_feedback(self, mode: str, good: bool, state: str, action: int, features: np.ndarray) -> tuple[int, str]:
+        """(value, source) of a learned teacher's feedback: the valence model (``mode="model"``), or the
+        recorded majority for (state, action) and else the valence model (``"lookup"``)."""
+        if mode == "lookup":
+            value = self.feedback_by_state_action.get((state, action))
+            if value is not None:
+                return value, "state_action"
+        if self.valence is None:
+            raise ValueError("this content policy was built without a valence model")
+        return int(self.valence.positive(np.array([good]), features)[0]), "valence_model"
 
     def demonstration(self, env: Any, state: str, rng: np.random.Generator, budget_left: int) -> tuple[list[int], str]:
         """(actions, source) for a demonstration starting in ``state``."""
@@ -133,9 +207,75 @@ def _parse_state(key: str) -> tuple[tuple[int, ...], str] | None:
         return None
 
 
-def content_policies(frame: pd.DataFrame) -> dict[str, ContentPolicy]:
-    """One :class:`ContentPolicy` per task of ``frame``, each from that task's sessions only."""
-    return {str(task): ContentPolicy.from_frame(rows) for task, rows in frame.groupby("task", sort=True)}
+def optimal_tables(tasks: Any) -> dict[str, Mapping[str, frozenset[int]]]:
+    """``{task: {state_key: good moves}}`` of the registered ``tasks`` whose env can say (memoised)."""
+    key = tuple(sorted(dict.fromkeys(str(t) for t in tasks)))
+    if key not in _OPTIMAL:
+        from hirlbench.data.judge import optimal_moves
+        from hirlbench.plugin.manager import get_registry
+
+        _OPTIMAL[key] = optimal_moves(get_registry(), key)
+    return _OPTIMAL[key]
+
+
+_OPTIMAL: dict[tuple[str, ...], dict] = {}
+
+
+def move_good(rows: pd.DataFrame, optimal: Mapping[str, Any]) -> np.ndarray:
+    """Per row: whether its ``action`` is a good move (in ``optimal[state_key]``) of one task."""
+    return np.array([int(a) in optimal.get(str(k), ()) for k, a in zip(rows["state_key"], rows["action"])], dtype=bool)
+
+
+def content_policies(frame: pd.DataFrame, optimal: Mapping[str, Any] | None = None) -> dict[str, ContentPolicy]:
+    """One :class:`ContentPolicy` per task of ``frame``, each from that task's sessions only.
+
+    ``optimal``: ``{task: {state_key: good moves}}`` (default: :func:`optimal_tables` of the
+    frame's registered tasks); a task without a table gets a valence model without move goodness.
+    """
+    if optimal is None:
+        optimal = optimal_tables(frame["task"].unique())
+    return {
+        str(task): ContentPolicy.from_frame(rows, optimal.get(str(task)))
+        for task, rows in frame.groupby("task", sort=True)
+    }
+
+
+def valence_agreement(frame: pd.DataFrame, folds: list[list[str]], mode: str = "model") -> dict[str, Any]:
+    """Cross-fitted agreement of a learned teacher's feedback sign with held-out people's feedback.
+
+    For each fold of participants, the content policies are built from the other folds (as a run
+    deploys them) and asked, for every feedback row of the fold's people, the sign for the logged
+    (state, move, features); returns ``{"agreement", "n", "by_source"}`` (share of rows whose sign
+    equals the person's, overall and per answer source).
+    """
+    if mode not in CONTENT_MODES:
+        raise ValueError(f"content must be one of {CONTENT_MODES}, got {mode!r}")
+    from hirlbench.data.features import compute_features
+
+    optimal = optimal_tables(frame["task"].unique())
+    who = frame["participant_id"].astype(str)
+    hits: Counter[str] = Counter()
+    seen: Counter[str] = Counter()
+    for held in folds:
+        policies = content_policies(frame[~who.isin(held)], optimal)
+        test = frame[who.isin(held).to_numpy() & (frame["label"] == "feedback").to_numpy()]
+        for task, rows in test.groupby("task", sort=True):
+            policy = policies.get(str(task))
+            if policy is None:
+                continue
+            table = optimal.get(str(task))
+            good = move_good(rows, table) if table is not None else np.zeros(len(rows), bool)
+            feats = compute_features(rows)
+            for i, (key, action, value) in enumerate(zip(rows["state_key"], rows["action"], rows["feedback_value"])):
+                said, source = policy.learned_feedback(mode, bool(good[i]), str(key), int(action), feats[i])
+                seen[source] += 1
+                hits[source] += int(said == int(value))
+    n = sum(seen.values())
+    return {
+        "agreement": round(sum(hits.values()) / n, 4) if n else None,
+        "n": n,
+        "by_source": {k: {"n": seen[k], "agreement": round(hits[k] / seen[k], 4)} for k in sorted(seen)},
+    }
 
 
 def _majority(net: pd.Series) -> dict:
@@ -179,14 +319,32 @@ def predict_unique(predictor: Any, X: np.ndarray) -> np.ndarray:
     return np.asarray(predictor.predict_proba(X[first]))[inverse]
 
 
-def decide_labels(predictor: Any, decision: str, X: np.ndarray, rngs: Any) -> np.ndarray:
+class _Population:
+    """A personalised predictor's population probabilities behind ``predict_proba`` (for :func:`predict_unique`)."""
+
+    def __init__(self, predictor: Any):
+        self.predict_proba = predictor.population_proba
+
+
+def decide_labels(predictor: Any, decision: str, X: np.ndarray, rngs: Any, effects: np.ndarray | None = None) -> np.ndarray:
     """The decided labels of feature rows ``X`` (one session each).
 
     ``argmax``: the fitted model's rule (for layered models the staged rule, stage 2 only where
     it matters); ``sample``: drawn from the predicted probabilities with one uniform per row from
     that row's session stream ``rngs[w]`` (the draw ``Generator.choice(3, p=p)`` makes).
+    ``effects``: a personalised model's person effects, one row per session (its drawn person):
+    the probabilities are then the person's (:func:`hirlbench.fit.calibration.personalise` of
+    the population probabilities), decided by the model's rule or sampled.
     """
-    if decision == "argmax":
+    if effects is not None:
+        from hirlbench.fit.calibration import personalise
+
+        proba = personalise(predict_unique(_Population(predictor), X), effects)
+        if decision == "argmax":
+            if getattr(predictor, "rule", None) is not None:
+                return np.asarray(predictor.rule_labels(proba, X))
+            return np.argmax(proba, axis=1)
+    elif decision == "argmax":
         decide = getattr(predictor, "decide_labels", None)
         if decide is not None:
             return np.asarray(decide(X))
@@ -195,9 +353,10 @@ def decide_labels(predictor: Any, decision: str, X: np.ndarray, rngs: Any) -> np
         if batch_labels is not None:
             return np.asarray(batch_labels(proba, X))
         return np.array([predictor.predict_label(proba[w : w + 1], X[w : w + 1]) for w in range(len(X))])
+    else:
+        proba = predict_unique(predictor, X)
     from hirlbench.sim.rng import inverse_cdf
 
-    proba = predict_unique(predictor, X)
     p = proba / proba.sum(axis=1, keepdims=True)
     return inverse_cdf(p, np.array([rng.random() for rng in rngs]))
 
@@ -218,15 +377,24 @@ class DeployedTeacher:
         self.predictor = predictor
         self.policy = policy
         self.decision = decision
+        #: the fitted model's content option ("model" unless it says otherwise)
+        self.content = getattr(predictor, "content", "model")
+        if self.content not in CONTENT_MODES:
+            raise ValueError(f"content must be one of {CONTENT_MODES}, got {self.content!r}")
         self.sources: Counter[str] = Counter()
 
     def reset(self, session_context: SessionContext) -> None:
         self.rng = session_context.rng
         self.sources = Counter()
+        #: a personalised model: this session's person, drawn from the fitted people (None otherwise)
+        people = getattr(self.predictor, "person_effects", None)
+        self.person = None if people is None else int(self.rng.integers(len(people)))
+        self.effect = None if people is None else np.asarray(people)[self.person]
 
     def decide(self, ctx: StepContext):
-        label = int(decide_labels(self.predictor, self.decision, ctx.features.reshape(1, -1), [self.rng])[0])
-        return answer(label, ctx, self.policy, self.rng, self.sources)
+        effects = None if self.effect is None else self.effect.reshape(1, 2)
+        label = int(decide_labels(self.predictor, self.decision, ctx.features.reshape(1, -1), [self.rng], effects)[0])
+        return answer(label, ctx, self.policy, self.rng, self.sources, self.content)
 
     def decision_distribution(self, rows: Any, recorded: Any) -> np.ndarray:
         """The fitted model's probabilities (``predict_proba``) at each recorded row's six features."""
@@ -240,24 +408,34 @@ class DeployedTeacher:
         """:meth:`decide` for many sessions of one deployed model: one model call for all of them."""
         first = teachers[0]
         rngs = [t.rng for t in teachers] if first.decision == "sample" else None
-        labels = decide_labels(first.predictor, first.decision, batch.features, rngs)
+        effects = None if first.effect is None else np.stack([t.effect for t in teachers])
+        labels = decide_labels(first.predictor, first.decision, batch.features, rngs, effects)
         out = {}
         for w in np.flatnonzero(labels).tolist():  # the content policy only where the decision asks for it
             t = teachers[w]
-            decision = answer(int(labels[w]), batch.context(w), t.policy, t.rng, t.sources)
+            decision = answer(int(labels[w]), batch.context(w), t.policy, t.rng, t.sources, t.content)
             if decision is not None:
                 out[w] = decision
         return out
 
 
-def answer(label: int, ctx: StepContext, policy: ContentPolicy, rng: np.random.Generator, sources: Counter) -> Any:
-    """Turn a decided label into an answer with the content policy, within the budgets."""
+def answer(label: int, ctx: StepContext, policy: ContentPolicy, rng: np.random.Generator, sources: Counter,
+           content: str | None = None) -> Any:
+    """Turn a decided label into an answer with the content policy, within the budgets.
+
+    ``content``: None, the paper's feedback policy (:meth:`ContentPolicy.feedback`, ``human_rate``'s);
+    ``"model"`` or ``"lookup"``, a learned teacher's (:meth:`ContentPolicy.learned_feedback`).
+    """
     if label == DEMONSTRATION and ctx.demo_budget_left > 0:
         actions, source = policy.demonstration(ctx.env, ctx.state_key, rng, ctx.demo_budget_left)
         sources["demo_" + source] += 1
         return Demonstration(actions)
     if label == FEEDBACK and ctx.feedback_budget_left > 0:
-        value, source = policy.feedback(ctx.env, ctx.state_key, ctx.learner_action)
+        if content is None:
+            value, source = policy.feedback(ctx.env, ctx.state_key, ctx.learner_action)
+        else:
+            good = ctx.learner_action in ctx.env.optimal_actions()
+            value, source = policy.learned_feedback(content, good, ctx.state_key, ctx.learner_action, ctx.features)
         sources["feedback_" + source] += 1
         return Feedback(value)
     return None

@@ -183,6 +183,16 @@ def build_model(spec: TeacherSpec, params: Mapping[str, Any] | None = None, seed
         return resolve(spec.factory)(**resolved)
 
 
+def fit_with_groups(model: Any, X: np.ndarray, y: np.ndarray, groups: np.ndarray) -> Any:
+    """``model.fit(X, y, groups=groups)`` when its ``fit`` takes ``groups`` (the participant of each row,
+    for inner participant folds), else ``model.fit(X, y)``."""
+    try:
+        takes = "groups" in inspect.signature(model.fit).parameters
+    except (TypeError, ValueError):
+        takes = False
+    return model.fit(X, y, groups=groups) if takes else model.fit(X, y)
+
+
 def fit_teacher_model(
     spec: TeacherSpec, frame: pd.DataFrame, params: Mapping[str, Any] | None = None, seed: int = 0
 ) -> Any:
@@ -190,7 +200,7 @@ def fit_teacher_model(
     model = build_model(spec, params, seed)
     check_built(spec, model, params or {})
     with blame_params(spec, params or {}):
-        model.fit(compute_features(frame), label_codes(frame))
+        fit_with_groups(model, compute_features(frame), label_codes(frame), frame["participant_id"].astype(str).to_numpy())
     return model
 
 
@@ -261,6 +271,31 @@ def scores(y_true: np.ndarray, y_pred: np.ndarray) -> dict:
     }
 
 
+def probability_scores(proba: np.ndarray, y: np.ndarray) -> dict:
+    """``nll`` (:func:`hirlbench.fit.scores.decision_nll`) and ``brier`` of out-of-fold probabilities."""
+    from hirlbench.fit.scores import brier, decision_nll
+
+    return {"nll": round(decision_nll(proba, y), 4), "brier": round(brier(proba, y), 4)}
+
+
+def model_nodes(model: Any) -> int | None:
+    """Tree nodes of a fitted model (every tree of every stage), or None when it has no trees."""
+    total, found = 0, False
+    for name in ("stage1_", "stage2_", "estimator_"):
+        part = getattr(model, name, None)
+        while hasattr(part, "steps"):
+            part = part.steps[-1][1]
+        for tree in getattr(part, "estimators_", None) or ([part] if hasattr(part, "tree_") else []):
+            tree = getattr(tree, "tree_", None)
+            if tree is not None:
+                total, found = total + int(tree.node_count), True
+        booster = getattr(part, "get_booster", None)
+        if booster is not None:
+            frame = booster().trees_to_dataframe()
+            total, found = total + int(len(frame)), True
+    return total if found else None
+
+
 def _as_dataset(dataset: Dataset | pd.DataFrame) -> Dataset:
     if isinstance(dataset, Dataset):
         return dataset
@@ -282,11 +317,13 @@ class FitResult(NamedTuple):
     splits: list[tuple[np.ndarray, np.ndarray]]
 
 
-def _fit_one(model: Any, X: np.ndarray, y: np.ndarray, spec: TeacherSpec, params: Mapping[str, Any]) -> tuple[Any, float]:
-    """Fit one fold's model; the model and its fit seconds (run in a worker when folds fit in parallel)."""
+def _fit_one(model: Any, X: np.ndarray, y: np.ndarray, groups: np.ndarray, spec: TeacherSpec,
+             params: Mapping[str, Any]) -> tuple[Any, float]:
+    """Fit one fold's model (with the participant of every row, :func:`fit_with_groups`); the model and
+    its fit seconds (run in a worker when folds fit in parallel)."""
     start = time.perf_counter()
     with blame_params(spec, params):
-        model.fit(X, y)
+        fit_with_groups(model, X, y, groups)
     return model, time.perf_counter() - start
 
 
@@ -316,6 +353,7 @@ def fit_and_score(
     X = compute_features(frame) if features is None else features
     y = label_codes(frame)
     participants = frame["participant_id"].astype(str)
+    groups = participants.to_numpy()
     built = []
     for train, test in splits:
         if len(train) == 0 or len(test) == 0:
@@ -324,21 +362,22 @@ def fit_and_score(
             model = resolve(spec.factory)(**resolved)
         check_built(spec, model, params or {})
         built.append(model)
-    jobs = [(model, X[train], y[train]) for model, (train, _) in zip(built, splits)]
+    jobs = [(model, X[train], y[train], groups[train]) for model, (train, _) in zip(built, splits)]
     if n_jobs > 1 and len(jobs) > 1:
         from joblib import Parallel, delayed
 
         fitted = Parallel(n_jobs=min(n_jobs, len(jobs)), backend="loky")(
-            delayed(_fit_one)(m, Xt, yt, spec, params or {}) for m, Xt, yt in jobs)
+            delayed(_fit_one)(m, Xt, yt, gt, spec, params or {}) for m, Xt, yt, gt in jobs)
     else:
-        fitted = [_fit_one(m, Xt, yt, spec, params or {}) for m, Xt, yt in jobs]
-    models, tests, preds, fold_f1 = [], [], [], []
+        fitted = [_fit_one(m, Xt, yt, gt, spec, params or {}) for m, Xt, yt, gt in jobs]
+    models, tests, preds, probas, fold_f1 = [], [], [], [], []
     fit_seconds = sum(seconds for _, seconds in fitted)
     for (model, _), (_, test) in zip(fitted, splits):
         y_pred = np.asarray(model.predict(X[test])).astype(int)
         models.append(model)
         tests.append(test)
         preds.append(y_pred)
+        probas.append(np.asarray(model.predict_proba(X[test]), dtype=float))
         fold_f1.append(headline_score(y[test], y_pred))
     test_all = np.concatenate(tests)
     pred_all = np.concatenate(preds)
@@ -353,6 +392,8 @@ def fit_and_score(
         "seed": seed,
         **_split_sizes(splits, test_all, participants, protocol),
         **scores(y[test_all], pred_all),
+        **probability_scores(np.concatenate(probas), y[test_all]),
+        "nodes": model_nodes(models[0]),
         "fold_macro_f1": [round(f, 4) for f in fold_f1] if cross else None,
         "fold_macro_f1_sd": round(float(np.std(fold_f1)), 4) if cross else None,
         "fold_participants": (
@@ -422,6 +463,8 @@ def generator_record(
         tests.append(test)
         preds.append(np.argmax(P[test] * weights, axis=1))
     test = np.concatenate(tests)
+    # rows inside a demonstration carry p_demonstration 1 (the teacher is not asked there)
+    P_test = P[test] / P[test].sum(axis=1, keepdims=True)
     participants = frame["participant_id"].astype(str)
     return {
         "kind": "predictive",
@@ -434,9 +477,61 @@ def generator_record(
         "seed": seed,
         **_split_sizes(splits, test, participants, protocol),
         **scores(y[test], np.concatenate(preds)),
+        **probability_scores(P_test, y[test]),
         "feature_importances": None,
         "sampler_fallback": [],
         "fit_seconds": 0.0,
         "dataset": data.name,
         "dataset_sha256": data.sha256,
     }
+
+
+def constant_rate_record(dataset: Dataset | pd.DataFrame, protocol: str, seed: int, folds: int = DEFAULT_FOLDS) -> dict:
+    """The ``constant_rate`` baseline under ``protocol``: every test row gets its fold's training
+    label shares as probabilities (``nll`` = their cross-entropy) and the majority label as
+    prediction. The row a decision model's ``nll`` must beat to have learned anything about *when*."""
+    from hirlbench.fit.scores import label_shares
+
+    data = _as_dataset(dataset)
+    frame = data.frame
+    splits = fold_splits(frame, protocol, seed, folds)
+    y = label_codes(frame)
+    tests, preds, probas, shares = [], [], [], []
+    for train, test in splits:
+        p = label_shares(y[train])
+        shares.append(p)
+        tests.append(test)
+        probas.append(np.tile(p, (len(test), 1)))
+        preds.append(np.full(len(test), int(np.argmax(p))))
+    test = np.concatenate(tests)
+    participants = frame["participant_id"].astype(str)
+    return {
+        "kind": "predictive",
+        "teacher": "constant_rate",
+        "reference": "constant rate baseline (training folds' label shares)",
+        "teacher_version": None,
+        "plugin": None,
+        "params": {"rule": "P = training label shares, per fold",
+                   "shares": [[round(float(v), 4) for v in p] for p in shares]},
+        "protocol": protocol,
+        "seed": seed,
+        **_split_sizes(splits, test, participants, protocol),
+        **scores(y[test], np.concatenate(preds)),
+        **probability_scores(np.concatenate(probas), y[test]),
+        "feature_importances": None,
+        "sampler_fallback": [],
+        "fit_seconds": 0.0,
+        "dataset": data.name,
+        "dataset_sha256": data.sha256,
+    }
+
+
+def content_valence_agreement(model: Any, dataset: Dataset | pd.DataFrame, seed: int, folds: int = DEFAULT_FOLDS) -> dict:
+    """Cross-fitted agreement of a learned teacher's deployed feedback sign with held-out people's
+    (:func:`hirlbench.fit.deploy.valence_agreement` with the model's ``content`` option, default
+    ``"model"``), over the participant folds a run deploys with."""
+    from hirlbench.fit.deploy import valence_agreement
+
+    frame = _as_dataset(dataset).frame
+    mode = getattr(model, "content", "model")
+    return {"content": mode, **valence_agreement(frame, participant_folds(frame, folds, seed), mode)}

@@ -24,7 +24,7 @@ import numpy as np
 
 from hirlbench.data.catalog import Dataset
 from hirlbench.data.features import compute_features
-from hirlbench.fit.evaluate import EvaluationError, check_protocol, label_codes, resolve_params, split
+from hirlbench.fit.evaluate import EvaluationError, check_protocol, fit_with_groups, label_codes, resolve_params, split
 from hirlbench.plugin.registry import MetricSpec, TeacherSpec, resolve, unknown_message
 from hirlbench.run.records import atomic_write_text
 
@@ -69,12 +69,13 @@ def predictive_objective(
     # decision rows are already filtered: the inner splits hold out participants
     inner_protocol = "paper" if protocol == "paper" else "grouped"
     X, y = compute_features(inner), label_codes(inner)
+    groups = inner["participant_id"].astype(str).to_numpy()
     resolved = resolve_params(spec, params, seed)
     values = []
     for fold in range(INNER_FOLDS):
         train, test = split(inner, inner_protocol, _inner_seed(seed, fold))
         model = resolve(spec.factory)(**resolved)
-        model.fit(X[train], y[train])
+        fit_with_groups(model, X[train], y[train], groups[train])
         values.append(metric(y[test], np.asarray(model.predict(X[test])).astype(int)))
     return float(np.mean(values))
 

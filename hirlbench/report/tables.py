@@ -47,10 +47,15 @@ def table_one(records: list[dict], protocol: str) -> Table:
     for i, rec in enumerate(records):
         if i:
             table.add_section()
-        name = f"{rec['teacher']} (ceiling)" if rec.get("reference") else rec["teacher"]
+        kind = {"generator": " (ceiling)", "constant_rate": " (baseline)"}.get(rec["teacher"], " (reference)")
+        name = f"{rec['teacher']}{kind}" if rec.get("reference") else rec["teacher"]
         scores = [f"{short_label(m)} {rec[m.name]:.{m.digits}f}" for m in _table_metrics() if m.name in rec]
         if rec.get("fold_macro_f1_sd") is not None and scores:
             scores[0] += f"; folds sd {rec['fold_macro_f1_sd']:.2f}"
+        if rec.get("nll") is not None:
+            scores.append(f"nll {rec['nll']:.3f}, brier {rec['brier']:.3f}")
+        if rec.get("content_valence_agreement") is not None:
+            scores.append(f"valence agreement {rec['content_valence_agreement']:.3f}")
         model = [f"[bold]{name}[/]", *(f"[dim]{line}[/]" for line in scores)]
         for label, (cls, row) in zip(model, rec["per_class"].items()):
             table.add_row(

@@ -14,7 +14,14 @@ from hirlbench import TeacherSpec
 
 _MODELS = "hirlbench_teachers.models"
 
+#: scikit-learn's forest defaults: the paper's forests (``paper_*`` teachers, the resampling variants)
 _FOREST = {"n_estimators": 100, "max_depth": None, "min_samples_leaf": 1, "max_features": "sqrt"}
+#: the regularised forest chosen by grouped cross-validation (docs/teachers-learned.md, "Defaults")
+_TUNED_FOREST = {"n_estimators": 100, "max_depth": None, "min_samples_leaf": 100, "max_features": "sqrt"}
+#: calibrated probabilities and a decision rule tuned on 3 inner participant folds, learned content
+_POST = {"calibration": "multinomial", "tune_decision": True, "inner_folds": 3, "content": "model"}
+#: the paper's pipeline: no calibration, the plain rule, the recorded-state content lookup
+_PAPER_POST = {"calibration": None, "tune_decision": False, "inner_folds": 3, "content": "lookup"}
 _BOOSTER = {
     "n_estimators": 200,
     "max_depth": 6,
@@ -25,6 +32,8 @@ _BOOSTER = {
     "reg_lambda": 1.0,
     "class_weight": None,
 }
+#: the regularised booster chosen by grouped cross-validation
+_TUNED_BOOSTER = {**_BOOSTER, "n_estimators": 200, "max_depth": 3, "learning_rate": 0.05, "min_child_weight": 10.0}
 
 
 # -- search spaces: trial -> factory params ---------------------------------------------------
@@ -94,13 +103,37 @@ def smote_enn_forest_space(trial: Any) -> dict:
     return {**smote_forest_space(trial), "enn_n_neighbors": trial.suggest_int("enn_n_neighbors", 2, 7)}
 
 
-def _learned(name: str, description: str, params: dict, search_space: Any) -> TeacherSpec:
+#: version 3 (issue 23): regularised, calibrated, tuned rule, learned content
+VERSION = 3
+
+
+def post_space(trial: Any) -> dict:
+    """Whether to calibrate and tune the rule (searched with every tuned teacher's own space)."""
+    return {"calibration": trial.suggest_categorical("calibration", [None, "multinomial"])}
+
+
+def tuned_forest_space(trial: Any) -> dict:
+    """:func:`weighted_forest_space` plus :func:`post_space`."""
+    return {**weighted_forest_space(trial), **post_space(trial)}
+
+
+def tuned_booster_space(trial: Any) -> dict:
+    """:func:`booster_space` plus :func:`post_space`."""
+    return {**booster_space(trial), **post_space(trial)}
+
+
+def tuned_logistic_space(trial: Any) -> dict:
+    """:func:`logistic_space` plus :func:`post_space`."""
+    return {**logistic_space(trial), **post_space(trial)}
+
+
+def _learned(name: str, description: str, params: dict, search_space: Any, version: int = VERSION) -> TeacherSpec:
     return TeacherSpec(
         name=name,
         factory=f"{_MODELS}:{name}",
         family="learned",
         description=description,
-        version=2,
+        version=version,
         params=params,
         search_space=search_space,
     )
@@ -108,37 +141,59 @@ def _learned(name: str, description: str, params: dict, search_space: Any) -> Te
 
 #: the paper's Fig. 3: intervene if stage 1 says so, then stage 2 picks the type ("argmax": the composed argmax)
 _LAYERED = {"decision": "staged"}
+#: the tuned layered teachers: argmax(P * w) on calibrated probabilities, w tuned on inner folds (grouped CV
+#: chose it over tuned staged thresholds: macro-F1 0.404 vs 0.396, demonstration recall 0.09 vs 0.03)
+_TUNED_LAYERED = {"decision": "argmax"}
 
 LEARNED_TEACHERS: tuple[TeacherSpec, ...] = (
     _learned(
         "logistic",
-        "Paper baseline: standardised features + multinomial logistic regression (class_weight balanced).",
-        {"C": 1.0, "class_weight": "balanced", "max_iter": 1000},
-        logistic_space,
+        "Paper baseline: standardised features + multinomial logistic regression, calibrated, tuned rule.",
+        {"C": 1.0, "class_weight": None, "max_iter": 1000, **_POST},
+        tuned_logistic_space,
     ),
     _learned(
         "flat_rf",
-        "Paper's flat model: one 100-tree random forest over none / demonstration / feedback.",
-        {**_FOREST, "class_weight": None, "n_jobs": 1},
-        weighted_forest_space,
+        "Flat model: one regularised random forest over none / demonstration / feedback, calibrated, tuned rule.",
+        {**_TUNED_FOREST, "class_weight": None, **_POST, "n_jobs": 1},
+        tuned_forest_space,
     ),
     _learned(
         "layered_rf",
-        "Paper's layered model: forest 1 decides whether to intervene, forest 2 demonstration or feedback.",
-        {**_FOREST, "class_weight": None, **_LAYERED, "n_jobs": 1},
+        "Layered model: forest 1 decides whether to intervene, forest 2 demonstration or feedback; regularised, "
+        "calibrated, class weights of the rule tuned.",
+        {**_TUNED_FOREST, "class_weight": None, **_TUNED_LAYERED, **_POST, "n_jobs": 1},
+        tuned_forest_space,
+    ),
+    _learned(
+        "personal_layered_rf",
+        "layered_rf with per-person random effects fitted on the training participants; one person drawn per session.",
+        {**_TUNED_FOREST, "class_weight": None, **_TUNED_LAYERED, **_POST, "prior_sd": 1.5, "n_jobs": 1},
+        tuned_forest_space,
+    ),
+    _learned(
+        "paper_flat_rf",
+        "The paper's flat model as published: a 100-tree unpruned random forest, argmax, recorded-state content.",
+        {**_FOREST, "class_weight": None, **_PAPER_POST, "n_jobs": 1},
+        weighted_forest_space,
+    ),
+    _learned(
+        "paper_layered_rf",
+        "The paper's layered model as published: unpruned forests, Fig. 3's staged rule, recorded-state content.",
+        {**_FOREST, "class_weight": None, **_LAYERED, **_PAPER_POST, "n_jobs": 1},
         weighted_forest_space,
     ),
     _learned(
         "xgboost",
-        "Gradient-boosted trees (xgboost) over the three labels.",
-        {**_BOOSTER, "n_jobs": 1},
-        booster_space,
+        "Gradient-boosted trees (xgboost) over the three labels, shallow and calibrated, tuned rule.",
+        {**_TUNED_BOOSTER, **_POST, "n_jobs": 1},
+        tuned_booster_space,
     ),
     _learned(
         "layered_xgboost",
-        "The layered model with xgboost in both stages.",
-        {**_BOOSTER, **_LAYERED, "n_jobs": 1},
-        booster_space,
+        "The layered model with xgboost in both stages, calibrated, class weights of the rule tuned.",
+        {**_TUNED_BOOSTER, **_TUNED_LAYERED, **_POST, "n_jobs": 1},
+        tuned_booster_space,
     ),
     _learned(
         "smote_flat_rf",

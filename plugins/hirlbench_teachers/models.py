@@ -29,6 +29,7 @@ from sklearn.base import BaseEstimator, ClassifierMixin, clone
 from sklearn.utils.class_weight import compute_sample_weight
 from sklearn.utils.validation import check_is_fitted, validate_data
 
+from hirlbench.fit import calibration as cal
 from hirlbench.sim.teaching import DEMONSTRATION, FEEDBACK, NONE
 
 CLASSES = np.array([NONE, DEMONSTRATION, FEEDBACK])
@@ -143,8 +144,73 @@ def _check_labels(y: np.ndarray) -> np.ndarray:
     return y
 
 
+CALIBRATIONS = (None, "multinomial")
+CONTENT = ("model", "lookup")
+
+
 class _TeachingClassifier(ClassifierMixin, BaseEstimator):
-    """Shared three-label interface: ``classes_``, ``predict`` from ``predict_proba``."""
+    """Shared three-label interface: ``classes_``, ``predict`` from ``predict_proba``, and the
+    post-processing fitted on inner participant folds (calibration, a tuned decision rule).
+
+    Subclasses implement ``_fit_raw(X, y) -> state`` (the model proper) and
+    ``_raw_proba(state, X) -> (n, 3)``; :meth:`_fit_post` fits the model on inner folds of the
+    training rows, then the calibrator and the rule on the out-of-fold probabilities.
+    """
+
+    def _check_post(self) -> None:
+        if self.calibration not in CALIBRATIONS:
+            raise ValueError(f"calibration must be None or 'multinomial', got {self.calibration!r}")
+        if self.content not in CONTENT:
+            raise ValueError(f"content must be 'model' or 'lookup', got {self.content!r}")
+        if isinstance(self.inner_folds, bool) or not isinstance(self.inner_folds, int) or self.inner_folds < 2:
+            raise ValueError(f"inner_folds must be a whole number >= 2, got {self.inner_folds!r}")
+
+    def _rule_kind(self) -> str:
+        return "weighted"
+
+    def _fit_post(self, X: np.ndarray, y: np.ndarray, groups: Any) -> np.ndarray | None:
+        """Fit the calibrator and the decision rule on out-of-fold probabilities of inner folds.
+
+        Returns those out-of-fold probabilities (calibrated), or None when there is nothing to
+        fit (``calibration=None`` and ``tune_decision=False``: the model's plain rule).
+        """
+        self.calibrator_ = None
+        self.decision_weights_ = np.ones(3)
+        self.thresholds_ = np.array([0.5, 0.5])
+        if self.calibration is None and not self.tune_decision:
+            return None
+        seed = self.random_state if isinstance(self.random_state, (int, np.integer)) else None
+        oof = np.zeros((len(y), 3))
+        for held in cal.inner_folds(groups, len(y), self.inner_folds, seed):
+            state = self._fit_raw(X[~held], y[~held])
+            oof[held] = self._raw_proba(state, X[held])
+        if self.calibration is not None:
+            self.calibrator_ = cal.ProbabilityCalibrator().fit(oof, y)
+            oof = self.calibrator_.transform(oof)
+        if self.tune_decision:
+            if self._rule_kind() == "staged":
+                self.thresholds_ = cal.tune_thresholds(oof, y)
+            else:
+                self.decision_weights_ = cal.tune_weights(oof, y)
+        return oof
+
+    def decision_rule(self) -> tuple[str, np.ndarray] | None:
+        """``("staged", (t1, t2))`` or ``("weighted", w)`` when the labels come from a fitted rule on
+        the (calibrated) probabilities; None for the model's plain rule (argmax, or the stages' 0.5)."""
+        if getattr(self, "calibrator_", None) is None and not getattr(self, "tune_decision", False):
+            return None
+        if self._rule_kind() == "staged":
+            return "staged", np.asarray(self.thresholds_)
+        return "weighted", np.asarray(self.decision_weights_)
+
+    def _finish(self, P: np.ndarray) -> np.ndarray:
+        calibrator = getattr(self, "calibrator_", None)
+        return P if calibrator is None else calibrator.transform(P)
+
+    def _rule_labels(self, P: np.ndarray) -> np.ndarray:
+        kind, values = self.decision_rule()
+        labels = cal.staged_labels(P, values) if kind == "staged" else cal.weighted_labels(P, values)
+        return self.classes_[labels]
 
     def _validate_fit(self, X: Any, y: Any) -> tuple[np.ndarray, np.ndarray]:
         X, y = validate_data(self, X, y, dtype=np.float64)
@@ -157,8 +223,11 @@ class _TeachingClassifier(ClassifierMixin, BaseEstimator):
         return validate_data(self, X, reset=False, dtype=np.float64)
 
     def predict(self, X: Any) -> np.ndarray:
-        """The label code with the highest probability."""
-        return self.classes_[np.argmax(self.predict_proba(X), axis=1)]
+        """The label code with the highest probability, or the fitted rule's label (:meth:`decision_rule`)."""
+        P = self.predict_proba(X)
+        if self.decision_rule() is not None:
+            return self._rule_labels(P)
+        return self.classes_[np.argmax(P, axis=1)]
 
 
 class FlatClassifier(_TeachingClassifier):
@@ -167,30 +236,54 @@ class FlatClassifier(_TeachingClassifier):
     estimator: any scikit-learn classifier (or an imbalanced-learn pipeline ending in one).
     class_weight: None, "balanced" or a mapping; applied as ``sample_weight`` to
         ``estimator.fit`` (for estimators without their own ``class_weight``, e.g. xgboost).
+    calibration: None, or ``"multinomial"``: the probabilities are recalibrated by a
+        :class:`hirlbench.fit.calibration.ProbabilityCalibrator` fitted on out-of-fold
+        probabilities of ``inner_folds`` inner participant folds of the training rows.
+    tune_decision: False (``predict`` is the argmax), or True: ``predict`` is
+        ``argmax(P * w)`` with class weights ``w`` chosen on the same out-of-fold probabilities
+        to maximise macro-F1 (``decision_weights_``).
+    inner_folds: how many inner folds (by the participants ``fit`` is given as ``groups``;
+        without groups, contiguous blocks of rows).
+    content: what the deployed teacher says when it intervenes: ``"model"`` (the learned
+        content model of :mod:`hirlbench.deploy`) or ``"lookup"`` (the recorded-state lookup).
     random_state: set on every nested ``random_state`` of ``estimator`` at fit time (None:
-        leave them as they are).
+        leave them as they are); also seeds the inner folds.
 
     Fitted attributes: ``estimator_``, ``trained_classes_`` (the label codes seen in training),
-    ``feature_importances_`` (where the estimator has them), ``sampler_fallback_``.
+    ``calibrator_``, ``decision_weights_``, ``feature_importances_`` (where the estimator has
+    them), ``sampler_fallback_``.
     """
 
-    def __init__(self, estimator: Any, class_weight: Any = None, random_state: Any = None):
+    def __init__(self, estimator: Any, class_weight: Any = None, calibration: str | None = None,
+                 tune_decision: bool = False, inner_folds: int = 3, content: str = "model", random_state: Any = None):
         self.estimator = estimator
         self.class_weight = class_weight
+        self.calibration = calibration
+        self.tune_decision = tune_decision
+        self.inner_folds = inner_folds
+        self.content = content
         self.random_state = random_state
 
-    def fit(self, X: Any, y: Any) -> "FlatClassifier":
+    def _fit_raw(self, X: np.ndarray, y: np.ndarray) -> tuple[Any, np.ndarray]:
+        return _fit_stage(self.estimator, X, y, len(CLASSES), self.class_weight, self.random_state)
+
+    def _raw_proba(self, state: tuple[Any, np.ndarray], X: np.ndarray) -> np.ndarray:
+        return _stage_proba(state[0], state[1], X, len(CLASSES))
+
+    def fit(self, X: Any, y: Any, groups: Any = None) -> "FlatClassifier":
+        """Fit on feature rows ``X`` and label codes ``y``; ``groups``: the participant of each row
+        (for the inner folds of calibration and the decision rule)."""
+        self._check_post()
         X, y = self._validate_fit(X, y)
-        self.estimator_, self.trained_classes_ = _fit_stage(
-            self.estimator, X, y, len(CLASSES), self.class_weight, self.random_state
-        )
+        self._fit_post(X, y, groups)
+        self.estimator_, self.trained_classes_ = self._fit_raw(X, y)
         self.sampler_fallback_ = _fallbacks("model", self.estimator_)
         return self
 
     def predict_proba(self, X: Any) -> np.ndarray:
-        """Probabilities of none, demonstration, feedback (three columns)."""
+        """Probabilities of none, demonstration, feedback (three columns; calibrated where fitted so)."""
         X = self._validate_predict(X)
-        return _stage_proba(self.estimator_, self.trained_classes_, X, len(CLASSES))
+        return self._finish(_stage_proba(self.estimator_, self.trained_classes_, X, len(CLASSES)))
 
     @property
     def feature_importances_(self) -> np.ndarray:
@@ -217,14 +310,21 @@ class LayeredClassifier(_TeachingClassifier):
         ``p1 = 0.6, p2 = 0.5``: probabilities 0.4 / 0.3 / 0.3) ``staged`` intervenes and
         ``argmax`` does not. Both are functions of the composed probabilities
         (``p1 = 1 - P[none]``, ``p2 = P[demonstration] / p1``).
+    calibration, inner_folds, content: as in :class:`FlatClassifier` (the calibrator acts on the
+        composed three-label probabilities).
+    tune_decision: True: the rule's parameters are chosen on the inner folds' out-of-fold
+        (calibrated) probabilities to maximise macro-F1: the thresholds ``(t1, t2)`` of the staged
+        rule (``thresholds_``: intervene iff ``1 - P[none] >= t1``, demonstration iff
+        ``P[demo] / (P[demo] + P[feedback]) >= t2``), or the class weights of ``argmax(P * w)``.
     random_state: set on every nested ``random_state`` of both stages at fit time.
 
     ``predict_proba`` composes the stages: ``[1 - p1, p1 * p2, p1 * (1 - p2)]`` with
-    ``p1 = P(intervene)`` and ``p2 = P(demonstration | intervene)``.
+    ``p1 = P(intervene)`` and ``p2 = P(demonstration | intervene)`` (then calibrated, if fitted so).
 
     Fitted attributes: ``stage1_``, ``stage2_`` (None when a stage had a single class, which is
-    then its constant answer), ``stage1_classes_``, ``stage2_classes_``,
-    ``stage1_feature_importances_``, ``stage2_feature_importances_``, ``sampler_fallback_``.
+    then its constant answer), ``stage1_classes_``, ``stage2_classes_``, ``calibrator_``,
+    ``thresholds_``, ``decision_weights_``, ``stage1_feature_importances_``,
+    ``stage2_feature_importances_``, ``sampler_fallback_``.
     """
 
     def __init__(
@@ -233,48 +333,80 @@ class LayeredClassifier(_TeachingClassifier):
         stage2: Any,
         class_weight: Any = None,
         decision: str = "argmax",
+        calibration: str | None = None,
+        tune_decision: bool = False,
+        inner_folds: int = 3,
+        content: str = "model",
         random_state: Any = None,
     ):
         self.stage1 = stage1
         self.stage2 = stage2
         self.class_weight = class_weight
         self.decision = decision
+        self.calibration = calibration
+        self.tune_decision = tune_decision
+        self.inner_folds = inner_folds
+        self.content = content
         self.random_state = random_state
 
-    def fit(self, X: Any, y: Any) -> "LayeredClassifier":
+    def _rule_kind(self) -> str:
+        return "staged" if self.decision == "staged" else "weighted"
+
+    def _fit_raw(self, X: np.ndarray, y: np.ndarray) -> tuple:
+        intervene = y != NONE
+        s1, c1 = _fit_stage(self.stage1, X, intervene.astype(int), 2, self.class_weight, self.random_state)
+        s2, c2 = _fit_stage(
+            self.stage2, X[intervene], (y[intervene] == DEMONSTRATION).astype(int), 2, self.class_weight, self.random_state
+        )
+        return s1, c1, s2, c2
+
+    @staticmethod
+    def _compose(state: tuple, X: np.ndarray) -> np.ndarray:
+        p1 = _stage_proba(state[0], state[1], X, 2)[:, 1]
+        p2 = _stage_proba(state[2], state[3], X, 2)[:, 1]
+        return np.column_stack([1.0 - p1, p1 * p2, p1 * (1.0 - p2)])
+
+    def _raw_proba(self, state: tuple, X: np.ndarray) -> np.ndarray:
+        return self._compose(state, X)
+
+    def fit(self, X: Any, y: Any, groups: Any = None) -> "LayeredClassifier":
+        """Fit both stages on feature rows ``X`` and label codes ``y``; ``groups``: the participant
+        of each row (for the inner folds of calibration and the decision rule)."""
         if self.decision not in ("staged", "argmax"):
             raise ValueError(f"decision must be 'staged' or 'argmax', got {self.decision!r}")
+        self._check_post()
         X, y = self._validate_fit(X, y)
-        intervene = y != NONE
-        self.stage1_, self.stage1_classes_ = _fit_stage(
-            self.stage1, X, intervene.astype(int), 2, self.class_weight, self.random_state
-        )
-        self.stage2_, self.stage2_classes_ = _fit_stage(
-            self.stage2,
-            X[intervene],
-            (y[intervene] == DEMONSTRATION).astype(int),
-            2,
-            self.class_weight,
-            self.random_state,
-        )
+        self.oof_proba_ = self._fit_post(X, y, groups)
+        self.stage1_, self.stage1_classes_, self.stage2_, self.stage2_classes_ = self._fit_raw(X, y)
         self.sampler_fallback_ = _fallbacks("stage1", self.stage1_) + _fallbacks("stage2", self.stage2_)
+        self._after_fit(X, y, groups)
+        del self.oof_proba_
         return self
 
+    def _after_fit(self, X: np.ndarray, y: np.ndarray, groups: Any) -> None:
+        """A subclass's own fitting after the stages (the inner folds' probabilities in ``oof_proba_``)."""
+
     def stage_probabilities(self, X: Any) -> tuple[np.ndarray, np.ndarray]:
-        """``(p1, p2)``: P(intervene) and P(demonstration | intervene), one value per row."""
+        """``(p1, p2)``: the stages' own P(intervene) and P(demonstration | intervene), one value per
+        row (before calibration)."""
         X = self._validate_predict(X)
         p1 = _stage_proba(self.stage1_, self.stage1_classes_, X, 2)[:, 1]
         p2 = _stage_proba(self.stage2_, self.stage2_classes_, X, 2)[:, 1]
         return p1, p2
 
-    def predict_proba(self, X: Any) -> np.ndarray:
-        """Probabilities of none, demonstration, feedback: ``[1 - p1, p1 p2, p1 (1 - p2)]``."""
+    def population_proba(self, X: Any) -> np.ndarray:
+        """Probabilities of none, demonstration, feedback: ``[1 - p1, p1 p2, p1 (1 - p2)]``, calibrated
+        where fitted so."""
         p1, p2 = self.stage_probabilities(X)
-        return np.column_stack([1.0 - p1, p1 * p2, p1 * (1.0 - p2)])
+        return self._finish(np.column_stack([1.0 - p1, p1 * p2, p1 * (1.0 - p2)]))
+
+    def predict_proba(self, X: Any) -> np.ndarray:
+        """Probabilities of none, demonstration, feedback (:meth:`population_proba`)."""
+        return self.population_proba(X)
 
     def predict(self, X: Any) -> np.ndarray:
-        """The label: the composed argmax, or stage 1 then stage 2 (``decision="staged"``)."""
-        if self.decision == "argmax":
+        """The label: the fitted rule, the composed argmax, or stage 1 then stage 2 (``decision="staged"``)."""
+        if self.decision_rule() is not None or self.decision == "argmax":
             return super().predict(X)
         p1, p2 = self.stage_probabilities(X)
         return np.where(p1 >= 0.5, np.where(p2 >= 0.5, DEMONSTRATION, FEEDBACK), NONE)
@@ -295,6 +427,74 @@ class LayeredClassifier(_TeachingClassifier):
     def stage2_feature_importances_(self) -> np.ndarray:
         """Importances of the "demonstration or feedback?" stage."""
         return self._stage_importances("stage2")
+
+
+class PersonalLayeredClassifier(LayeredClassifier):
+    """The layered model with per-person random effects, fitted on the training participants.
+
+    Each training participant ``j`` gets two log-odds shifts ``(b1_j, b2_j)``: of "intervene?" and
+    of "demonstration | intervene", estimated against the population model's *out-of-fold*
+    (inner participant folds, calibrated) probabilities of that person's rows: the MAP of the
+    person's Bernoulli likelihood with a ``Normal(0, prior_sd)`` prior on the shift
+    (:func:`hirlbench.fit.calibration.person_offset`; a random-intercept logistic model whose
+    fixed part is the population forest, fitted in two steps). ``person_effects_`` (people, 2)
+    is the estimated population of people.
+
+    ``predict_proba`` of a row of an *unknown* person is the mixture over the estimated people,
+    ``mean_j personalise(P, b_j)`` (the predictive probability for a new participant);
+    :meth:`population_proba` is the population model alone. A deployed teacher draws one
+    person per simulated session and decides with that person's probabilities
+    (:mod:`hirlbench.deploy`), so the simulated sessions have the people's spread.
+
+    Needs the participant of every training row: ``fit(X, y, groups=participants)``.
+    """
+
+    def __init__(
+        self,
+        stage1: Any,
+        stage2: Any,
+        class_weight: Any = None,
+        decision: str = "argmax",
+        calibration: str | None = "multinomial",
+        tune_decision: bool = True,
+        inner_folds: int = 3,
+        content: str = "model",
+        prior_sd: float = 1.5,
+        random_state: Any = None,
+    ):
+        super().__init__(stage1, stage2, class_weight, decision, calibration, tune_decision, inner_folds, content,
+                         random_state)
+        self.prior_sd = prior_sd
+
+    def fit(self, X: Any, y: Any, groups: Any = None) -> "PersonalLayeredClassifier":
+        """Fit the population model, then the effects of each participant in ``groups`` (required)."""
+        if groups is None:
+            raise ValueError("a personalised model needs the participant of every training row: fit(X, y, groups=...)")
+        if self.calibration is None and not self.tune_decision:
+            raise ValueError("a personalised model estimates people against out-of-fold probabilities: "
+                             "set calibration or tune_decision")
+        if not (isinstance(self.prior_sd, (int, float)) and self.prior_sd > 0):
+            raise ValueError(f"prior_sd must be a number > 0, got {self.prior_sd!r}")
+        return super().fit(X, y, groups)
+
+    def _after_fit(self, X: np.ndarray, y: np.ndarray, groups: Any) -> None:
+        P = self.oof_proba_
+        groups = np.asarray(groups).astype(str)
+        ids = sorted(set(groups.tolist()))
+        effects = []
+        share = P[:, 1] / np.maximum(P[:, 1] + P[:, 2], 1e-300)
+        for pid in ids:
+            rows = groups == pid
+            b1 = cal.person_offset(1.0 - P[rows, 0], (y[rows] != NONE).astype(float), self.prior_sd)
+            inter = rows & (y != NONE)
+            b2 = cal.person_offset(share[inter], (y[inter] == DEMONSTRATION).astype(float), self.prior_sd)
+            effects.append((b1, b2))
+        self.person_ids_ = np.array(ids)
+        self.person_effects_ = np.asarray(effects, dtype=np.float64)
+
+    def predict_proba(self, X: Any) -> np.ndarray:
+        """The mixture over the estimated people of their personalised probabilities (an unknown person)."""
+        return cal.person_mixture(self.population_proba(X), self.person_effects_)
 
 
 class FallbackSampler(BaseEstimator):
@@ -373,7 +573,12 @@ def _resampled(sampler: Any, estimator: Any) -> Any:
     return Pipeline([("sampler", sampler), ("model", estimator)])
 
 
-def logistic(C=1.0, class_weight="balanced", max_iter=1000, random_state=None) -> FlatClassifier:
+#: the post-processing every tuned teacher takes (see FlatClassifier): calibration, rule, inner folds, content
+_POST = ("calibration", "tune_decision", "inner_folds", "content")
+
+
+def logistic(C=1.0, class_weight="balanced", max_iter=1000, calibration=None, tune_decision=False, inner_folds=3,
+             content="model", random_state=None) -> FlatClassifier:
     """The paper's baseline: standardised features, multinomial logistic regression."""
     from sklearn.linear_model import LogisticRegression
     from sklearn.pipeline import Pipeline
@@ -385,43 +590,71 @@ def logistic(C=1.0, class_weight="balanced", max_iter=1000, random_state=None) -
             ("model", LogisticRegression(C=C, class_weight=class_weight, max_iter=max_iter)),
         ]
     )
-    return FlatClassifier(model, random_state=random_state)
+    return FlatClassifier(model, calibration=calibration, tune_decision=tune_decision, inner_folds=inner_folds,
+                          content=content, random_state=random_state)
 
 
 def flat_rf(
-    n_estimators=100, max_depth=None, min_samples_leaf=1, max_features="sqrt", class_weight=None, n_jobs=1, random_state=None
+    n_estimators=100, max_depth=None, min_samples_leaf=1, max_features="sqrt", class_weight=None, calibration=None,
+    tune_decision=False, inner_folds=3, content="model", n_jobs=1, random_state=None
 ) -> FlatClassifier:
-    """The paper's flat random forest over the three labels."""
+    """The flat random forest over the three labels (the paper's with the defaults of ``paper_flat_rf``)."""
     forest = _forest(n_estimators, max_depth, min_samples_leaf, max_features, class_weight, n_jobs)
-    return FlatClassifier(forest, random_state=random_state)
+    return FlatClassifier(forest, calibration=calibration, tune_decision=tune_decision, inner_folds=inner_folds,
+                          content=content, random_state=random_state)
 
 
 def layered_rf(
     n_estimators=100, max_depth=None, min_samples_leaf=1, max_features="sqrt", class_weight=None,
-    decision="staged", n_jobs=1, random_state=None,
+    decision="staged", calibration=None, tune_decision=False, inner_folds=3, content="model", n_jobs=1,
+    random_state=None,
 ) -> LayeredClassifier:
-    """The paper's layered random forest: the same forest settings in both stages."""
+    """The layered random forest: the same forest settings in both stages (the paper's with the
+    defaults of ``paper_layered_rf``)."""
     args = (n_estimators, max_depth, min_samples_leaf, max_features, class_weight, n_jobs)
-    return LayeredClassifier(_forest(*args), _forest(*args), decision=decision, random_state=random_state)
+    return LayeredClassifier(_forest(*args), _forest(*args), decision=decision, calibration=calibration,
+                             tune_decision=tune_decision, inner_folds=inner_folds, content=content,
+                             random_state=random_state)
+
+
+#: the paper's settings: scikit-learn's forest defaults, no calibration, the plain rule, the lookup content
+paper_flat_rf = flat_rf
+paper_layered_rf = layered_rf
+
+
+def personal_layered_rf(
+    n_estimators=100, max_depth=None, min_samples_leaf=100, max_features="sqrt", class_weight=None,
+    decision="argmax", calibration="multinomial", tune_decision=True, inner_folds=3, content="model",
+    prior_sd=1.5, n_jobs=1, random_state=None,
+) -> PersonalLayeredClassifier:
+    """The layered random forest with per-person random effects (:class:`PersonalLayeredClassifier`)."""
+    args = (n_estimators, max_depth, min_samples_leaf, max_features, class_weight, n_jobs)
+    return PersonalLayeredClassifier(_forest(*args), _forest(*args), decision=decision, calibration=calibration,
+                                     tune_decision=tune_decision, inner_folds=inner_folds, content=content,
+                                     prior_sd=prior_sd, random_state=random_state)
 
 
 def xgboost(
     n_estimators=200, max_depth=6, learning_rate=0.1, subsample=1.0, colsample_bytree=1.0, min_child_weight=1.0,
-    reg_lambda=1.0, class_weight=None, n_jobs=1, random_state=None,
+    reg_lambda=1.0, class_weight=None, calibration=None, tune_decision=False, inner_folds=3, content="model",
+    n_jobs=1, random_state=None,
 ) -> FlatClassifier:
     """Gradient-boosted trees (xgboost, hist) over the three labels."""
     booster = _booster(n_estimators, max_depth, learning_rate, subsample, colsample_bytree, min_child_weight, reg_lambda, n_jobs)
-    return FlatClassifier(booster, class_weight=class_weight, random_state=random_state)
+    return FlatClassifier(booster, class_weight=class_weight, calibration=calibration, tune_decision=tune_decision,
+                          inner_folds=inner_folds, content=content, random_state=random_state)
 
 
 def layered_xgboost(
     n_estimators=200, max_depth=6, learning_rate=0.1, subsample=1.0, colsample_bytree=1.0, min_child_weight=1.0,
-    reg_lambda=1.0, class_weight=None, decision="staged", n_jobs=1, random_state=None,
+    reg_lambda=1.0, class_weight=None, decision="staged", calibration=None, tune_decision=False, inner_folds=3,
+    content="model", n_jobs=1, random_state=None,
 ) -> LayeredClassifier:
     """The layered model with xgboost in both stages."""
     args = (n_estimators, max_depth, learning_rate, subsample, colsample_bytree, min_child_weight, reg_lambda, n_jobs)
     return LayeredClassifier(
-        _booster(*args), _booster(*args), class_weight=class_weight, decision=decision, random_state=random_state
+        _booster(*args), _booster(*args), class_weight=class_weight, decision=decision, calibration=calibration,
+        tune_decision=tune_decision, inner_folds=inner_folds, content=content, random_state=random_state
     )
 
 
