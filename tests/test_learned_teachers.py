@@ -13,7 +13,8 @@ from sklearn.base import clone
 from sklearn.ensemble import RandomForestClassifier
 
 from hirlbench.data.features import compute_features
-from hirlbench.fit.evaluate import label_codes
+from hirlbench.fit.calibration import staged_labels, weighted_labels
+from hirlbench.fit.evaluate import fit_with_groups, label_codes
 from hirlbench.fit.modelio import UntrustedModelError, load_model, save_model
 from hirlbench.plugin.manager import get_registry
 from hirlbench.plugin.registry import resolve
@@ -25,7 +26,12 @@ LEARNED_IDS = [s.name for s in LEARNED]
 @pytest.fixture(scope="module")
 def data():
     frame = make_frame(n_participants=4, sessions_per_participant=1, episodes_per_session=6, seed=3)
-    return compute_features(frame), label_codes(frame)
+    return compute_features(frame), label_codes(frame), frame["participant_id"].astype(str).to_numpy()
+
+
+def fit(model, X, y, groups):
+    """``model`` fitted as hirlbench fits it: with the participant of every row where ``fit`` takes them."""
+    return fit_with_groups(model, X, y, groups)
 
 
 def small(spec, **extra):
@@ -39,7 +45,7 @@ def test_the_paper_models_and_the_imbalance_variants_are_registered():
     assert {
         "logistic", "flat_rf", "layered_rf", "xgboost", "layered_xgboost", "smote_flat_rf", "smote_layered_rf",
         "borderline_smote_layered_rf", "adasyn_layered_rf", "smote_tomek_layered_rf", "smote_enn_layered_rf",
-        "balanced_rf",
+        "balanced_rf", "personal_layered_rf", "paper_flat_rf", "paper_layered_rf",
     } <= set(LEARNED_IDS)
 
 
@@ -54,8 +60,8 @@ def test_spec_params_are_the_factory_defaults(spec):
 
 @pytest.mark.parametrize("spec", LEARNED, ids=LEARNED_IDS)
 def test_learned_teacher_common_checks(spec, data, tmp_path):
-    X, y = data
-    model = small(spec, random_state=7).fit(X, y)
+    X, y, groups = data
+    model = fit(small(spec, random_state=7), X, y, groups)
     proba = model.predict_proba(X)
     assert proba.shape == (len(X), 3)
     np.testing.assert_allclose(proba.sum(axis=1), 1.0)
@@ -63,19 +69,23 @@ def test_learned_teacher_common_checks(spec, data, tmp_path):
     assert model.classes_.tolist() == [0, 1, 2]
     pred = model.predict(X)
     assert set(np.unique(pred)) <= {0, 1, 2}
-    if getattr(model, "decision", "argmax") == "staged":  # the paper's Fig. 3 rule on the same probabilities
+    rule = model.decision_rule() if hasattr(model, "decision_rule") else None
+    if rule is not None:  # a tuned rule on the (calibrated) probabilities
+        kind, values = rule
+        np.testing.assert_array_equal(pred, (staged_labels if kind == "staged" else weighted_labels)(proba, values))
+    elif getattr(model, "decision", "argmax") == "staged":  # the paper's Fig. 3 rule on the same probabilities
         rule = np.where(1 - proba[:, 0] >= 0.5, np.where(proba[:, 1] >= proba[:, 2], 1, 2), 0)
         np.testing.assert_array_equal(pred, rule)
     else:
         np.testing.assert_array_equal(pred, model.classes_[np.argmax(proba, axis=1)])
 
-    again = small(spec, random_state=7).fit(X, y)
+    again = fit(small(spec, random_state=7), X, y, groups)
     np.testing.assert_array_equal(again.predict_proba(X), proba)
 
     unfitted = clone(model)
     assert unfitted.get_params()["random_state"] == 7
     assert not hasattr(unfitted, "classes_")
-    np.testing.assert_array_equal(unfitted.fit(X, y).predict_proba(X), proba)
+    np.testing.assert_array_equal(fit(unfitted, X, y, groups).predict_proba(X), proba)
 
     path = save_model(model, tmp_path / f"{spec.name}.skops")
     loaded = load_model(path)
@@ -85,9 +95,9 @@ def test_learned_teacher_common_checks(spec, data, tmp_path):
 
 @pytest.mark.parametrize("spec", LEARNED, ids=LEARNED_IDS)
 def test_a_label_missing_from_training_gets_probability_zero(spec, data):
-    X, y = data
+    X, y, groups = data
     keep = y != 2
-    model = small(spec, random_state=0).fit(X[keep], y[keep])
+    model = fit(small(spec, random_state=0), X[keep], y[keep], groups[keep])
     proba = model.predict_proba(X)
     assert proba.shape == (len(X), 3)
     assert (proba[:, 2] == 0).all()
@@ -95,8 +105,8 @@ def test_a_label_missing_from_training_gets_probability_zero(spec, data):
 
 
 def test_layered_probabilities_compose_the_two_stages_fitted_by_hand(data):
-    X, y = data
-    model = get_registry().teacher("layered_rf").build(n_estimators=20, random_state=5).fit(X, y)
+    X, y, _ = data
+    model = get_registry().teacher("paper_layered_rf").build(n_estimators=20, random_state=5).fit(X, y)
     stage1 = RandomForestClassifier(n_estimators=20, n_jobs=1, random_state=5).fit(X, (y != 0).astype(int))
     rows = y != 0
     stage2 = RandomForestClassifier(n_estimators=20, n_jobs=1, random_state=5).fit(X[rows], (y[rows] == 1).astype(int))
@@ -123,7 +133,7 @@ def test_staged_decision_intervenes_where_argmax_does_not():
 
 
 def test_flat_models_expose_feature_importances_per_feature(data):
-    X, y = data
+    X, y, _ = data
     reg = get_registry()
     assert reg.teacher("flat_rf").build(n_estimators=5).fit(X, y).feature_importances_.shape == (6,)
     importances = reg.teacher("logistic").build().fit(X, y).feature_importances_
@@ -146,14 +156,14 @@ def test_adasyn_falls_back_to_smote_and_says_so():
 def test_class_weight_cannot_be_combined_with_a_resampling_pipeline(data):
     from hirlbench_teachers.models import FlatClassifier, smote_flat_rf
 
-    X, y = data
+    X, y, _ = data
     model = FlatClassifier(smote_flat_rf(n_estimators=5).estimator, class_weight="balanced")
     with pytest.raises(ValueError, match="class_weight"):
         model.fit(X, y)
 
 
 def test_labels_other_than_the_three_codes_are_refused(data):
-    X, y = data
+    X, y, _ = data
     model = get_registry().teacher("flat_rf").build(n_estimators=5)
     with pytest.raises(ValueError, match="0 none, 1 demonstration, 2 feedback"):
         model.fit(X, np.where(y == 2, 3, y))

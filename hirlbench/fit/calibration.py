@@ -49,8 +49,9 @@ class ProbabilityCalibrator:
     """Multinomial scaling of three-label probabilities: ``softmax(log(P) @ coef.T + intercept)``.
 
     ``C`` is the inverse L2 strength of the logistic regression fitted on ``log(P)``; with enough
-    rows it hardly matters (9 + 3 numbers are fitted). Needs all three labels among the rows it
-    is fitted on (a ``ValueError`` otherwise). ``transform`` is plain NumPy, so a compiled
+    rows it hardly matters (9 + 3 numbers are fitted). It is fitted over the labels present
+    among its rows (``present_``): a label missing there keeps probability 0, and with a single
+    label present the calibrated answer is that label. ``transform`` is plain NumPy, so a compiled
     model applying it to the same probabilities gets the same numbers.
     """
 
@@ -62,19 +63,31 @@ class ProbabilityCalibrator:
         from sklearn.linear_model import LogisticRegression
 
         y = np.asarray(y)
-        if len(np.unique(y)) < 3:
-            raise ValueError(f"calibration needs rows of all three labels, got labels {np.unique(y).tolist()}")
-        model = LogisticRegression(C=self.C, max_iter=2000).fit(_log(np.asarray(P, dtype=float)), y)
-        self.coef_ = np.asarray(model.coef_, dtype=np.float64)
-        self.intercept_ = np.asarray(model.intercept_, dtype=np.float64)
+        self.present_ = np.unique(y).astype(np.int64)
+        if len(self.present_) < 2:
+            self.coef_, self.intercept_ = np.zeros((len(self.present_), 0)), np.zeros(len(self.present_))
+            return self
+        Z = _log(np.asarray(P, dtype=float)[:, self.present_])
+        model = LogisticRegression(C=self.C, max_iter=2000).fit(Z, y)
+        coef = np.asarray(model.coef_, dtype=np.float64)
+        intercept = np.asarray(model.intercept_, dtype=np.float64)
+        if len(self.present_) == 2:  # scikit-learn's binary form: one row for the second class
+            coef, intercept = np.vstack([np.zeros_like(coef), coef]), np.concatenate([[0.0], intercept])
+        self.coef_, self.intercept_ = coef, intercept
         return self
 
     def transform(self, P: np.ndarray) -> np.ndarray:
         """Calibrated probabilities of the rows of ``P`` (each row sums to 1)."""
-        z = _log(np.asarray(P, dtype=np.float64)) @ self.coef_.T + self.intercept_
+        P = np.asarray(P, dtype=np.float64)
+        out = np.zeros((len(P), 3))
+        if len(self.present_) == 1:
+            out[:, self.present_[0]] = 1.0
+            return out
+        z = _log(P[:, self.present_]) @ self.coef_.T + self.intercept_
         z -= z.max(axis=1, keepdims=True)
         e = np.exp(z)
-        return e / e.sum(axis=1, keepdims=True)
+        out[:, self.present_] = e / e.sum(axis=1, keepdims=True)
+        return out
 
 
 def macro_f1(y: np.ndarray, pred: np.ndarray) -> float:
@@ -131,13 +144,17 @@ def tune_thresholds(P: np.ndarray, y: np.ndarray) -> np.ndarray:
 def personalise(P: np.ndarray, effects: np.ndarray) -> np.ndarray:
     """Population probabilities ``P`` (n, 3) shifted by per-row person effects ``(b1, b2)`` (n, 2):
     ``p1 = sigmoid(logit(1 - P[none]) + b1)``, ``p2 = sigmoid(logit(P[demo] / (P[demo] + P[fb])) + b2)``,
-    returned as ``[1 - p1, p1 p2, p1 (1 - p2)]``."""
+    returned as ``[1 - p1, p1 p2, p1 (1 - p2)]``; probabilities that are exactly 0 or 1 stay so."""
     P = np.asarray(P, dtype=np.float64)
     effects = np.asarray(effects, dtype=np.float64)
-    p1 = _sigmoid(_logit(1.0 - P[:, 0]) + effects[:, 0])
+    q1 = 1.0 - P[:, 0]
+    p1 = _sigmoid(_logit(q1) + effects[:, 0])
     inter = P[:, 1] + P[:, 2]
     share = np.divide(P[:, 1], inter, out=np.full(len(P), 0.5), where=inter > 0)
     p2 = _sigmoid(_logit(share) + effects[:, 1])
+    # a probability the population model gives as exactly 0 or 1 (a label never seen) stays so
+    p1 = np.where(q1 <= 0.0, 0.0, np.where(q1 >= 1.0, 1.0, p1))
+    p2 = np.where(P[:, 1] <= 0.0, 0.0, np.where(P[:, 2] <= 0.0, 1.0, p2))
     return np.column_stack([1.0 - p1, p1 * p2, p1 * (1.0 - p2)])
 
 

@@ -23,6 +23,8 @@ ALLOWED_TYPES: frozenset[str] = frozenset({
     "hirlbench_teachers.models.FallbackSampler",
     "hirlbench_teachers.models.FlatClassifier",
     "hirlbench_teachers.models.LayeredClassifier",
+    "hirlbench_teachers.models.PersonalLayeredClassifier",
+    "hirlbench.fit.calibration.ProbabilityCalibrator",
     # imbalanced-learn samplers, ensembles and its pipeline
     "imblearn.pipeline.Pipeline",
     "imblearn.combine._smote_enn.SMOTEENN",

@@ -573,11 +573,9 @@ def _resampled(sampler: Any, estimator: Any) -> Any:
     return Pipeline([("sampler", sampler), ("model", estimator)])
 
 
-#: the post-processing every tuned teacher takes (see FlatClassifier): calibration, rule, inner folds, content
-_POST = ("calibration", "tune_decision", "inner_folds", "content")
 
 
-def logistic(C=1.0, class_weight="balanced", max_iter=1000, calibration=None, tune_decision=False, inner_folds=3,
+def logistic(C=1.0, class_weight=None, max_iter=1000, calibration="multinomial", tune_decision=True, inner_folds=3,
              content="model", random_state=None) -> FlatClassifier:
     """The paper's baseline: standardised features, multinomial logistic regression."""
     from sklearn.linear_model import LogisticRegression
@@ -595,8 +593,8 @@ def logistic(C=1.0, class_weight="balanced", max_iter=1000, calibration=None, tu
 
 
 def flat_rf(
-    n_estimators=100, max_depth=None, min_samples_leaf=1, max_features="sqrt", class_weight=None, calibration=None,
-    tune_decision=False, inner_folds=3, content="model", n_jobs=1, random_state=None
+    n_estimators=100, max_depth=None, min_samples_leaf=100, max_features="sqrt", class_weight=None,
+    calibration="multinomial", tune_decision=True, inner_folds=3, content="model", n_jobs=1, random_state=None
 ) -> FlatClassifier:
     """The flat random forest over the three labels (the paper's with the defaults of ``paper_flat_rf``)."""
     forest = _forest(n_estimators, max_depth, min_samples_leaf, max_features, class_weight, n_jobs)
@@ -605,8 +603,8 @@ def flat_rf(
 
 
 def layered_rf(
-    n_estimators=100, max_depth=None, min_samples_leaf=1, max_features="sqrt", class_weight=None,
-    decision="staged", calibration=None, tune_decision=False, inner_folds=3, content="model", n_jobs=1,
+    n_estimators=100, max_depth=None, min_samples_leaf=100, max_features="sqrt", class_weight=None,
+    decision="argmax", calibration="multinomial", tune_decision=True, inner_folds=3, content="model", n_jobs=1,
     random_state=None,
 ) -> LayeredClassifier:
     """The layered random forest: the same forest settings in both stages (the paper's with the
@@ -617,9 +615,23 @@ def layered_rf(
                              random_state=random_state)
 
 
-#: the paper's settings: scikit-learn's forest defaults, no calibration, the plain rule, the lookup content
-paper_flat_rf = flat_rf
-paper_layered_rf = layered_rf
+def paper_flat_rf(
+    n_estimators=100, max_depth=None, min_samples_leaf=1, max_features="sqrt", class_weight=None, calibration=None,
+    tune_decision=False, inner_folds=3, content="lookup", n_jobs=1, random_state=None
+) -> FlatClassifier:
+    """The paper's flat forest: scikit-learn's forest defaults, argmax, the recorded-state content."""
+    return flat_rf(n_estimators, max_depth, min_samples_leaf, max_features, class_weight, calibration, tune_decision,
+                   inner_folds, content, n_jobs, random_state)
+
+
+def paper_layered_rf(
+    n_estimators=100, max_depth=None, min_samples_leaf=1, max_features="sqrt", class_weight=None,
+    decision="staged", calibration=None, tune_decision=False, inner_folds=3, content="lookup", n_jobs=1,
+    random_state=None,
+) -> LayeredClassifier:
+    """The paper's layered forest: scikit-learn's forest defaults, Fig. 3's staged rule, the recorded-state content."""
+    return layered_rf(n_estimators, max_depth, min_samples_leaf, max_features, class_weight, decision, calibration,
+                      tune_decision, inner_folds, content, n_jobs, random_state)
 
 
 def personal_layered_rf(
@@ -635,8 +647,8 @@ def personal_layered_rf(
 
 
 def xgboost(
-    n_estimators=200, max_depth=6, learning_rate=0.1, subsample=1.0, colsample_bytree=1.0, min_child_weight=1.0,
-    reg_lambda=1.0, class_weight=None, calibration=None, tune_decision=False, inner_folds=3, content="model",
+    n_estimators=200, max_depth=3, learning_rate=0.05, subsample=1.0, colsample_bytree=1.0, min_child_weight=10.0,
+    reg_lambda=1.0, class_weight=None, calibration="multinomial", tune_decision=True, inner_folds=3, content="model",
     n_jobs=1, random_state=None,
 ) -> FlatClassifier:
     """Gradient-boosted trees (xgboost, hist) over the three labels."""
@@ -646,8 +658,8 @@ def xgboost(
 
 
 def layered_xgboost(
-    n_estimators=200, max_depth=6, learning_rate=0.1, subsample=1.0, colsample_bytree=1.0, min_child_weight=1.0,
-    reg_lambda=1.0, class_weight=None, decision="staged", calibration=None, tune_decision=False, inner_folds=3,
+    n_estimators=200, max_depth=3, learning_rate=0.05, subsample=1.0, colsample_bytree=1.0, min_child_weight=10.0,
+    reg_lambda=1.0, class_weight=None, decision="argmax", calibration="multinomial", tune_decision=True, inner_folds=3,
     content="model", n_jobs=1, random_state=None,
 ) -> LayeredClassifier:
     """The layered model with xgboost in both stages."""
