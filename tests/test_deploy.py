@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections import Counter
+from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
@@ -125,7 +126,10 @@ def _session(teacher, seed=0):
 
 
 def test_argmax_follows_the_model_and_sample_draws_from_it():
-    policy = ContentPolicy.from_frame(FRAME)
+    from hirlbench.deploy import ValenceModel
+
+    policy = ContentPolicy.from_frame(FRAME)  # FRAME has no feature columns: give it a valence model
+    policy.valence = ValenceModel.fit(None, np.zeros((1, 6)), np.array([1]))
     quiet = _session(DeployedTeacher(_Fixed([0.6, 0.1, 0.3]), policy, "argmax")).outcome
     assert quiet["demo_steps"] == 0 and quiet["feedback"] == 0
     sampled = _session(DeployedTeacher(_Fixed([0.6, 0.1, 0.3]), policy, "sample")).outcome
@@ -149,3 +153,120 @@ def test_human_rate_intervenes_at_the_datasets_decision_point_rates():
     assert abs((decided["label"] == "feedback").mean() - policy.label_share["feedback"]) < 0.04
     with pytest.raises(ValueError, match="needs a dataset"):
         run_session(env, HumanRateTeacher(), seed=1)
+
+
+# -- the learned content model (issue 23) --------------------------------------------------------
+
+
+def _feedback_frame(n=200, seed=0):
+    """Feedback rows whose sign is +1 on good moves 85 % of the time, -1 on bad ones 85 %."""
+    rng = np.random.default_rng(seed)
+    good = rng.random(n) < 0.5
+    value = np.where(rng.random(n) < 0.85, np.where(good, 1, -1), np.where(good, -1, 1))
+    frame = pd.DataFrame({
+        "participant_id": "P01", "session_id": "a", "episode": 1, "step": np.arange(1, n + 1),
+        "state_key": [f"c{i % 7}" for i in range(n)], "action": np.where(good, 4, 0), "label": "feedback",
+        "feedback_value": pd.array(value, dtype="Int64"), "demo_id": None,
+        "cum_demo_steps": 0, "demo_budget": 150, "cum_feedback": np.arange(n), "feedback_budget": 300,
+        "t_episode": rng.random(n) * 30, "t_session": np.arange(n, dtype=float), "distance_to_goal": rng.random(n),
+        "cum_reward": -rng.random(n) * 10,
+    })
+    optimal = {f"c{i}": frozenset({4}) for i in range(7)}
+    return frame, optimal
+
+
+def test_the_valence_model_says_good_moves_are_good():
+    frame, optimal = _feedback_frame()
+    policy = ContentPolicy.from_frame(frame, optimal)
+    assert policy.valence is not None and policy.valence.uses_good
+    x = np.zeros(6)
+    assert policy.learned_feedback("model", True, "c9", 4, x) == (1, "valence_model")
+    assert policy.learned_feedback("model", False, "c9", 0, x) == (-1, "valence_model")
+
+
+def test_lookup_content_answers_from_the_record_then_the_valence_model_never_a_coin_flip():
+    frame, optimal = _feedback_frame()
+    policy = ContentPolicy.from_frame(frame, optimal)
+    state, action = next(iter(policy.feedback_by_state_action))
+    want = policy.feedback_by_state_action[(state, action)]
+    assert policy.learned_feedback("lookup", action == 4, state, action, np.zeros(6)) == (want, "state_action")
+    # an unrecorded (state, move): the valence model, whatever the state's own majority says
+    assert policy.learned_feedback("lookup", True, "c9", 4, np.zeros(6)) == (1, "valence_model")
+
+
+def test_feedback_of_one_sign_only_gives_a_constant_valence_model():
+    frame, optimal = _feedback_frame()
+    frame["feedback_value"] = pd.array([1] * len(frame), dtype="Int64")
+    policy = ContentPolicy.from_frame(frame, optimal)
+    assert policy.valence.constant == 1
+    assert policy.learned_feedback("model", False, "c1", 0, np.zeros(6)) == (1, "valence_model")
+
+
+def test_a_learned_teacher_answers_feedback_with_the_valence_model_and_counts_it():
+    frame, optimal = _feedback_frame()
+    policy = ContentPolicy.from_frame(frame, optimal)
+    sources = Counter()
+    ctx = _Ctx()
+    ctx.learner_action = 4  # FakeEnv's good move
+    assert answer(FEEDBACK, ctx, policy, np.random.default_rng(0), sources, "model") == Feedback(1)
+    assert sources == {"feedback_valence_model": 1}
+    with pytest.raises(ValueError, match="content"):
+        DeployedTeacher(_Content(_Fixed([1, 0, 0]), "coin"), policy, "argmax")
+
+
+class _Content:
+    """A predictor carrying a content option."""
+
+    def __init__(self, inner, content):
+        self.inner, self.content = inner, content
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+
+def test_valence_agreement_with_held_out_people_is_cross_fitted_and_beats_the_lookup():
+    from hirlbench.data.catalog import open_dataset
+    from hirlbench.deploy import valence_agreement
+    from hirlbench.evaluate import participant_folds
+
+    frame = open_dataset("hirl-synth-v2").frame
+    folds = participant_folds(frame, 5, 0)
+    model = valence_agreement(frame, folds, "model")
+    lookup = valence_agreement(frame, folds, "lookup")
+    assert model["n"] == lookup["n"] == int((frame["label"] == "feedback").sum())
+    assert set(model["by_source"]) == {"valence_model"}
+    assert set(lookup["by_source"]) == {"state_action", "valence_model"}
+    assert model["agreement"] >= 0.75
+    with pytest.raises(ValueError, match="content"):
+        valence_agreement(frame, folds, "coin")
+
+
+class _Personal(_Fixed):
+    """A personalised predictor: population probabilities and two people's effects."""
+
+    person_effects = np.array([[-3.0, 0.0], [3.0, 0.0]])
+    rule = None
+
+    def population_proba(self, X):
+        return np.repeat(self.proba, len(X), axis=0)
+
+
+def test_a_personalised_teacher_draws_a_person_per_session_and_decides_with_their_probabilities():
+    from hirlbench.deploy import decide_labels
+    from hirlbench.fit.calibration import personalise
+
+    policy = ContentPolicy.from_frame(FRAME)
+    predictor = _Personal([0.7, 0.1, 0.2])
+    people = set()
+    for seed in range(12):
+        teacher = DeployedTeacher(predictor, policy, "sample")
+        teacher.reset(SimpleNamespace(rng=np.random.default_rng(seed)))
+        people.add(teacher.person)
+        np.testing.assert_array_equal(teacher.effect, predictor.person_effects[teacher.person])
+    assert people == {0, 1}
+    # argmax on the person's probabilities: the quiet person never intervenes, the active one does
+    X = np.zeros((2, 6))
+    labels = decide_labels(predictor, "argmax", X, None, predictor.person_effects)
+    P = personalise(predictor.population_proba(X), predictor.person_effects)
+    np.testing.assert_array_equal(labels, np.argmax(P, axis=1))
+    assert labels.tolist() == [0, 2]

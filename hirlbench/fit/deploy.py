@@ -105,11 +105,14 @@ class ContentPolicy:
     def from_frame(cls, frame: pd.DataFrame, optimal: Mapping[str, Any] | None = None) -> "ContentPolicy":
         """Majority feedback labels, demonstrations by start state, the demo-length Gaussian and the
         valence model (``optimal``: ``{state_key: good moves}`` of this task, or None)."""
-        from hirlbench.data.features import compute_features
+        from hirlbench.data.features import FEATURE_COLUMNS, compute_features
 
         fb_rows = frame[frame["label"] == "feedback"]
-        good = None if optimal is None else move_good(fb_rows, optimal)
-        valence = ValenceModel.fit(good, compute_features(fb_rows), fb_rows["feedback_value"].astype(int).to_numpy())
+        valence = None  # a frame without the feature columns (not a dataset) has no valence model
+        if all(c in frame.columns for c in FEATURE_COLUMNS):
+            good = None if optimal is None else move_good(fb_rows, optimal)
+            values = fb_rows["feedback_value"].astype(int).to_numpy()
+            valence = ValenceModel.fit(good, compute_features(fb_rows), values)
         fb = fb_rows[["state_key", "action", "feedback_value"]]
         values = fb["feedback_value"].astype(int)
         by_sa = _majority(values.groupby([fb["state_key"], fb["action"].astype(int)]).sum())
