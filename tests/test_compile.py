@@ -66,6 +66,25 @@ def test_forest_teachers_decide_exactly_as_the_fitted_model_on_every_training_ro
     assert compiled.guarded_rows == 0  # no row was handed to the fitted model
 
 
+def test_a_tuned_model_compiles_its_calibration_and_rule_exactly(bundled):
+    frame, X, y = bundled
+    model = _fit("layered_rf", frame)
+    assert model.calibrator_ is not None and model.decision_rule()[0] == "weighted"
+    compiled = compile_model(model, X_check=X)
+    assert compiled.exact and not compiled._fused and compiled.rule is not None
+    assert compiled.predict_proba(X).tobytes() == model.predict_proba(X).tobytes()
+    np.testing.assert_array_equal(compiled.decide_labels(X), model.predict(X))
+    assert compiled.content == "model"
+
+
+def test_a_personalised_model_compiles_its_people(bundled):
+    frame, X, _ = bundled
+    model = _fit("personal_layered_rf", frame)
+    compiled = compile_model(model, X_check=X[:2000])
+    assert compiled.person_effects is model.person_effects_ and len(compiled.person_effects) == frame["participant_id"].nunique()
+    assert compiled.population_proba(X[:500]).tobytes() == model.population_proba(X[:500]).tobytes()
+
+
 def test_the_staged_layered_rule_is_exact_too(bundled):
     frame, X, _ = bundled
     model = _fit("layered_rf", frame, decision="staged")
@@ -198,7 +217,7 @@ def test_stage1_stops_early_only_where_none_is_certain(bundled, n_rows):
     from hirlbench.fit.kernel import NONE_CERTAIN
 
     frame, X, _ = bundled
-    model = _fit("layered_rf", frame, n_estimators=40)
+    model = _fit("paper_layered_rf", frame, n_estimators=40)  # the unpruned forests: early stops happen
     compiled = compile_model(model)
     rows = X[np.random.default_rng(2).choice(len(X), 500, replace=False)]
     p1_ref = model.stage1_.predict_proba(rows)
@@ -214,7 +233,7 @@ def test_a_flat_forest_stops_a_row_only_once_its_argmax_is_certain(bundled, n_ro
     from hirlbench.fit.kernel import ARGMAX_CERTAIN
 
     frame, X, _ = bundled
-    model = _fit("flat_rf", frame, n_estimators=40)
+    model = _fit("paper_flat_rf", frame, n_estimators=40)
     compiled = compile_model(model)
     assert compiled._fused
     rows = X[np.random.default_rng(3).choice(len(X), 500, replace=False)]
