@@ -126,7 +126,7 @@ def _session(teacher, seed=0):
 
 
 def test_argmax_follows_the_model_and_sample_draws_from_it():
-    from hirlbench.deploy import ValenceModel
+    from hirlbench.fit.deploy import ValenceModel
 
     policy = ContentPolicy.from_frame(FRAME)  # FRAME has no feature columns: give it a valence model
     policy.valence = ValenceModel.fit(None, np.zeros((1, 6)), np.array([1]))
@@ -226,8 +226,8 @@ class _Content:
 
 def test_valence_agreement_with_held_out_people_is_cross_fitted_and_beats_the_lookup():
     from hirlbench.data.catalog import open_dataset
-    from hirlbench.deploy import valence_agreement
-    from hirlbench.evaluate import participant_folds
+    from hirlbench.fit.deploy import valence_agreement
+    from hirlbench.fit.evaluate import participant_folds
 
     frame = open_dataset("hirl-synth-v2").frame
     folds = participant_folds(frame, 5, 0)
@@ -252,7 +252,7 @@ class _Personal(_Fixed):
 
 
 def test_a_personalised_teacher_draws_a_person_per_session_and_decides_with_their_probabilities():
-    from hirlbench.deploy import decide_labels
+    from hirlbench.fit.deploy import decide_labels
     from hirlbench.fit.calibration import personalise
 
     policy = ContentPolicy.from_frame(FRAME)
