@@ -124,6 +124,24 @@ def test_evaluation_record_is_consistent(frame):
     json.dumps(rec)  # a record is plain JSON
 
 
+def test_nll_and_brier_score_the_out_of_fold_probabilities(frame):
+    from hirlbench.fit.evaluate import constant_rate_record, fit_and_score, fold_splits
+    from hirlbench.fit.scores import brier, decision_nll, label_shares
+
+    spec = get_registry().teacher("flat_rf")
+    rec, models = fit_and_score(spec, frame, "decision", 0, params=FAST)
+    X, y = compute_features(frame), label_codes(frame)
+    splits = fold_splits(frame, "decision", 0)
+    test = np.concatenate([te for _, te in splits])
+    proba = np.concatenate([m.predict_proba(X[te]) for m, (_, te) in zip(models, splits)])
+    assert rec["nll"] == round(decision_nll(proba, y[test]), 4) and rec["brier"] == round(brier(proba, y[test]), 4)
+    assert rec["nodes"] == sum(t.tree_.node_count for t in models[0].estimator_.estimators_)
+    base = constant_rate_record(frame, "decision", 0)
+    shares = np.concatenate([np.tile(label_shares(y[tr]), (len(te), 1)) for tr, te in splits])
+    assert base["nll"] == round(decision_nll(shares, y[test]), 4)
+    assert base["teacher"] == "constant_rate" and base["n_test"] == rec["n_test"]
+
+
 def test_same_seed_same_record(frame):
     spec = get_registry().teacher("flat_rf")
     a = evaluate_teacher(spec, frame, "paper", seed=4, params=FAST)
@@ -159,11 +177,14 @@ def test_cli_evaluate_json_has_the_record_keys(dataset_file):
     assert result.exit_code == 0, result.output
     records = json.loads(result.stdout)
     assert [(r["teacher"], r["protocol"]) for r in records] == [
-        (t, p) for p in ("paper", "grouped", "decision") for t in ("flat_rf", "logistic")
+        (t, p) for p in ("paper", "grouped", "decision") for t in ("flat_rf", "logistic", "constant_rate")
     ]
     for rec in records:
-        assert {"teacher", "protocol", "macro_f1", "balanced_accuracy", "per_class", "confusion_matrix"} <= set(rec)
+        assert {"teacher", "protocol", "macro_f1", "balanced_accuracy", "per_class", "confusion_matrix", "nll",
+                "brier"} <= set(rec)
         assert set(rec["per_class"]) == {"none", "demonstration", "feedback"}
+        if rec["teacher"] != "constant_rate":
+            assert 0.0 <= rec["content_valence_agreement"] <= 1.0 and rec["content_valence"]["content"] == "model"
 
 
 def test_cli_evaluate_prints_table_one(dataset_file):
