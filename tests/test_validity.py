@@ -140,13 +140,20 @@ def test_fallback_demonstrations_come_from_the_most_similar_recorded_state_not_a
     assert source == "random" and actions == [5, 5, 5]
 
 
-def test_layered_teachers_default_to_the_papers_staged_rule():
+#: the layered teachers whose rule is tuned on inner folds (version 3): argmax(P * w) with tuned w
+TUNED_LAYERED = {"layered_rf", "personal_layered_rf", "layered_xgboost"}
+
+
+def test_layered_teachers_default_to_the_papers_staged_rule_unless_their_rule_is_tuned():
     for spec in REG.items("teachers"):
-        if spec.family == "learned" and "layered" in spec.name:
-            assert spec.params["decision"] == "staged", spec.name
-            assert spec.version >= 2
+        if spec.family == "learned" and "layered" in spec.name and spec.plugin == "hirlbench_teachers":
+            tuned = spec.name in TUNED_LAYERED
+            assert spec.params["decision"] == ("argmax" if tuned else "staged"), spec.name
+            assert spec.params.get("tune_decision", False) == tuned, spec.name
+            assert spec.version >= 3
+    assert REG.teacher("paper_layered_rf").build(n_estimators=3).decision == "staged"
     model = REG.teacher("layered_rf").build(n_estimators=3)
-    assert model.decision == "staged"
+    assert (model.decision, model.tune_decision, model.calibration) == ("argmax", True, "multinomial")
 
 
 def test_staged_rule_intervenes_where_the_composed_argmax_does_not():
@@ -155,8 +162,9 @@ def test_staged_rule_intervenes_where_the_composed_argmax_does_not():
     rng = np.random.default_rng(0)
     X = rng.normal(size=(600, 6))
     y = np.where(X[:, 0] + rng.normal(0, 0.8, 600) > 0.6, np.where(rng.random(600) < 0.5, 1, 2), 0)
-    staged = layered_rf(n_estimators=20, min_samples_leaf=5, decision="staged", random_state=0).fit(X, y)
-    argmax = layered_rf(n_estimators=20, min_samples_leaf=5, decision="argmax", random_state=0).fit(X, y)
+    plain = {"calibration": None, "tune_decision": False}  # the rules themselves, not tuned
+    staged = layered_rf(n_estimators=20, min_samples_leaf=5, decision="staged", random_state=0, **plain).fit(X, y)
+    argmax = layered_rf(n_estimators=20, min_samples_leaf=5, decision="argmax", random_state=0, **plain).fit(X, y)
     p = staged.predict_proba(X)
     p1 = 1 - p[:, 0]
     both = (p1 >= 0.5) & (p[:, 0] > np.maximum(p[:, 1], p[:, 2]))

@@ -377,7 +377,8 @@ def fit_and_score(
         models.append(model)
         tests.append(test)
         preds.append(y_pred)
-        probas.append(np.asarray(model.predict_proba(X[test]), dtype=float))
+        if hasattr(model, "predict_proba"):  # a plugin's model may only predict labels: no nll then
+            probas.append(np.asarray(model.predict_proba(X[test]), dtype=float))
         fold_f1.append(headline_score(y[test], y_pred))
     test_all = np.concatenate(tests)
     pred_all = np.concatenate(preds)
@@ -392,7 +393,8 @@ def fit_and_score(
         "seed": seed,
         **_split_sizes(splits, test_all, participants, protocol),
         **scores(y[test_all], pred_all),
-        **probability_scores(np.concatenate(probas), y[test_all]),
+        **(probability_scores(np.concatenate(probas), y[test_all]) if len(probas) == len(models)
+           else {"nll": None, "brier": None}),
         "nodes": model_nodes(models[0]),
         "fold_macro_f1": [round(f, 4) for f in fold_f1] if cross else None,
         "fold_macro_f1_sd": round(float(np.std(fold_f1)), 4) if cross else None,
