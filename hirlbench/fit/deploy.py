@@ -39,14 +39,22 @@ MAX_DEMO_LENGTH = 12
 CONTENT_MODES = ("model", "lookup")
 
 
+#: the decision features (positions in :data:`hirlbench.data.features.FEATURES`) the valence model
+#: reads besides move goodness: feedback followed / budget and the distance to the goal. Chosen by
+#: grouped CV on hirl-synth-v2 (agreement with held-out people, pooled over tasks): goodness alone
+#: 0.800, + these two 0.799, + all six 0.788 (per task 0.773): more inputs only overfit.
+VALENCE_FEATURES: tuple[int, ...] = (1, 4)
+
+
 @dataclass
 class ValenceModel:
-    """P(feedback is +1) from whether the judged move is good and the six decision features.
+    """P(feedback is +1) from whether the judged move is good and two decision features.
 
     A standardised logistic regression (scikit-learn, ``C=1``) fitted on feedback rows, kept as
     plain arrays so one answer is a dot product. ``good`` is the first input column when the
-    task could say which moves are good (``uses_good``); otherwise only the six features. With
-    feedback of one sign only, the model is that sign (``constant``).
+    task could say which moves are good (``uses_good``); then feedback followed / budget and
+    the distance to the goal (:data:`VALENCE_FEATURES`). With feedback of one sign only, the
+    model is that sign (``constant``).
     """
 
     mean: np.ndarray
@@ -58,7 +66,7 @@ class ValenceModel:
 
     @classmethod
     def fit(cls, good: np.ndarray | None, features: np.ndarray, values: np.ndarray) -> "ValenceModel":
-        """Fit on feedback rows: ``good`` (bool per row, or None), features (n, 6), values (+1/-1)."""
+        """Fit on feedback rows: ``good`` (bool per row, or None), the six features (n, 6), values (+1/-1)."""
         values = np.asarray(values, dtype=int)
         Z = _valence_inputs(good, features)
         if len(values) == 0 or len(np.unique(values)) < 2:
@@ -82,7 +90,7 @@ class ValenceModel:
 
 
 def _valence_inputs(good: np.ndarray | None, features: np.ndarray) -> np.ndarray:
-    features = np.atleast_2d(np.asarray(features, dtype=float))
+    features = np.atleast_2d(np.asarray(features, dtype=float))[:, list(VALENCE_FEATURES)]
     if good is None:
         return features
     return np.column_stack([np.asarray(good, dtype=float).reshape(-1), features])
@@ -102,17 +110,15 @@ class ContentPolicy:
     valence: ValenceModel | None = None  #: the learned feedback-sign model (None: built without one)
 
     @classmethod
-    def from_frame(cls, frame: pd.DataFrame, optimal: Mapping[str, Any] | None = None) -> "ContentPolicy":
+    def from_frame(cls, frame: pd.DataFrame, optimal: Mapping[str, Any] | None = None,
+                   valence: "ValenceModel | None" = None) -> "ContentPolicy":
         """Majority feedback labels, demonstrations by start state, the demo-length Gaussian and the
-        valence model (``optimal``: ``{state_key: good moves}`` of this task, or None)."""
-        from hirlbench.data.features import FEATURE_COLUMNS, compute_features
-
+        valence model: ``valence`` when given (:func:`content_policies` fits one over all tasks),
+        else fitted on this frame's feedback (``optimal``: ``{state_key: good moves}`` of this
+        task, or None)."""
         fb_rows = frame[frame["label"] == "feedback"]
-        valence = None  # a frame without the feature columns (not a dataset) has no valence model
-        if all(c in frame.columns for c in FEATURE_COLUMNS):
-            good = None if optimal is None else move_good(fb_rows, optimal)
-            values = fb_rows["feedback_value"].astype(int).to_numpy()
-            valence = ValenceModel.fit(good, compute_features(fb_rows), values)
+        if valence is None:
+            valence = fit_valence(frame, {None: optimal} if optimal is not None else None)
         fb = fb_rows[["state_key", "action", "feedback_value"]]
         values = fb["feedback_value"].astype(int)
         by_sa = _majority(values.groupby([fb["state_key"], fb["action"].astype(int)]).sum())
@@ -229,16 +235,43 @@ def move_good(rows: pd.DataFrame, optimal: Mapping[str, Any]) -> np.ndarray:
     return np.array([int(a) in optimal.get(str(k), ()) for k, a in zip(rows["state_key"], rows["action"])], dtype=bool)
 
 
+def fit_valence(frame: pd.DataFrame, optimal: Mapping[Any, Any] | None) -> ValenceModel | None:
+    """The :class:`ValenceModel` of ``frame``'s feedback rows, pooled over its tasks.
+
+    ``optimal``: ``{task: {state_key: good moves}}`` (the key ``None`` stands for every row's
+    task), or None for a model without move goodness; a row whose task has no table counts as
+    not good. None when the frame lacks the feature columns (it is not a dataset).
+    """
+    from hirlbench.data.features import FEATURE_COLUMNS, compute_features
+
+    if not all(c in frame.columns for c in FEATURE_COLUMNS):
+        return None
+    rows = frame[frame["label"] == "feedback"]
+    good = None
+    if optimal is not None:
+        good = np.zeros(len(rows), dtype=bool)
+        tasks = rows["task"].astype(str).to_numpy() if "task" in rows.columns else np.full(len(rows), "")
+        for task in np.unique(tasks):
+            table = optimal.get(None, optimal.get(task))
+            if table is not None:
+                at = tasks == task
+                good[at] = move_good(rows[at], table)
+    return ValenceModel.fit(good, compute_features(rows), rows["feedback_value"].astype(int).to_numpy())
+
+
 def content_policies(frame: pd.DataFrame, optimal: Mapping[str, Any] | None = None) -> dict[str, ContentPolicy]:
-    """One :class:`ContentPolicy` per task of ``frame``, each from that task's sessions only.
+    """One :class:`ContentPolicy` per task of ``frame``, each from that task's sessions only, sharing
+    one valence model fitted on the feedback of every task (move goodness is task-specific, the
+    sign people give to a good move is not).
 
     ``optimal``: ``{task: {state_key: good moves}}`` (default: :func:`optimal_tables` of the
-    frame's registered tasks); a task without a table gets a valence model without move goodness.
+    frame's registered tasks); a task without a table counts its moves as not good.
     """
     if optimal is None:
         optimal = optimal_tables(frame["task"].unique())
+    valence = fit_valence(frame, optimal) if optimal else fit_valence(frame, None)
     return {
-        str(task): ContentPolicy.from_frame(rows, optimal.get(str(task)))
+        str(task): ContentPolicy.from_frame(rows, optimal.get(str(task)), valence)
         for task, rows in frame.groupby("task", sort=True)
     }
 
