@@ -166,9 +166,12 @@ def _check_learned(spec: TeacherSpec) -> None:
     rng = np.random.default_rng(0)
     X = rng.normal(size=(240, 6))
     y = np.where(X[:, 0] > 0.8, 1, np.where(X[:, 1] > 0.8, 2, 0))
+    groups = np.repeat([f"p{i}" for i in range(8)], len(X) // 8)  # 8 participants, for a fit that takes groups
     try:
+        from hirlbench.fit.evaluate import fit_with_groups
+
         model = resolve(spec.factory)(**dict(spec.params))
-        model.fit(X, y)
+        fit_with_groups(model, X, y, groups)
         proba = np.asarray(model.predict_proba(X), dtype=float)
         pred = np.asarray(model.predict(X))
     except Exception as exc:  # noqa: BLE001
