@@ -118,7 +118,7 @@ def test_cli_tune_then_evaluate_with_the_best_params(dataset_file, tmp_path):
         app, ["evaluate", "-t", "logistic", "--params", str(path), "--dataset", str(dataset_file), "--json"]
     )
     assert result.exit_code == 0, result.output
-    (record,) = json.loads(result.stdout)
+    (record,) = [r for r in json.loads(result.stdout) if r["teacher"] == "logistic"]  # besides constant_rate
     assert record["params"]["C"] == best["params"]["C"]
     assert record["params"]["class_weight"] == best["params"]["class_weight"]
 
