@@ -129,22 +129,40 @@ def realism_objective(
         (compile_model(model), content_policies(inner[~who.isin(held)]))
         for model, held in zip(models, record["fold_participants"])
     ]
+    from hirlbench.data.events import event_table
+    from hirlbench.data.judge import optimal_moves
+
     score = reg.headline("realism")
+    fold_of = {p: k for k, held in enumerate(record["fold_participants"]) for p in held}
     values = []
     for task in reg.default_tasks():
         spec_ = reg.task(task)
         env = spec_.make(backend=spec_.fastest_backend)
+        optimal = optimal_moves(reg, [task]).get(task)
         sims = []
         for i in range(REALISM_SESSIONS):
             predictor, policies = deployed[i % folds]
             teacher = DeployedTeacher(predictor, policies[task])
             res = run_session(env, teacher, seed=session_seed(seed, task, i), task_name=task)
-            sims.append({"metrics": res.outcome, "trace": session_trace(res.rows)})
-        humans = human_sessions(inner[inner["task"] == task])
+            sims.append({"metrics": res.outcome, "trace": session_trace(res.rows), "fold": i % folds,
+                         "events": _events(event_table(res.rows, optimal))})
+        rows = inner[inner["task"] == task]
+        humans = human_sessions(rows)
+        events = event_table(rows, optimal)
+        for h in humans:  # the conditional realism reads each session's events and fold
+            h["fold"] = fold_of.get(h["participant_id"], -1)
+            h["events"] = _events(events[events["session_id"] == h["session_id"]])
         value = score(sims, humans)
         if np.isfinite(value):
             values.append(value)
     return float(np.mean(values)) if values else float("nan")
+
+
+def _events(table: Any) -> list[list[float]]:
+    """An :func:`~hirlbench.data.events.event_table`'s feature rows of one session."""
+    from hirlbench.data.events import EVENT_FEATURES
+
+    return table[list(EVENT_FEATURES)].to_numpy(dtype=float).tolist()
 
 
 REALISM_OBJECTIVE = "realism"
