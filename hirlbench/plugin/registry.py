@@ -18,6 +18,19 @@ class RegistryError(HirlbenchError):
     """A registration problem (bad spec, duplicate name)."""
 
 
+class ContractError(AssertionError):
+    """A plugin item breaks its contract; the message names the item and the problem.
+
+    Raised by the checkers of :mod:`hirlbench.plugin.testing` (an ``AssertionError``, so pytest
+    shows it as a failed check) and, as :class:`SpecError`, by a spec built with bad fields.
+    """
+
+
+class SpecError(RegistryError, ContractError):
+    """A spec built with a bad field (name, version, family, kind): both a :class:`RegistryError`
+    (registration refuses it) and a :class:`ContractError` (what the checkers document)."""
+
+
 class UnknownNameError(HirlbenchError, LookupError):
     """No item of that kind has that name; the message suggests the closest names."""
 
@@ -37,12 +50,12 @@ def resolve(target: Any) -> Any:
 
 def _check_name(kind: str, name: str, pattern: re.Pattern[str] = _NAME_RE) -> None:
     if not isinstance(name, str) or not pattern.match(name):
-        raise RegistryError(f"{kind} name {name!r} must be snake_case (lowercase letters, digits, _)")
+        raise SpecError(f"{kind} name {name!r} must be snake_case (lowercase letters, digits, _)")
 
 
 def _check_version(kind: str, name: str, version: Any) -> None:
     if not isinstance(version, int) or isinstance(version, bool) or version < 1:
-        raise RegistryError(f"{kind} {name!r}: version must be a positive int, got {version!r}")
+        raise SpecError(f"{kind} {name!r}: version must be a positive int, got {version!r}")
 
 
 @dataclass(frozen=True)
@@ -60,6 +73,8 @@ class TeacherSpec:
     version: bump whenever behaviour changes; results of different versions are never ranked together.
     params: default keyword arguments passed to ``factory`` (recorded in every result).
     search_space: optional callable (or lazy string) ``f(trial) -> dict`` for ``hirlbench tune``.
+    needs_dataset: a scripted teacher that reads the dataset (``session_context.extra["content_policy"]``)
+        and so cannot run on a task the dataset has no human sessions of; learned teachers always need it.
     plugin: filled in by the registry: the plugin that registered it.
     """
 
@@ -71,12 +86,13 @@ class TeacherSpec:
     params: Mapping[str, Any] = field(default_factory=dict)
     search_space: Callable[..., dict] | str | None = None
     plugin: str = ""
+    needs_dataset: bool = False
 
     def __post_init__(self) -> None:
         _check_name("teacher", self.name)
         _check_version("teacher", self.name, self.version)
         if self.family not in ("learned", "scripted"):
-            raise RegistryError(
+            raise SpecError(
                 f"teacher {self.name!r}: family must be 'learned' or 'scripted', got {self.family!r}"
             )
 
@@ -205,7 +221,7 @@ class LearnerSpec:
         _check_name("learner", self.name)
         _check_version("learner", self.name, self.version)
         if not isinstance(self.family, str) or not _NAME_RE.match(self.family):
-            raise RegistryError(f"learner {self.name!r}: family must be a snake_case name, got {self.family!r}")
+            raise SpecError(f"learner {self.name!r}: family must be a snake_case name, got {self.family!r}")
 
     def resolved_params(self, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
         """The default params updated by ``overrides``."""
@@ -278,13 +294,13 @@ class MetricSpec:
         _check_name("metric", self.name)
         _check_version("metric", self.name, self.version)
         if self.kind not in ("predictive", "downstream", "realism"):
-            raise RegistryError(
+            raise SpecError(
                 f"metric {self.name!r}: kind must be predictive, downstream or realism, got {self.kind!r}"
             )
         if self.rank is not None and (isinstance(self.rank, bool) or not isinstance(self.rank, int) or self.rank < 1):
-            raise RegistryError(f"metric {self.name!r}: rank must be a positive int or None, got {self.rank!r}")
+            raise SpecError(f"metric {self.name!r}: rank must be a positive int or None, got {self.rank!r}")
         if self.human_test is not None and self.human_test not in HUMAN_TESTS:
-            raise RegistryError(
+            raise SpecError(
                 f"metric {self.name!r}: human_test must be one of {', '.join(HUMAN_TESTS)} or None, got {self.human_test!r}"
             )
 

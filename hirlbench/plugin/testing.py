@@ -22,16 +22,48 @@ from typing import Any, Callable, Iterable
 import numpy as np
 
 from hirlbench.plugin import manager
-from hirlbench.plugin.registry import DatasetSpec, MetricSpec, TaskSpec, TeacherSpec, resolve
+from hirlbench.plugin.registry import (
+    ContractError,
+    DatasetSpec,
+    LearnerSpec,
+    MetricSpec,
+    TaskSpec,
+    TeacherSpec,
+    UnknownNameError,
+    resolve,
+)
 from hirlbench.sim.teaching import N_ACTIONS
 
+__all__ = [
+    "CHECKS", "ContractError", "check_dataset", "check_learner", "check_metric", "check_task",
+    "check_teacher", "parametrize_with_checks",
+]
 
-class ContractError(AssertionError):
-    """A plugin item breaks its contract; the message names the item and the problem."""
+_SPEC_OF_KIND = {"teachers": TeacherSpec, "learners": LearnerSpec, "tasks": TaskSpec, "metrics": MetricSpec,
+                 "datasets": DatasetSpec}
 
 
 def _fail(what: str, problem: str) -> None:
     raise ContractError(f"{what}: {problem}")
+
+
+def _spec(kind: str, spec: Any) -> Any:
+    """``spec`` itself, or the registered spec of ``kind`` when given its name; else ContractError."""
+    singular = kind[:-1]
+    if isinstance(spec, str):
+        try:
+            return _registry().get(kind, spec)
+        except UnknownNameError as exc:
+            raise ContractError(str(exc)) from None
+    expected = _SPEC_OF_KIND[kind]
+    if not isinstance(spec, expected):
+        name = getattr(spec, "name", spec)
+        _fail(f"{singular} {name!r}", f"expected a {expected.__name__} (or a registered name), got {type(spec).__name__}")
+    return spec
+
+
+def _registry():
+    return manager.get_registry()
 
 
 # -- teachers ----------------------------------------------------------------------------------
@@ -68,17 +100,16 @@ class _Checked:
         )
 
 
-def check_teacher(spec: TeacherSpec, task: str | None = None, seed: int = 0, time_limit_s: float = 120.0) -> None:
-    """Check a teacher: its spec, and for a scripted teacher two short sessions on ``task``.
+def check_teacher(spec: TeacherSpec | str, task: str | None = None, seed: int = 0, time_limit_s: float = 120.0) -> None:
+    """Check a teacher (a spec or a registered name): its spec, and for a scripted teacher two short sessions on ``task``.
 
     Scripted: ``factory(**params)`` builds a teacher with ``reset`` and ``decide``; every answer
     is None, ``Feedback(+1|-1)`` or ``Demonstration(actions in 0..5)``; the same seed gives the
     same rows. Learned: ``factory(**params)`` is an unfitted classifier that fits the six
     features, predicts labels in {0, 1, 2} and three probabilities per row summing to 1.
     """
+    spec = _spec("teachers", spec)
     what = f"teacher {spec.name!r}"
-    if not isinstance(spec, TeacherSpec):
-        _fail(what, f"expected a TeacherSpec, got {type(spec).__name__}")
     if not spec.description:
         _fail(what, "has no description")
     if spec.family == "learned":
@@ -86,6 +117,8 @@ def check_teacher(spec: TeacherSpec, task: str | None = None, seed: int = 0, tim
         return
     reg = manager.get_registry()
     task = task or reg.default_tasks()[0]
+    if task not in reg.names("tasks"):
+        _fail(what, f"cannot be checked on task {task!r}: no such task is registered ({', '.join(reg.names('tasks'))})")
     try:
         built = spec.build()
     except Exception as exc:  # noqa: BLE001 - the point is to report it
@@ -184,17 +217,29 @@ def _check_learned(spec: TeacherSpec) -> None:
 # -- tasks -------------------------------------------------------------------------------------
 
 TASK_ATTRIBUTES = ("seconds_per_step", "session_time_limit", "max_episode_steps")
-TASK_METHODS = ("distance_to_goal", "expert_action", "optimal_actions", "optimal_path_length", "geometry")
+TASK_METHODS = ("distance_to_goal", "expert_action", "optimal_actions", "optimal_path_length",
+                "shortest_path_length", "expert_path", "geometry")
 
 
-def check_task(spec: TaskSpec, seed: int = 0) -> None:
-    """Check a task on every backend it declares: the task API, determinism, and that the
-    expert's moves reach the goal in ``optimal_path_length()`` steps with reward -1 per move."""
+def check_task(spec: TaskSpec | str, seed: int = 0) -> None:
+    """Check a task (a spec or a registered name) on every backend it declares: the task API,
+    ``action_space == Discrete(6)``, determinism, and that the expert's moves reach the goal in
+    ``optimal_path_length()`` steps with reward -1 per move; ``action_outcomes()`` (when the
+    task has it) must agree with ``shortest_path_length()`` and ``optimal_actions()``."""
+    import gymnasium
+
+    spec = _spec("tasks", spec)
     what = f"task {spec.name!r}"
     for backend in spec.backends:
-        env = spec.make(backend=backend)
+        try:
+            env = spec.make(backend=backend)
+        except Exception as exc:  # noqa: BLE001 - the point is to report it
+            _fail(f"{what} ({backend})", f"factory(backend={backend!r}) raised {type(exc).__name__}: {exc}")
         try:
             where = f"{what} ({backend})"
+            space = getattr(env, "action_space", None)
+            if space != gymnasium.spaces.Discrete(N_ACTIONS):
+                _fail(where, f"action_space must be Discrete({N_ACTIONS}) (the six moves), got {space!r}")
             for name in TASK_ATTRIBUTES:
                 value = getattr(env, name, None)
                 if not isinstance(value, (int, float)) or value <= 0:
@@ -209,6 +254,7 @@ def check_task(spec: TaskSpec, seed: int = 0) -> None:
             if not isinstance(env.state_key, str):
                 _fail(where, f"state_key must be a str, got {type(env.state_key).__name__}")
             steps = int(env.optimal_path_length())
+            terminated, n = False, 0
             for n in range(1, steps + 1):
                 d = float(env.distance_to_goal())
                 if not math.isfinite(d) or d < 0:
@@ -216,13 +262,33 @@ def check_task(spec: TaskSpec, seed: int = 0) -> None:
                 a = env.expert_action()
                 if a not in env.optimal_actions() or not 0 <= int(a) < N_ACTIONS:
                     _fail(where, f"expert_action() {a!r} is not among optimal_actions() {env.optimal_actions()}")
+                _check_outcomes(env, where)
                 _, reward, terminated, truncated, _ = env.step(int(a))
+                if reward != -1:
+                    _fail(where, f"an expert move (action {int(a)}, step {n}) gave reward {reward!r}; "
+                                 "the contract is -1 per move")
                 if terminated:
                     break
             if not terminated or n != steps:
                 _fail(where, f"the expert's moves did not reach the goal in optimal_path_length() = {steps} steps")
         finally:
             env.close()
+
+
+def _check_outcomes(env: Any, where: str) -> None:
+    """``action_outcomes()`` (optional): six rewards and six moves-left that match the shortest paths."""
+    outcomes = getattr(env, "action_outcomes", None)
+    if outcomes is None:
+        return
+    rewards, lengths = outcomes()
+    if len(rewards) != N_ACTIONS or len(lengths) != N_ACTIONS:
+        _fail(where, f"action_outcomes() must give {N_ACTIONS} rewards and {N_ACTIONS} moves-left, "
+                     f"got {len(rewards)} and {len(lengths)}")
+    here = int(env.shortest_path_length())
+    closer = sorted(a for a in range(N_ACTIONS) if int(lengths[a]) == here - 1)
+    if closer != sorted(int(a) for a in env.optimal_actions()):
+        _fail(where, f"action_outcomes() says moves {closer} lead one move closer from {env.state_key!r}, "
+                     f"optimal_actions() says {sorted(env.optimal_actions())}")
 
 
 # -- metrics and datasets ----------------------------------------------------------------------
@@ -245,12 +311,13 @@ def _sample_sessions(k: int) -> list[dict]:
     return out
 
 
-def check_learner(spec: Any, seed: int = 0) -> None:
-    """A learner: builds from ``factory(rng=..., **params)``, meets the scalar contract, and teaches on a batched task."""
+def check_learner(spec: LearnerSpec | str, seed: int = 0) -> None:
+    """A learner (a spec or a registered name): builds from ``factory(rng=..., **params)``, meets the scalar contract, and teaches on a batched task."""
     import json
 
     import numpy as np
 
+    spec = _spec("learners", spec)
     from hirlbench.plugin.contracts import Learner
     from hirlbench.sim.learner import params_dict
     from hirlbench.sim.session import SessionConfig, run_sessions
@@ -295,10 +362,11 @@ class _ProbeTeacher:
         return None
 
 
-def check_metric(spec: MetricSpec) -> None:
+def check_metric(spec: MetricSpec | str) -> None:
     """Check a metric: kind and direction declared, and its function returns a float on sample input
     (downstream: ``fn(metrics)``; realism: ``fn(sim_sessions, human_sessions)``, equal sides
     giving no worse a value than different ones; predictive: ``fn(y_true, y_pred)``)."""
+    spec = _spec("metrics", spec)
     what = f"metric {spec.name!r}"
     if spec.kind not in ("downstream", "realism", "predictive"):
         _fail(what, f"kind must be downstream, realism or predictive, got {spec.kind!r}")
@@ -328,10 +396,11 @@ def check_metric(spec: MetricSpec) -> None:
                 _fail(what, f"scores identical sides ({same:.3g}) worse than different ones ({other:.3g})")
 
 
-def check_dataset(spec: DatasetSpec) -> None:
-    """Check a dataset: its file exists and passes schema v1 validation."""
+def check_dataset(spec: DatasetSpec | str) -> None:
+    """Check a dataset (a spec or a registered name): its file exists and passes schema v1 validation."""
     from pathlib import Path
 
+    spec = _spec("datasets", spec)
     from hirlbench.data.errors import DatasetError
     from hirlbench.data.validate import load_dataset
 
