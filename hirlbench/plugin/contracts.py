@@ -15,8 +15,17 @@ from hirlbench.sim.teaching import Decision, SessionContext, StepContext
 
 @runtime_checkable
 class Task(Protocol):
-    """A task environment: gymnasium's API plus what teachers and the session engine read."""
+    """A task environment: gymnasium's API plus what teachers and the session engine read.
 
+    ``action_space`` is ``gymnasium.spaces.Discrete(6)``; every move costs -1 (a task may add a
+    penalty for a blocked move, never for a shortest-path one). The members below are all the
+    session engine and the built-in teachers read of a single env; the optional
+    :class:`ExpertModel` (``action_outcomes()``) makes the scripted teachers' judgement of every
+    move exact, and a batch env's :class:`BatchExpertModel` lets them decide for all copies at once.
+    ``hirlbench.testing.check_task`` checks all of it.
+    """
+
+    action_space: Any  #: ``gymnasium.spaces.Discrete(6)``: 0 +x, 1 -x, 2 +y, 3 -y, 4 +z, 5 -z
     #: simulated seconds one move takes (the study's pace); features and timings use it
     seconds_per_step: float
     #: the session time limit in simulated seconds (the session ends Time after it)
@@ -57,6 +66,39 @@ class Task(Protocol):
 
     def close(self) -> None:
         """Release the backend (a pybullet client)."""
+
+
+@runtime_checkable
+class ExpertModel(Protocol):
+    """Optional on a :class:`Task`: the expert's one-step model, read without moving the env."""
+
+    def action_outcomes(self) -> tuple[Sequence[float], Sequence[int]]:
+        """Per action 0..5: the reward the move would give and the moves left after it (0 if it ends the episode).
+
+        The scripted teachers' improvement, advantage, expert Q and importance are computed from
+        it (docs/teachers-scripted.md). Without it they assume -1 per move and that every move
+        not in ``optimal_actions()`` leaves ``shortest_path_length()`` moves.
+        """
+
+
+@runtime_checkable
+class BatchExpertModel(Protocol):
+    """Optional on a task's batch env (``TaskSpec.batch_factory``): :class:`ExpertModel` for every state.
+
+    States are the batch env's state numbers (``state_keys[s]``, ``state_ids(idx)``).
+    """
+
+    #: hashable, equal for batch envs with equal tables (teachers compute them once per key)
+    expert_model_key: Any
+
+    def action_outcomes_by_state(self) -> Sequence[tuple[Sequence[float], Sequence[int]]]:
+        """Per state number: the single env's ``action_outcomes()`` there."""
+
+    def shortest_path_length_by_state(self) -> np.ndarray:
+        """(n_states,) moves left on a shortest path from every state."""
+
+    def expert_path_by_state(self) -> Sequence[Sequence[int]]:
+        """Per state number: the single env's ``expert_path()`` from there to the goal."""
 
 
 @runtime_checkable

@@ -2,6 +2,8 @@
 
 Registers the three tasks with hirlbench (``register_tasks`` hook) and with gymnasium
 (``gym.make("hirlbench/Reach-v1")``, ``backend="kinematic"`` for the physics-free backend).
+A plugin declares a grid task of its own with :func:`grid_task` (the same backends, batched
+path and self-checks; docs/plugin-hooks.md "Writing a task").
 Importing this package loads NumPy and gymnasium only; PyBullet waits for a pybullet env.
 """
 
@@ -11,7 +13,10 @@ import gymnasium
 
 from hirlbench import TaskSpec, hookimpl
 from hirlbench_panda.backends import BACKENDS
-from hirlbench_panda.grid import GEOMETRIES
+from hirlbench_panda.define import grid_task
+from hirlbench_panda.grid import GEOMETRIES, GridGeometry
+
+__all__ = ["BACKENDS", "GEOMETRIES", "GridGeometry", "TASKS", "grid_task", "register_tasks"]
 
 FACTORY = "hirlbench_panda.backends:make_task"
 

@@ -10,13 +10,15 @@ from __future__ import annotations
 from typing import Any
 
 from hirlbench_panda.envs import GridEnv
+from hirlbench_panda.grid import GridGeometry
 
 #: the backends every grid task has, in the order ``TaskSpec.backends`` lists them
 BACKENDS: tuple[str, ...] = ("pybullet", "kinematic")
 
 
-def make_task(task: str = "reach", backend: str = "pybullet", **kwargs: Any) -> GridEnv:
-    """Build task ``task`` on ``backend`` ("pybullet" or "kinematic"); the TaskSpec and gym factory."""
+def make_task(task: str | GridGeometry = "reach", backend: str = "pybullet", **kwargs: Any) -> GridEnv:
+    """Build grid task ``task`` (a name or a :class:`GridGeometry`) on ``backend`` ("pybullet" or
+    "kinematic"); the TaskSpec and gym factory of every grid task."""
     if backend == "kinematic":
         return GridEnv(task, **kwargs)
     if backend == "pybullet":

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from hirlbench_panda.grid import INTO_OBSTACLE, MOVED, N_ACTIONS, OUT_OF_BOUNDS, GridMDP, mdp_for
+from hirlbench_panda.grid import INTO_OBSTACLE, MOVED, N_ACTIONS, OUT_OF_BOUNDS, GridGeometry, GridMDP, mdp_for
 
 
 class BatchGridEnv:
@@ -35,7 +35,7 @@ class BatchGridEnv:
 
     backend = "kinematic"
 
-    def __init__(self, task: str | GridMDP, n: int) -> None:
+    def __init__(self, task: str | GridGeometry | GridMDP, n: int) -> None:
         if int(n) != n or n < 0:
             raise ValueError(f"n must be an int >= 0, got {n!r}")
         self.mdp: GridMDP = task if isinstance(task, GridMDP) else mdp_for(task)
@@ -203,6 +203,26 @@ class BatchGridEnv:
         """The expert's moves from copy ``i``'s state to the goal (at most ``n``)."""
         return self.mdp.expert_path(int(self.cell[i]), int(self.subgoal[i]), n)
 
+    # --- the expert's model of every state (the batched form of ``action_outcomes()``) ----
+    @property
+    def expert_model_key(self) -> GridGeometry:
+        """Equal for batch envs whose per-state expert tables are equal (the geometry): teachers share them."""
+        return self.mdp.geometry
+
+    def action_outcomes_by_state(self) -> list[tuple[list[float], list[int]]]:
+        """Per state number (``state_ids``): the single env's ``action_outcomes()`` there."""
+        mdp, n_c = self.mdp, self.n_cells
+        return [mdp.action_outcomes(s % n_c, s // n_c) for s in range(self.n_states)]
+
+    def shortest_path_length_by_state(self) -> np.ndarray:
+        """(n_states,) moves left on a shortest path from every state."""
+        return self._value.copy()
+
+    def expert_path_by_state(self) -> list[list[int]]:
+        """Per state number: the single env's ``expert_path()`` from there (to the goal)."""
+        mdp, n_c = self.mdp, self.n_cells
+        return [mdp.expert_path(s % n_c, s // n_c) for s in range(self.n_states)]
+
     def observations(self) -> np.ndarray:
         """(n, 7) float32, as :class:`~hirlbench_panda.envs.GridEnv`'s observation."""
         obs = np.empty((self.n, 7), dtype=np.float32)
@@ -289,6 +309,10 @@ class BatchEnvView:
     def shortest_path_length(self) -> int:
         c, g = self._cs()
         return self.mdp.value_list[g][c]
+
+    def action_outcomes(self) -> tuple[list[float], list[int]]:
+        c, g = self._cs()
+        return self.mdp.action_outcomes(c, g)
 
     def optimal_path_length(self) -> int:
         return self.mdp.optimal_path_length

@@ -16,7 +16,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from hirlbench_panda.grid import MOVED, N_ACTIONS, GridMDP, mdp_for
+from hirlbench_panda.grid import MOVED, N_ACTIONS, GridGeometry, GridMDP, mdp_for
+
 
 class GridEnv(gym.Env):
     """A hirlbench task on the grid MDP without physics (the ``kinematic`` backend).
@@ -31,7 +32,7 @@ class GridEnv(gym.Env):
     metadata: dict[str, Any] = {"render_modes": []}
     backend = "kinematic"
 
-    def __init__(self, task: str = "reach", render_mode: str | None = None) -> None:
+    def __init__(self, task: str | GridGeometry = "reach", render_mode: str | None = None) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"the {self.backend} backend cannot render {render_mode!r}; "
@@ -122,6 +123,14 @@ class GridEnv(gym.Env):
     def optimal_actions(self) -> list[int]:
         """Every move that lies on some shortest path from the current state."""
         return list(self.mdp.optimal[self._subgoal][self._cell])
+
+    def action_outcomes(self) -> tuple[list[float], list[int]]:
+        """Per action 0..5: the reward the move would give and the moves left after it (0 at the goal).
+
+        The expert's one-step model, read from the grid without moving the arm (the task
+        contract's optional expert interface: scripted teachers judge moves with it).
+        """
+        return self.mdp.action_outcomes(self._cell, self._subgoal)
 
     def optimal_actions_by_state(self) -> dict[str, tuple[int, ...]]:
         """Every state's shortest-path moves, ``{state_key: actions}`` (the goal has none)."""

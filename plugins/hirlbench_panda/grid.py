@@ -61,6 +61,17 @@ class GridGeometry:
     seconds_per_step: float = 1.0
     session_time_limit: float = 600.0
 
+    def __post_init__(self) -> None:
+        if not self.targets:
+            raise ValueError(f"grid task {self.task!r}: give at least one target cell")
+        for what, cell in [("start", self.start), ("lo", self.lo), ("hi", self.hi), *[("target", t) for t in self.targets],
+                           *([("obstacle_lo", self.obstacle_lo), ("obstacle_hi", self.obstacle_hi)]
+                             if self.obstacle_lo is not None or self.obstacle_hi is not None else [])]:
+            if cell is None or len(cell) != 3 or any(isinstance(c, bool) or int(c) != c for c in cell):
+                raise ValueError(f"grid task {self.task!r}: {what} must be a cell of three ints, got {cell!r}")
+        if int(self.max_episode_steps) != self.max_episode_steps or self.max_episode_steps < 1:
+            raise ValueError(f"grid task {self.task!r}: max_episode_steps must be an int >= 1, got {self.max_episode_steps!r}")
+
     def centre(self, cell: Cell | np.ndarray) -> np.ndarray:
         """Centre of ``cell`` in metres."""
         return np.asarray(self.origin) + self.cell_size * np.asarray(cell, dtype=float)
@@ -161,12 +172,37 @@ GEOMETRIES: dict[str, GridGeometry] = {
 }
 
 
-def get_geometry(task: str) -> GridGeometry:
-    """The geometry of built-in task ``task``."""
+#: Every geometry by task name: the built-ins, then those :func:`register_geometry` adds
+#: (``hirlbench_panda.grid_task`` calls it for a plugin's task).
+_REGISTERED: dict[str, GridGeometry] = dict(GEOMETRIES)
+
+
+def register_geometry(geometry: GridGeometry) -> GridGeometry:
+    """Make ``geometry`` known by its task name (for ``make_task(name)``, ``gym.make`` and the checks).
+
+    The geometry is validated first (start and targets inside the workspace, off the obstacle,
+    every target reachable); a name already taken by a different geometry is refused, the same
+    one again is a no-op (a plugin module imported twice).
+    """
+    if not isinstance(geometry, GridGeometry):
+        raise TypeError(f"expected a GridGeometry, got {type(geometry).__name__}")
+    known = _REGISTERED.get(geometry.task)
+    if known is not None and known != geometry:
+        raise ValueError(f"grid task {geometry.task!r} is already defined with another geometry "
+                         f"(version {known.version}); pick another name")
+    mdp_for(geometry)  # validates: raises ValueError naming the task and the bad cell
+    _REGISTERED[geometry.task] = geometry
+    return geometry
+
+
+def get_geometry(task: "str | GridGeometry") -> GridGeometry:
+    """The geometry of grid task ``task`` (a name: a built-in or registered one; or the geometry itself)."""
+    if isinstance(task, GridGeometry):
+        return task
     try:
-        return GEOMETRIES[task]
+        return _REGISTERED[task]
     except KeyError:
-        raise KeyError(f"unknown task {task!r}; known: {', '.join(GEOMETRIES)}") from None
+        raise KeyError(f"unknown grid task {task!r}; known: {', '.join(_REGISTERED)}") from None
 
 
 class GridMDP:
@@ -277,6 +313,23 @@ class GridMDP:
         last = subgoal == self.n_subgoals - 1
         return nxt, subgoal if last else subgoal + 1, g.step_reward, kind, True, last
 
+    def action_outcomes(self, cell: int, subgoal: int) -> tuple[list[float], list[int]]:
+        """Per action from (cell, subgoal): the reward and the moves left afterwards (0 at the goal).
+
+        The expert's model of one step (the task contract's ``action_outcomes()``), remembered per state.
+        """
+        cache = self.__dict__.setdefault("_outcomes", {})
+        key = (cell, subgoal)
+        out = cache.get(key)
+        if out is None:
+            rewards, lengths = [], []
+            for a in range(N_ACTIONS):
+                c2, g2, r, _kind, _reached, terminated = self.step(cell, subgoal, a)
+                rewards.append(float(r))
+                lengths.append(0 if terminated else int(self.value_list[g2][c2]))
+            out = cache[key] = (rewards, lengths)
+        return list(out[0]), list(out[1])
+
     def expert_path(self, cell: int, subgoal: int, max_len: int | None = None) -> list[int]:
         """The expert's moves (lowest optimal action index first) from (cell, subgoal) to the end."""
         path: list[int] = []
@@ -292,7 +345,11 @@ class GridMDP:
         return path
 
 
+def mdp_for(task: "str | GridGeometry") -> GridMDP:
+    """The (immutable, shared) MDP tables of grid task ``task`` (a name or a :class:`GridGeometry`)."""
+    return _mdp_of(get_geometry(task))
+
+
 @lru_cache(maxsize=None)
-def mdp_for(task: str) -> GridMDP:
-    """The (immutable, shared) MDP tables of built-in task ``task``."""
-    return GridMDP(get_geometry(task))
+def _mdp_of(geometry: GridGeometry) -> GridMDP:
+    return GridMDP(geometry)

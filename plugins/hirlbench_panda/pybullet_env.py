@@ -28,6 +28,7 @@ from panda_gym.pybullet import PyBullet
 from hirlbench.ui import quiet_stdout
 
 from hirlbench_panda.envs import GridEnv
+from hirlbench_panda.grid import GridGeometry
 
 BASE_POSITION = (-0.6, 0.0, 0.0)  # panda-gym's Panda tasks
 EE_ORIENTATION = (1.0, 0.0, 0.0, 0.0)  # gripper pointing down, as panda-gym's "ee" control
@@ -46,7 +47,7 @@ class PandaGridEnv(GridEnv):
 
     def __init__(
         self,
-        task: str = "reach",
+        task: "str | GridGeometry" = "reach",
         render_mode: str | None = None,
         *,
         landing_tolerance: float = 0.005,

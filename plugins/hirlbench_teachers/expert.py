@@ -24,49 +24,22 @@ A_REF = -0.5
 # The expert's view of the current state (computed on the task's grid; the env is not moved)
 # ---------------------------------------------------------------------------------------------
 
-_CELL_INDEX: "weakref.WeakKeyDictionary[Any, dict]" = weakref.WeakKeyDictionary()
-
-
-def _grid_state(env: Any) -> tuple[Any, int, int] | None:
-    """``(mdp, cell index, subgoal)`` when ``env`` exposes hirlbench's grid MDP, else None."""
-    base = getattr(env, "unwrapped", env)
-    mdp = getattr(base, "mdp", None)
-    if mdp is None or not hasattr(mdp, "step") or not hasattr(mdp, "value_list"):
-        return None
-    try:
-        cell, subgoal = base.cell, base.subgoal
-        index = _CELL_INDEX.get(mdp)
-        if index is None:
-            index = _CELL_INDEX[mdp] = {tuple(c): i for i, c in enumerate(mdp.cells)}
-        return mdp, index[tuple(cell)], int(subgoal)
-    except (AttributeError, KeyError, TypeError):
-        return None
-
-
 def successor_outcomes(env: Any) -> tuple[list[float], list[int]]:
     """Per action: (reward, moves left afterwards) by the expert's model, without moving the arm.
 
-    On hirlbench's grid tasks this is exact under the grid rule (blocked moves stay put; a move
-    into the obstacle costs the obstacle penalty too). On any other env with the task API it falls
-    back to ``optimal_actions()``: a shortest-path move leaves ``L - 1`` moves, every other move
-    is treated as non-improving (``L`` moves left), each at reward -1.
+    A task that offers the contract's optional ``action_outcomes()`` (hirlbench_panda's grid
+    tasks do: exact under the grid rule, blocked moves stay put, a move into the obstacle costs
+    the obstacle penalty too) answers it. Any other env with the task API falls back to
+    ``optimal_actions()``: a shortest-path move leaves ``L - 1`` moves, every other move is
+    treated as non-improving (``L`` moves left), each at reward -1.
     """
-    gs = _grid_state(env)
-    if gs is not None:
-        return _grid_outcomes(*gs)
+    outcomes = getattr(getattr(env, "unwrapped", env), "action_outcomes", None)
+    if outcomes is not None:
+        rewards, lengths = outcomes()
+        return [float(r) for r in rewards], [int(n) for n in lengths]
     here = int(env.shortest_path_length())
     optimal = set(env.optimal_actions())
     return [-1.0] * N_ACTIONS, [here - 1 if a in optimal else here for a in range(N_ACTIONS)]
-
-
-def _grid_outcomes(mdp: Any, c: int, g: int) -> tuple[list[float], list[int]]:
-    """:func:`successor_outcomes` on the grid: per action (reward, moves left afterwards) from (cell, sub-goal)."""
-    rewards, lengths = [], []
-    for a in range(N_ACTIONS):
-        c2, g2, r, _kind, _reached, terminated = mdp.step(c, g, a)
-        rewards.append(float(r))
-        lengths.append(0 if terminated else int(mdp.value_list[g2][c2]))
-    return rewards, lengths
 
 
 def move_improvements(env: Any) -> np.ndarray:
@@ -98,28 +71,21 @@ def _expert_q(rewards: list[float], lengths: list[int], gamma: float) -> np.ndar
     return np.asarray(rewards) + gamma * v_next
 
 
-_IMPORTANCE: "weakref.WeakKeyDictionary[Any, dict]" = weakref.WeakKeyDictionary()
+_IMPORTANCE: dict[tuple, float] = {}
 
 
 def expert_importance(env: Any, gamma: float) -> float:
     """Torrey & Taylor's importance from the expert's Q: ``max_a Q*(s,a) - min_a Q*(s,a)``.
 
-    On hirlbench's grid it is a function of (cell, sub-goal, gamma) alone, remembered per grid.
+    A function of the state's action outcomes and gamma alone, remembered per (outcomes, gamma).
     """
-    gs = _grid_state(env)
-    if gs is not None:
-        mdp, c, g = gs
-        cache = _IMPORTANCE.get(mdp)
-        if cache is None:
-            cache = _IMPORTANCE[mdp] = {}
-        key = (c, g, float(gamma))
-        value = cache.get(key)
-        if value is None:
-            q = expert_q_values(env, gamma)
-            value = cache[key] = float(q.max() - q.min())
-        return value
-    q = expert_q_values(env, gamma)
-    return float(q.max() - q.min())
+    rewards, lengths = successor_outcomes(env)
+    key = (tuple(rewards), tuple(lengths), float(gamma))
+    value = _IMPORTANCE.get(key)
+    if value is None:
+        q = _expert_q(rewards, lengths, gamma)
+        value = _IMPORTANCE[key] = float(q.max() - q.min())
+    return value
 
 
 def learner_importance(ctx: StepContext) -> float:
@@ -163,20 +129,21 @@ def check_demo_length(demo_length: int) -> int:
 
 
 class ExpertTables:
-    """The expert's view of every state of a grid MDP, indexed by the batch env's state numbers.
+    """The expert's view of every state of a batched task, indexed by the batch env's state numbers.
 
-    State ``s = cell + subgoal * n_cells`` (:meth:`hirlbench_panda.batch.BatchGridEnv.state_ids`).
-    Every entry is computed by the per-session functions above from the same numbers
-    (:func:`_grid_outcomes`, :func:`_expert_q`), so a batched teacher reading these tables
-    decides exactly as the same teacher calling :func:`move_improvements`,
-    :func:`expert_advantages`, :func:`expert_importance` and :func:`expert_rollout` per session.
+    Built from the batch env's public expert interface (``action_outcomes_by_state()``,
+    ``shortest_path_length_by_state()``, ``expert_path_by_state()``: the batched forms of the
+    single env's ``action_outcomes()``, ``shortest_path_length()`` and ``expert_path()``,
+    docs/engine.md). Every entry is computed by the per-session functions above from the same
+    numbers (:func:`_expert_q`), so a batched teacher reading these tables decides exactly as the
+    same teacher calling :func:`move_improvements`, :func:`expert_advantages`,
+    :func:`expert_importance` and :func:`expert_rollout` per session.
     """
 
-    def __init__(self, mdp: Any):
-        n_c, n_g = mdp.n_cells, mdp.n_subgoals
-        self.mdp, self.n_cells = mdp, n_c
-        self.outcomes = [_grid_outcomes(mdp, s % n_c, s // n_c) for s in range(n_c * n_g)]
-        self.value = np.array([mdp.value_list[s // n_c][s % n_c] for s in range(n_c * n_g)], dtype=np.int64)
+    def __init__(self, batch_env: Any):
+        self.outcomes = [([float(r) for r in rw], [int(n) for n in ln])
+                         for rw, ln in batch_env.action_outcomes_by_state()]
+        self.value = np.asarray(batch_env.shortest_path_length_by_state(), dtype=np.int64)
         rewards = np.array([o[0] for o in self.outcomes], dtype=float)
         lengths = np.array([o[1] for o in self.outcomes], dtype=float)
         here = self.value[:, None]
@@ -185,7 +152,7 @@ class ExpertTables:
         #: A(s, a) = r(s, a) + L(s) - L(s'), as :func:`expert_advantages`
         self.advantage = rewards + here - lengths
         self._importance: dict[float, np.ndarray] = {}
-        paths = [mdp.expert_path(s % n_c, s // n_c) for s in range(n_c * n_g)]
+        paths = [list(p) for p in batch_env.expert_path_by_state()]
         self.path_length = np.array([len(p) for p in paths], dtype=np.int64)
         self.paths = np.zeros((len(paths), max(1, int(self.path_length.max(initial=1)))), dtype=np.int64)
         for s, p in enumerate(paths):
@@ -201,23 +168,27 @@ class ExpertTables:
         return out
 
 
-_TABLES: "weakref.WeakKeyDictionary[Any, ExpertTables]" = weakref.WeakKeyDictionary()
+_TABLES: dict[Any, ExpertTables] = {}
+_TABLES_BY_ENV: "weakref.WeakKeyDictionary[Any, ExpertTables]" = weakref.WeakKeyDictionary()
 
 
 def expert_tables(batch: Any) -> ExpertTables | None:
-    """The :class:`ExpertTables` of a step batch's grid env, or None when its env is not a grid batch.
+    """The :class:`ExpertTables` of a step batch's env, or None when it offers no batched expert interface.
 
-    A grid batch env has ``mdp`` (hirlbench's grid MDP) and numbers states ``cell + subgoal *
-    n_cells``; one env per session (n = 1 on a gymnasium env) is not one, and its teachers
-    decide per session.
+    A batch env with ``action_outcomes_by_state()`` (hirlbench_panda's ``BatchGridEnv``) has
+    them; one env per session (n = 1 on a gymnasium env) has not, and its teachers decide per
+    session. Tables are shared by every batch env with the same hashable ``expert_model_key``
+    (the grid geometry), else remembered per batch env.
     """
     env = getattr(batch, "batch_env", None)
-    mdp = getattr(env, "mdp", None)
-    if mdp is None or getattr(env, "n_cells", None) != getattr(mdp, "n_cells", -1):
+    if env is None or not callable(getattr(env, "action_outcomes_by_state", None)):
         return None
-    tables = _TABLES.get(mdp)
+    key = getattr(env, "expert_model_key", None)
+    cache: Any = _TABLES if key is not None else _TABLES_BY_ENV
+    key = key if key is not None else env
+    tables = cache.get(key)
     if tables is None:
-        tables = _TABLES[mdp] = ExpertTables(mdp)
+        tables = cache[key] = ExpertTables(env)
     return tables
 
 
