@@ -10,6 +10,7 @@ from typing import Any, Sequence
 
 
 from hirlbench.report.grouping import HUMAN, default_registry
+from hirlbench.run.coverage import no_human_reference
 # (header, column, how, digits): how is text | int | ci | num | p
 IDENTITY_COLUMNS: tuple[tuple[str, str, str, int], ...] = (
     ("#", "rank_range", "text", 0),
@@ -134,6 +135,8 @@ def render_markdown(rows: Sequence[dict], registry: Any = None) -> str:
     display = display_columns(rows, registry)
     for section, members in _sections(rows).items():
         out += ["", f"## {section}", ""]
+        if note := no_human_reference(members):
+            out += [f"*{note}*", ""]
         out.append("| " + " | ".join(h for h, *_ in display) + " |")
         out.append("|" + "|".join("---:" if how in ("int", "ci", "num", "p") else ":---" for _, _, how, _ in display) + "|")
         for row in members:
@@ -237,6 +240,8 @@ def render_html(rows: Sequence[dict], appendix: str = "", registry: Any = None) 
     ]
     for section, members in _sections(rows).items():
         out.append(f"<h2>{esc(section)}</h2>")
+        if note := no_human_reference(members):
+            out.append(f'<p class="note">{esc(note)}</p>')
         out.append('<table class="lb"><thead><tr>' + "".join(f"<th>{esc(h)}</th>" for h, *_ in columns) + "</tr></thead>")
         body, foot = [], []
         for row in members:
@@ -272,7 +277,8 @@ def print_tables(rows: Sequence[dict], console: Any, registry: Any = None) -> No
         learners = {r.get("learner") for r in members if r.get("family") != HUMAN}
         shown = [d for d in display if not (d[1] == "learner" and len(learners) <= 1)]
         title = f"{section}" + (f", learner {next(iter(learners))}" if len(learners) == 1 else "")
-        table = Table(title=f"{title}: teachers ranked by realism (human = reference, realism = ceiling)",
+        note = no_human_reference(members)
+        table = Table(title=f"{title}: {note}" if note else f"{title}: teachers ranked by realism (human = reference, realism = ceiling)",
                       title_justify="left", box=box.SIMPLE_HEAD, padding=(0, 0), pad_edge=False)
         numeric = [how in ("int", "ci", "num", "p") or column == "rank_range" for _, column, how, _ in shown]
         cells = [[format_cell(row, column, how, digits, compact=number)

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any, Iterator, Protocol, Sequence
 
 from hirlbench.errors import PluginError
+from hirlbench.run.coverage import check_coverage
 from hirlbench.run.config import RunConfig, RunConfigError, check_config, check_scheduler, default_jobs, machine_cores
 from hirlbench.run.keys import SessionKey, human_key, session_seed
 from hirlbench.run.outdir import FolderLock, check_output_folder, claim
@@ -103,7 +104,7 @@ def run_chunk(plan: TeacherPlan, task: str, indices: Sequence[int], ctx: RunCont
     ids = [f"{plan.name}-{task}-{i:04d}" for i in indices]
     fold = indices[0] % ctx.folds if len(indices) else 0
     assert all(i % ctx.folds == fold for i in indices), "a chunk holds sessions of one fold"
-    content = ctx.content[fold][task]
+    content = ctx.content[fold].get(task)  # None: the dataset does not cover the task (run.coverage)
     extra = {"content_policy": content}
     source = _teacher_source(plan, content, ctx)
     started = time.perf_counter()
@@ -264,6 +265,7 @@ def run_benchmark(config: RunConfig, progress: Progress | None = None, *, leader
     tasks = list(config.tasks)
     task_versions = {t: reg.task(t).version for t in tasks}
     dataset = open_dataset(config.dataset)
+    check_coverage(dataset.name, dataset.frame, tasks, [reg.teacher(t) for t in config.teachers])
     store = RecordStore(out)
     if config.resume:
         check_resume(store, config.seed, dataset.sha256)

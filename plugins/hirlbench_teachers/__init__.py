@@ -8,6 +8,7 @@ HUMAN_RATE = TeacherSpec(
     family="scripted",
     description="Intervenes at random with the dataset's decision-point label rates, content policy answers (baseline).",
     version=2,
+    needs_dataset=True,
 )
 
 
