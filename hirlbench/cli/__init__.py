@@ -22,8 +22,8 @@ for _name, _group in groups.items():
     app.add_typer(_group, name=_name)
 
 from hirlbench.cli import (  # noqa: E402  (each file is named after the command it holds)
-    bench as cli_bench, dataset as cli_dataset, evaluate as cli_evaluate, leaderboard as cli_leaderboard,
-    list as cli_list, plugins as cli_plugins, run as cli_run, tasks as cli_tasks, teach as cli_teach, tune as cli_tune,
+    bench as cli_bench, check as cli_check, dataset as cli_dataset, evaluate as cli_evaluate, leaderboard as cli_leaderboard,
+    list as cli_list, new as cli_new, plugins as cli_plugins, run as cli_run, tasks as cli_tasks, teach as cli_teach, tune as cli_tune,
 )
 from hirlbench.ui import err_console  # noqa: E402
 
@@ -36,6 +36,8 @@ COMMANDS = (
     (None, "leaderboard", cli_leaderboard.leaderboard),
     (None, "bench", cli_bench.bench),
     (None, "plugins", cli_plugins.plugins_cmd),
+    (None, "check", cli_check.check),
+    (None, "new", cli_new.new),
     (None, "teach", cli_teach.teach),
     ("dataset", "info", cli_dataset.info),
     ("dataset", "validate", cli_dataset.validate),
