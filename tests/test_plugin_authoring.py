@@ -252,3 +252,62 @@ def test_new_packages_install_pass_their_own_tests_and_the_task_runs_on_both_bac
     message = " ".join(refused.stderr.split())
     assert "error: teacher 'layered_rf' is learned from human sessions, and dataset 'hirl-synth-v2' has none on task 'my_task'" in message
     assert {p.name: p.read_bytes() for p in (tmp_path / "run_kinematic").iterdir()} == before
+
+
+# -- parameters on the command line ------------------------------------------------------------
+
+
+def test_param_assignments_are_typed_by_the_declared_defaults_and_ranges():
+    from hirlbench.errors import ParamsError
+    from hirlbench.plugin.manager import get_registry
+    from hirlbench.plugin.params import param_table, parse_assignments
+
+    reg = get_registry()
+    specs = {"huang": reg.teacher("huang"), "oracle": reg.teacher("oracle")}
+    assert parse_assignments(["huang.delay=2", "huang.frequency=0.75", "oracle.demo_length=1"], specs, "--param") == {
+        "huang": {"delay": 2, "frequency": 0.75}, "oracle": {"demo_length": 1}}
+    table = param_table(reg.teacher("huang"))
+    assert table["frequency"] == {"type": "float", "default": 0.5, "range": [0.0, 1.0]}
+    assert table["delay"] == {"type": "int", "default": 1, "range": [0, None]}
+    for bad, message in (("huang.delay=x", "must be an integer"), ("huang.frequency=2", r"must lie in \[0.0, 1.0\]"),
+                         ("huang.nope=1", "has no parameter 'nope'"), ("persona.x=1", "not in this run"),
+                         ("huang=1", "must look like TEACHER.NAME=VALUE")):
+        with pytest.raises(ParamsError, match=message):
+            parse_assignments([bad], specs, "--param")
+    with pytest.raises(ParamsError, match="sets huang.delay twice"):
+        parse_assignments(["huang.delay=1", "huang.delay=2"], specs, "--param")
+
+
+def test_param_is_recorded_and_resume_with_another_value_is_refused(tmp_path):
+    out = tmp_path / "run"
+    first = _cli("run", "--teacher", "huang", "--param", "huang.delay=2", "--learner-param", "advise.alpha=0.3",
+                 "--tasks", "reach", "--sessions", "2", "--backend", "kinematic", "--out", str(out))
+    assert first.returncode == 0, first.stderr[-2000:]
+    sessions = [json.loads(x) for x in (out / "records.jsonl").read_text().splitlines() if '"kind": "session"' in x]
+    assert sessions and all(r["teacher"]["params"]["delay"] == 2 and r["learner"]["params"]["alpha"] == 0.3
+                            for r in sessions)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    again = _cli("run", "--teacher", "huang", "--param", "huang.delay=3", "--learner-param", "advise.alpha=0.3",
+                 "--tasks", "reach", "--sessions", "2", "--backend", "kinematic", "--out", str(out), "--resume")
+    assert again.returncode == 2
+    assert "--resume: the records in" in again.stderr and "'huang'" in again.stderr and '"delay": 3' in again.stderr
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+def test_leaderboard_rows_are_grouped_by_parameters_and_show_them():
+    from hirlbench.report.leaderboard import leaderboard_rows
+
+    def rec(i, delay):
+        return {"kind": "session", "key": f"session|huang#{delay}|{i:03d}", "backend": "kinematic",
+                "teacher": {"name": "huang", "version": 1, "family": "scripted", "decision": "scripted",
+                            "params": {"delay": delay}},
+                "task": {"name": "reach", "version": 1}, "dataset": {"name": "d", "sha256": "ab"},
+                "metrics": {"outcome": "Done", "success": True, "steps": 10, "demo_steps": 0, "feedback": 2,
+                            "demonstrations": 0, "feedback_positive": 1, "attempts": 1, "time_to_completion": 10.0},
+                "trace": {"demonstrations": 0, "feedback": 2, "demo_progress": [], "feedback_progress": [0.1, 0.5],
+                          "feedback_gaps": [1.0]}}
+
+    rows = leaderboard_rows([rec(i, 1 + i % 2) for i in range(6)], n_resamples=20, realism_resamples=0)
+    teacher_rows = [r for r in rows if r["teacher"] == "huang"]
+    assert len(teacher_rows) == 2 and sorted(r["n_sessions"] for r in teacher_rows) == [3, 3]
+    assert sorted(r["teacher_params"] for r in teacher_rows) == ['{"delay": 1}', '{"delay": 2}']

@@ -9,6 +9,7 @@ import typer
 from rich.table import Table
 
 from hirlbench.cli.choices import Kind
+from hirlbench.plugin.params import param_table
 from hirlbench.plugin.registry import KINDS
 from hirlbench.ui import console, registry
 
@@ -24,6 +25,7 @@ def _describe(kind: str, spec) -> dict:
     if kind in ("teachers", "learners"):
         row["family"] = spec.family
         row["params"] = dict(spec.params)
+        row["parameters"] = param_table(spec)  # every declared parameter: type, default, range
     if kind == "learners":
         row["batched"] = spec.batch_factory is not None
     elif kind == "tasks":

@@ -11,6 +11,7 @@ import typer
 from hirlbench.cli.choices import (
     Backend, Decision, Executor, FitRows, default_backend, split_choices, split_tasks, tasks_help,
 )
+from hirlbench.plugin.params import parse_assignments
 from hirlbench.sim.guard import DEFAULT_DECISION_TIME_LIMIT_S
 from hirlbench.ui import console, err_console, fail, progress, registry
 
@@ -26,7 +27,9 @@ def run(
     seed: int = typer.Option(0, "--seed", min=0, help="Root seed (same seed, same numbers, whatever --jobs)."),
     dataset: Optional[str] = typer.Option(None, "--dataset", help="Dataset name or file (default: the bundled hirl-synth-v2)."),
     decision: List[str] = typer.Option(["argmax"], "--decision", metavar="<argmax|sample>[,...]", help="Learned teachers: argmax (the paper's) or sample; repeatable, or a comma list (argmax,sample) for both."),
-    params_files: List[Path] = typer.Option([], "--params", help="JSON params file: a `hirlbench tune` result (for the teacher it names) or a plain mapping (for every --teacher); repeatable, later files win."),
+    params_files: List[Path] = typer.Option([], "--params", help="JSON params file: a `hirlbench tune` result (for the teacher it names), {\"TEACHER\": {...}} per teacher, or a plain mapping (for every --teacher); repeatable, later files win (docs/plugin-hooks.md)."),
+    param: List[str] = typer.Option([], "--param", metavar="TEACHER.NAME=VALUE", help="Set one teacher parameter, typed by its declared default (repeatable; wins over --params; `hirlbench list teachers --json` lists them)."),
+    learner_param: List[str] = typer.Option([], "--learner-param", metavar="LEARNER.NAME=VALUE", help="Set one learner parameter (repeatable; `hirlbench list learners --json`)."),
     backend: Backend = typer.Option(default_backend(), "--backend", help="The tasks' simulator (`hirlbench list tasks --json` shows each task's backends)."),
     jobs: Optional[int] = typer.Option(None, "--jobs", "-j", min=1, help="Worker processes for the fold fits and the sessions (default: every core, at most 8; the records are the same for any number)."),
     executor: Executor = typer.Option(Executor.loky, "--executor", help="loky (this machine) or dask (a Dask cluster, with --scheduler)."),
@@ -68,10 +71,11 @@ def run(
         fail("no registered task declares a backend; `hirlbench plugins` shows what loaded")
     config = RunConfig(
         teachers=names, tasks=task_list, sessions=sessions, seed=seed, dataset=dataset,
-        decision=split_choices(decision, Decision, "--decision"), params=_params(params_files, names),
+        decision=split_choices(decision, Decision, "--decision"), params=_params(params_files, names, param, reg),
         backend=backend.value, jobs=jobs, executor=executor.value, scheduler=scheduler, out=out, resume=resume,
         compiled=not no_compile, folds=folds, fit_rows=fit_rows.value, force=force,
         decision_time_limit_s=decision_time_limit, learners=learners,
+        learner_params=parse_assignments(learner_param, {n: reg.learner(n) for n in learners}, "--learner-param", "learner"),
     )
     with progress() as bar:
         result = run_benchmark(config, _Bar(bar))
@@ -100,11 +104,14 @@ def run(
         raise typer.Exit(1)
 
 
-def _params(files: list[Path], teachers: list[str]) -> dict[str, dict]:
-    """--params files as teacher -> params (only the teachers a file gives parameters to)."""
+def _params(files: list[Path], teachers: list[str], assignments: list[str], reg: Any) -> dict[str, dict]:
+    """--params files then --param options as teacher -> params (only the teachers given parameters)."""
     from hirlbench.plugin.params import params_by_teacher
 
-    return {name: p for name, p in params_by_teacher(files, teachers).items() if p}
+    merged = {name: dict(p) for name, p in params_by_teacher(files, teachers).items() if p}
+    for name, p in parse_assignments(assignments, {n: reg.teacher(n) for n in teachers}, "--param").items():
+        merged.setdefault(name, {}).update(p)
+    return merged
 
 
 class _Bar:

@@ -99,6 +99,7 @@ def check_params(spec: Any, params: Mapping[str, Any] | None, what: str = "teach
             raise ParamsError(
                 f"{_kind(what, spec)}: parameter {name!r} {problem} (like its default {declared[name]!r}), got {value!r}"
             )
+    check_ranges(spec, params, what)
     return dict(params)
 
 
@@ -196,13 +197,125 @@ def read_params_file(path: str | Path) -> tuple[str | None, dict[str, Any]]:
 def params_by_teacher(files: Iterable[str | Path], teachers: Sequence[str]) -> dict[str, dict[str, Any]]:
     """Teacher -> parameters from ``--params`` files, in order (a later file's value wins): a
     ``hirlbench tune`` result applies to the teacher it names (which must be one of
-    ``teachers``), a plain mapping to every one of ``teachers``. Teachers no file names get ``{}``."""
+    ``teachers``), a mapping of teacher names to objects (``{"huang": {...}, "oracle": {...}}``,
+    every key one of ``teachers``) to each of them, a plain mapping to every one of ``teachers``.
+    Teachers no file names get ``{}``."""
     out: dict[str, dict[str, Any]] = {name: {} for name in teachers}
     for path in files:
         owner, params = read_params_file(path)
+        if owner is None and params and all(k in out and isinstance(v, dict) for k, v in params.items()):
+            for name, own in params.items():
+                out[name].update(own)
+            continue
         if owner is not None and owner not in out:
             raise ParamsError(f"params file {str(path)!r} is for teacher {owner!r}, which is not among "
                               f"--teacher {', '.join(teachers)}")
         for name in [owner] if owner else teachers:
             out[name].update(params)
+    return out
+
+
+def _type_name(default: Any) -> str:
+    """The declared type of a parameter, from its default (what ``--param`` values are parsed as)."""
+    if isinstance(default, bool):
+        return "bool"
+    if isinstance(default, int):
+        return "int"
+    if isinstance(default, float):
+        return "float"
+    if isinstance(default, str):
+        return "str"
+    return "any"  # a None default (or a structure): a JSON value
+
+
+def param_table(spec: Any) -> dict[str, dict[str, Any]]:
+    """Every declared parameter of a teacher or learner: ``{name: {"type", "default", "range"}}``.
+
+    ``type`` comes from the default (bool, int, float, str; ``any`` for a None default, read as
+    JSON); ``range`` is the spec's ``param_ranges`` entry ``[low, high]`` (inclusive, None: open)
+    or None when it declares none. ``rng`` and ``random_state`` are the engine's, not parameters.
+    """
+    declared, _ = declared_params(spec)
+    ranges = dict(getattr(spec, "param_ranges", {}) or {})
+    return {
+        name: {"type": _type_name(default), "default": default,
+               "range": list(ranges[name]) if name in ranges else None}
+        for name, default in declared.items() if name not in ("rng", "random_state")
+    }
+
+
+def _parse_value(text: str, kind: str) -> Any:
+    """``text`` as a value of declared type ``kind``; ValueError when it is not one."""
+    import json
+
+    if kind == "bool":
+        low = text.strip().lower()
+        if low in ("true", "1", "yes"):
+            return True
+        if low in ("false", "0", "no"):
+            return False
+        raise ValueError("must be true or false")
+    if kind == "int":
+        try:
+            return int(text)
+        except ValueError:
+            raise ValueError("must be an integer") from None
+    if kind == "float":
+        try:
+            return float(text)
+        except ValueError:
+            raise ValueError("must be a number") from None
+    if kind == "str":
+        return text
+    try:
+        return json.loads(text)
+    except ValueError:
+        return text
+
+
+def check_ranges(spec: Any, params: Mapping[str, Any], what: str = "teacher") -> None:
+    """Refuse a numeric parameter outside the spec's declared ``param_ranges`` in one sentence."""
+    for name, (low, high) in dict(getattr(spec, "param_ranges", {}) or {}).items():
+        value = params.get(name)
+        if value is None or isinstance(value, bool) or not isinstance(value, (int, float)):
+            continue
+        if (low is not None and value < low) or (high is not None and value > high):
+            shown = f"[{'-inf' if low is None else low}, {'inf' if high is None else high}]"
+            raise ParamsError(f"{_kind(what, spec)}: parameter {name!r} must lie in {shown}, got {value!r}")
+
+
+def parse_assignments(values: Iterable[str], specs: Mapping[str, Any], option: str,
+                      what: str = "teacher") -> dict[str, dict[str, Any]]:
+    """``--param NAME.PARAM=VALUE`` options as ``{NAME: {PARAM: value}}``, each value parsed by its declared type.
+
+    ``specs`` maps the names this run uses to their specs. Refused in one sentence naming the
+    option: no ``.``/``=``, a name not in the run, a parameter it does not declare, a value not
+    of its type or outside its range, the same parameter given twice.
+    """
+    out: dict[str, dict[str, Any]] = {}
+    for raw in values:
+        head, eq, text = raw.partition("=")
+        name, dot, param = head.partition(".")
+        if not eq or not dot or not name or not param:
+            raise ParamsError(f"{option} {raw!r} must look like {what.upper()}.NAME=VALUE (e.g. huang.delay=2)")
+        if name not in specs:
+            raise ParamsError(f"{option} {raw!r} names {what} {name!r}, which is not in this run "
+                              f"({', '.join(specs) or 'none'})")
+        spec = specs[name]
+        table = param_table(spec)
+        _, takes_any = declared_params(spec)
+        if param not in table and not takes_any:
+            raise ParamsError(f"{option} {raw!r}: {_kind(what, spec)} has no parameter {param!r}; "
+                              f"its parameters are: {', '.join(table) or 'none'}")
+        if param in out.get(name, {}):
+            raise ParamsError(f"{option} sets {name}.{param} twice ({out[name][param]!r} and {text!r}); give it once")
+        kind = table.get(param, {"type": "any"})["type"]
+        try:
+            value = _parse_value(text, kind)
+        except ValueError as exc:
+            raise ParamsError(f"{option} {raw!r}: parameter {param!r} of {_kind(what, spec)} {exc} "
+                              f"(like its default {table[param]['default']!r})") from None
+        out.setdefault(name, {})[param] = value
+    for name, params in out.items():
+        check_params(specs[name], params, what)
     return out

@@ -73,6 +73,9 @@ class TeacherSpec:
     version: bump whenever behaviour changes; results of different versions are never ranked together.
     params: default keyword arguments passed to ``factory`` (recorded in every result).
     search_space: optional callable (or lazy string) ``f(trial) -> dict`` for ``hirlbench tune``.
+    param_ranges: optional ``{param: (low, high)}``, inclusive bounds of numeric parameters (None:
+        open), checked wherever parameters are given (``--param``, ``--params``, tune results) and
+        listed by ``hirlbench list teachers --json``.
     needs_dataset: a scripted teacher that reads the dataset (``session_context.extra["content_policy"]``)
         and so cannot run on a task the dataset has no human sessions of; learned teachers always need it.
     plugin: filled in by the registry: the plugin that registered it.
@@ -87,6 +90,7 @@ class TeacherSpec:
     search_space: Callable[..., dict] | str | None = None
     plugin: str = ""
     needs_dataset: bool = False
+    param_ranges: Mapping[str, tuple[float | None, float | None]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         _check_name("teacher", self.name)
@@ -206,6 +210,7 @@ class LearnerSpec:
         (state key -> number) (an optional speed-up that
         must give the scalar learner's numbers; see ``docs/learners.md``).
     plugin: filled in by the registry: the plugin that registered it.
+    param_ranges: optional ``{param: (low, high)}`` inclusive bounds (None: open), as on TeacherSpec.
     """
 
     name: str
@@ -216,6 +221,7 @@ class LearnerSpec:
     params: Mapping[str, Any] = field(default_factory=dict)
     batch_factory: Callable[..., Any] | str | None = None
     plugin: str = ""
+    param_ranges: Mapping[str, tuple[float | None, float | None]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         _check_name("learner", self.name)

@@ -4,6 +4,8 @@ teacher's predictive record (docs/metrics-and-leaderboard.md)."""
 
 from __future__ import annotations
 
+import json
+
 from collections import abc, defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,6 +43,7 @@ class Group:
     human: list[dict] = field(default_factory=list)
     predictive: dict | None = None
     likelihood: dict | None = None  # the likelihood record of its teacher and task (decision_nll)
+    params: dict = field(default_factory=dict)  #: the teacher's recorded parameters (rows are grouped by them)
     row: dict | None = None  # filled by the row builder: this group's leaderboard row
     human_row: dict | None = None  # and its section's human reference row
 
@@ -151,6 +154,7 @@ def _add_session(groups: dict[tuple, Group], rec: dict) -> None:
         teacher.get("name"), teacher.get("version"), teacher.get("decision") or "",
         task.get("name"), task.get("version"), rec.get("backend") or "", ds.get("sha256") or "",
         learner.get("name"), learner.get("version"),
+        json.dumps(teacher.get("params") or {}, sort_keys=True, default=str),  # one row per parameter setting
     )
     group = groups.get(key)
     if group is None:
@@ -159,7 +163,7 @@ def _add_session(groups: dict[tuple, Group], rec: dict) -> None:
             decision=key[2], learner=key[7], learner_version=key[8], task=str(key[3] or "unknown task"),
             task_version=key[4], backend=key[5],
             dataset=str(ds.get("name") or (key[6][:12] if key[6] else "unknown dataset")),
-            dataset_sha256=key[6],
+            dataset_sha256=key[6], params=dict(teacher.get("params") or {}),
         )
     group.sessions.append(_slim(rec))
 

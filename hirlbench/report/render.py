@@ -71,7 +71,8 @@ def terminal_columns(rows: Sequence[dict], registry: Any = None) -> list[tuple[s
 def _version(row: dict) -> str:
     """`` v2`` for a recorded teacher version, '' when the record has none."""
     version = row.get("teacher_version")
-    return f" v{version}" if version is not None else ""
+    params = f" {row['teacher_params']}" if row.get("teacher_params") else ""  # two settings of one teacher
+    return (f" v{version}" if version is not None else "") + params
 
 
 def format_cell(row: dict, column: str, how: str, digits: int, compact: bool = False) -> str:

@@ -184,7 +184,25 @@ def score_groups(
             for g in members:
                 g.human_row = reference
         rows.extend(ordered)
+    _show_params(groups, rows)
     return rows
+
+
+def _show_params(groups: list[Group], rows: list[dict]) -> None:
+    """Where one section holds a teacher under two parameter settings, every row gets
+    ``teacher_params`` (its JSON, None for the human rows) so the tables tell the rows apart."""
+    import json
+
+    settings: dict[tuple, set[str]] = defaultdict(set)
+    for g in groups:
+        settings[(g.section, g.teacher, g.teacher_version, g.decision, g.learner)].add(json.dumps(g.params, sort_keys=True))
+    if all(len(s) <= 1 for s in settings.values()):
+        return
+    for row in rows:
+        row["teacher_params"] = None
+    for g in groups:
+        if g.row is not None:
+            g.row["teacher_params"] = json.dumps(g.params, sort_keys=True)
 
 
 def _rank_ranges(ranked: list[Group], rank_confidence: Callable[..., list], n_resamples: int, seed: int) -> None:

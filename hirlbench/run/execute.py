@@ -25,6 +25,7 @@ from typing import Any, Iterator, Protocol, Sequence
 
 from hirlbench.errors import PluginError
 from hirlbench.run.coverage import check_coverage
+from hirlbench.run.resume import check_resume_params
 from hirlbench.run.config import RunConfig, RunConfigError, check_config, check_scheduler, default_jobs, machine_cores
 from hirlbench.run.keys import SessionKey, human_key, session_seed
 from hirlbench.run.outdir import FolderLock, check_output_folder, claim
@@ -275,6 +276,8 @@ def run_benchmark(config: RunConfig, progress: Progress | None = None, *, leader
     plans, predictive = plan_teachers(config, dataset, data, n_jobs=jobs, notes=notes)
     ctx = run_context(config, dataset, data, task_versions)
     learners = plan_learners(config)
+    if config.resume:
+        check_resume_params(str(store.folder), store.iter_records(), plans, learners)
 
     with FolderLock(out):  # from here on the folder is written; nothing above wrote anything
         claim(out)

@@ -31,17 +31,18 @@ from hirlbench_teachers.oracles import EarlyAdvisingOracle, ImportanceAdvisingOr
 _IMPORTANCE_DEFAULTS: dict[str, Any] = {"threshold": 0.25, "demo_length": 1, "q_source": "expert"}
 
 
-def _scripted(name: str, factory: Any, description: str, params: dict[str, Any] | None = None, version: int = 1) -> TeacherSpec:
-    """A built-in scripted teacher's spec (``params``: its factory's defaults, copied)."""
+def _scripted(name: str, factory: Any, description: str, params: dict[str, Any] | None = None, version: int = 1,
+              ranges: dict[str, tuple] | None = None) -> TeacherSpec:
+    """A built-in scripted teacher's spec (``params``: its factory's defaults, copied; ``ranges``: declared bounds)."""
     return TeacherSpec(name=name, factory=factory, family="scripted", description=description, version=version,
-                       params=dict(params or {}))
+                       params=dict(params or {}), param_ranges=dict(ranges or {}))
 
 
 SCRIPTED_TEACHERS: tuple[TeacherSpec, ...] = (
     _scripted("none", NoTeacher, "No teacher: the learner explores on its own (lower bound)."),
     _scripted("oracle", EarlyAdvisingOracle,
               "Perfect early-advising oracle (Torrey & Taylor 2013): expert demos and correct feedback until budgets run out.",
-              {"demo_length": 3}),
+              {"demo_length": 3}, ranges={"demo_length": (1, None)}),
     _scripted("oracle_importance", ImportanceAdvisingOracle,
               "Importance advising (Torrey & Taylor 2013): the oracle's advice only where the learner's Q-range I(s) exceeds a threshold.",
               _IMPORTANCE_DEFAULTS),
@@ -50,7 +51,8 @@ SCRIPTED_TEACHERS: tuple[TeacherSpec, ...] = (
               _IMPORTANCE_DEFAULTS),
     _scripted("huang", HuangTeacher,
               "Perfect feedback oracle modified by frequency, delay, strictness, bias and accuracy (after Huang et al. 2024).",
-              {"frequency": 0.5, "delay": 1, "strictness": 1.0, "bias": 0.2, "accuracy": 0.9}),
+              {"frequency": 0.5, "delay": 1, "strictness": 1.0, "bias": 0.2, "accuracy": 0.9},
+              ranges={"frequency": (0.0, 1.0), "delay": (0, None), "bias": (0.0, 1.0), "accuracy": (0.0, 1.0)}),
     *(_scripted(name, BPrefTeacher, description, {**_BPREF_DEFAULTS, **changes}) for name, description, changes in _BPREF_CRITICS),
     _scripted("persona", "hirlbench_teachers.persona:PersonaTeacher",
               "Human-like persona v2 (generates hirl-synth-v2): a new person per session from the population, or one by participant_seed.",
