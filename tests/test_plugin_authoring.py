@@ -311,3 +311,45 @@ def test_leaderboard_rows_are_grouped_by_parameters_and_show_them():
     teacher_rows = [r for r in rows if r["teacher"] == "huang"]
     assert len(teacher_rows) == 2 and sorted(r["n_sessions"] for r in teacher_rows) == [3, 3]
     assert sorted(r["teacher_params"] for r in teacher_rows) == ['{"delay": 1}', '{"delay": 2}']
+
+
+# -- metrics that see the steps ----------------------------------------------------------------
+
+
+def agreement(session):
+    """Share of same-state feedback pairs that agree in sign (NaN without steps or pairs)."""
+    import math
+
+    steps = session["steps"]
+    if steps is None:
+        return math.nan
+    fb = steps[steps["label"] == "feedback"]
+    same = agree = 0
+    for _, group in fb.groupby("state_key"):
+        values = group["feedback_value"].tolist()
+        for a in range(len(values)):
+            for b in range(a + 1, len(values)):
+                same += 1
+                agree += values[a] == values[b]
+    return agree / same if same else math.nan
+
+
+def test_a_session_input_metric_sees_the_steps_and_passes_check_metric():
+    from hirlbench import MetricSpec
+    from hirlbench.report.scoring import _metric_fns, _values
+    from hirlbench.testing import check_metric
+
+    spec = MetricSpec(name="feedback_agreement", fn=agreement, kind="downstream", higher_is_better=True,
+                      description="same-state feedback agreement", inputs="session")
+    check_metric(spec)
+    with pytest.raises(ContractError, match="inputs must be 'metrics' or 'session'"):
+        MetricSpec(name="x", fn=agreement, kind="downstream", higher_is_better=True, description="x", inputs="steps")
+
+    class _Reg:
+        def metrics_of(self, kind):
+            return [spec]
+
+    fn = _metric_fns(_Reg(), "downstream")["feedback_agreement"]
+    rows = [{"state_key": "a", "label": "feedback", "feedback_value": v} for v in (1, 1, -1)]
+    values = _values(fn, [{"metrics": {}, "steps": rows}, {"metrics": {}}])
+    assert values[0] == pytest.approx(1 / 3) and np.isnan(values[1])

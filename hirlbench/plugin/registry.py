@@ -274,6 +274,10 @@ class MetricSpec:
     ceiling: the leaderboard's rank-1 realism metric: callable or lazy string
         ``f(human_sessions, n_sim, *, n_splits, seed) -> {"estimate", "low", "high"}``, the score
         people reach against other people at a teacher's sample sizes (the human row's value).
+    inputs: downstream metrics only: ``"metrics"`` (default), ``fn(metrics)``; ``"session"``,
+        ``fn(session)`` with ``session = {"metrics", "trace", "steps"}`` (``steps``: the session's
+        step events as a DataFrame in the dataset row form, or None; :mod:`hirlbench.report.steps`).
+        Realism metrics always get session dicts, ``steps`` included where recorded.
     rank_confidence: the same metric: callable or lazy string ``f(teachers_sessions, human_sessions,
         *, n_resamples, seed) -> [{"rank_low", "rank_high", "p_rank"}, ...]`` per ranked teacher.
     """
@@ -295,9 +299,12 @@ class MetricSpec:
     figure: tuple[str, str] | None = None
     ceiling: Callable[..., dict] | str | None = None
     rank_confidence: Callable[..., list] | str | None = None
+    inputs: Literal["metrics", "session"] = "metrics"
 
     def __post_init__(self) -> None:
         _check_name("metric", self.name)
+        if self.inputs not in ("metrics", "session"):
+            raise SpecError(f"metric {self.name!r}: inputs must be 'metrics' or 'session', got {self.inputs!r}")
         _check_version("metric", self.name, self.version)
         if self.kind not in ("predictive", "downstream", "realism"):
             raise SpecError(

@@ -311,6 +311,23 @@ def _sample_sessions(k: int) -> list[dict]:
     return out
 
 
+def _with_steps(sessions: list[dict]) -> list[dict]:
+    """The sample sessions with a few step rows each in the dataset row form (``steps``)."""
+    out = []
+    for i, sess in enumerate(sessions):
+        rows = []
+        for t in range(12):
+            label = "feedback" if (t + i) % 3 == 0 else "demonstration" if (t + i) % 5 == 0 else "none"
+            rows.append({"participant_id": f"p{i}", "session_id": f"s{i}", "task": "reach", "episode": 0, "step": t + 1,
+                         "t_episode": float(t + 1), "t_session": float(t + 1), "state_key": f"{t % 4},0,0",
+                         "action": t % 6, "reward": -1.0, "cum_reward": -float(t + 1), "distance_to_goal": 0.1,
+                         "label": label, "feedback_value": (1 if t % 2 else -1) if label == "feedback" else None,
+                         "demo_id": f"d{t}" if label == "demonstration" else None, "cum_demo_steps": 0,
+                         "cum_feedback": 0, "demo_budget": 50, "feedback_budget": 75, "episode_success": False})
+        out.append({**sess, "steps": rows})
+    return out
+
+
 def check_learner(spec: LearnerSpec | str, seed: int = 0) -> None:
     """A learner (a spec or a registered name): builds from ``factory(rng=..., **params)``, meets the scalar contract, and teaches on a batched task."""
     import json
@@ -364,7 +381,8 @@ class _ProbeTeacher:
 
 def check_metric(spec: MetricSpec | str) -> None:
     """Check a metric: kind and direction declared, and its function returns a float on sample input
-    (downstream: ``fn(metrics)``; realism: ``fn(sim_sessions, human_sessions)``, equal sides
+    (downstream: ``fn(metrics)``, or ``fn(session)`` with ``inputs="session"``, on sessions with step
+    rows and on one without (``steps`` None); realism: ``fn(sim_sessions, human_sessions)``, equal sides
     giving no worse a value than different ones; predictive: ``fn(y_true, y_pred)``)."""
     spec = _spec("metrics", spec)
     what = f"metric {spec.name!r}"
@@ -375,7 +393,12 @@ def check_metric(spec: MetricSpec | str) -> None:
     fn = resolve(spec.fn)
     sessions = _sample_sessions(12)
     try:
-        if spec.kind == "downstream":
+        if spec.kind == "downstream" and getattr(spec, "inputs", "metrics") == "session":
+            from hirlbench.report.steps import session_view
+
+            with_steps = [session_view(s) for s in _with_steps(sessions)]
+            values = [fn(v) for v in with_steps] + [fn(session_view(sessions[0]))]  # and one without steps
+        elif spec.kind == "downstream":
             values = [fn(s["metrics"]) for s in sessions]
         elif spec.kind == "realism":
             same = fn(sessions, sessions)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import math
+import re
 from collections import Counter, defaultdict
 from pathlib import Path
 from typing import Any, Sequence
@@ -101,7 +102,7 @@ def plot_fig4(groups: list[Group], series: list[tuple], path: str | Path, regist
     fig = Figure(figsize=(max(8.0, 2.2 * len(tasks) + 4.0), 3.75 * n_rows), layout="constrained")
     axes = list(fig.subplots(n_rows, 2, squeeze=False).flat)
     panels = [
-        (ax, m.column_name, f"({chr(ord('a') + i)}) {m.figure[0]}", m.figure[1], m.binary)
+        (ax, m.column_name, f"({chr(ord('a') + i)}) {_PANEL_LETTER.sub('', m.figure[0], count=1)}", m.figure[1], m.binary)
         for i, (ax, m) in enumerate(zip(axes, metrics))
     ]
     for ax in axes[len(metrics):]:
@@ -130,10 +131,25 @@ def plot_fig4(groups: list[Group], series: list[tuple], path: str | Path, regist
 
     handles = [Patch(color=c, label=l) for _, l, c in entries]
     handles += [Patch(facecolor="grey", label="Done"), Patch(facecolor="grey", alpha=0.3, hatch="//", label="Time")]
-    fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 6), fontsize=8, frameon=False)
+    fig.legend(handles=handles, loc="outside lower center", ncols=legend_columns([h.get_label() for h in handles],
+               fig.get_figwidth()), fontsize=8, frameon=False)
     fig.suptitle("Simulated teachers vs human teachers (error bars: 95 % bootstrap CI)", fontsize=11)
     _savefig(fig, path)
     return path
+
+
+#: a panel letter a metric's own figure title may start with ("(e) ..."): the figure numbers panels itself
+_PANEL_LETTER = re.compile(r"^\s*\([a-z]\)\s*")
+
+
+def legend_columns(labels: Sequence[str], width_in: float, fontsize: float = 8.0) -> int:
+    """Legend columns that fit ``width_in`` inches: each as wide as the longest label plus its patch.
+
+    (About 0.6 em per character; a column also holds the patch, its gap and the column spacing.)
+    """
+    longest = max((len(label) for label in labels), default=1)
+    column_in = (0.6 * longest + 4.5) * fontsize / 72.0
+    return max(1, min(len(labels), int(width_in // column_in)))
 
 
 def _get(row: dict | None, column: str) -> float:

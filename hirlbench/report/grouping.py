@@ -77,7 +77,7 @@ def _by_key(records: Iterable[dict]) -> list[dict]:
 
 
 #: what the metrics read of a session record (docs/metrics-and-leaderboard.md): the leaderboard keeps only these
-SESSION_FIELDS = ("metrics", "trace", "fold", "key")
+SESSION_FIELDS = ("metrics", "trace", "fold", "key", "steps")  # steps: step rows, where a record carries them
 
 
 @dataclass

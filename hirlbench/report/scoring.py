@@ -12,6 +12,7 @@ from hirlbench.plugin.registry import resolve
 from hirlbench.run.records import json_number
 from hirlbench.report.stats import bootstrap_ci, bootstrap_ci_two_sample, fisher_success, mann_whitney
 from hirlbench.report.grouping import HUMAN, Group, default_registry, group_sessions
+from hirlbench.report.steps import SessionInput, session_view
 def _num(x: Any) -> float | None:
     """A leaderboard number: 6 significant digits, None where undefined."""
     return json_number(x, significant=6)
@@ -20,7 +21,8 @@ def _num(x: Any) -> float | None:
 
 
 def _metric_fns(registry: Any, kind: str) -> dict[str, Callable[..., float]]:
-    return {spec.name: resolve(spec.fn) for spec in registry.metrics_of(kind)}
+    return {spec.name: SessionInput(resolve(spec.fn)) if getattr(spec, "inputs", "metrics") == "session" else resolve(spec.fn)
+            for spec in registry.metrics_of(kind)}
 
 
 def downstream_columns(registry: Any) -> list[tuple[str, str]]:
@@ -34,6 +36,8 @@ def _human_tests(registry: Any) -> list[tuple[str, str, str]]:
 
 
 def _values(fn: Callable[[dict], float], sessions: Sequence[dict]) -> np.ndarray:
+    if getattr(fn, "session_input", False):  # MetricSpec(inputs="session"): the whole session, steps included
+        return np.array([fn.fn(session_view(s)) for s in sessions], dtype=float)
     return np.array([fn(s.get("metrics") or {}) for s in sessions], dtype=float)
 
 
