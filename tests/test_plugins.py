@@ -295,3 +295,50 @@ def test_example_learner_installs_lists_and_runs_with_learner_on_both_backends(t
         assert len(sessions) == 2
         assert all(r["learner"]["name"] == "epsilon_critic" and r["learner"]["params"]["epsilon"] == 0.1 for r in sessions)
         assert all(r["metrics"]["demo_steps"] > 0 for r in sessions)
+
+
+def _own_tests(example: Path, expect: str) -> None:
+    out = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(example / "tests")],
+                         capture_output=True, text=True, timeout=900,
+                         env={**os.environ, "PYTHONPATH": os.pathsep.join([str(example), os.environ.get("PYTHONPATH", "")])})
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-2000:]
+    assert expect in out.stdout
+
+
+def test_example_task_passes_its_tests_installs_and_runs_on_both_backends(tmp_path):
+    """The outside task (hirlbench_panda.grid_task): its own tests, pip, list, a run per backend."""
+    example = REPO / "plugins/examples/hirlbench-example-task"
+    _own_tests(example, "2 passed")
+    target = tmp_path / "site"
+    pip = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--quiet", "--target", str(target),
+                          str(example)], capture_output=True, text=True, timeout=600)
+    assert pip.returncode == 0, pip.stderr
+    env = {"PYTHONPATH": os.pathsep.join([str(target), os.environ.get("PYTHONPATH", "")])}
+    rows = {r["name"]: r for r in json.loads(_cli("list", "tasks", "--json", env=env).stdout)}
+    assert rows["two_shelves"]["plugin"] == "example_task" and rows["two_shelves"]["backends"] == ["pybullet", "kinematic"]
+    for backend in ("pybullet", "kinematic"):
+        folder = tmp_path / backend
+        run = _cli("run", "--teacher", "oracle", "--tasks", "two_shelves", "--sessions", "2", "--backend", backend,
+                   "--out", str(folder), env=env)
+        assert run.returncode == 0, run.stderr[-2000:]
+        sessions = [json.loads(x) for x in (folder / "records.jsonl").read_text().splitlines() if '"kind": "session"' in x]
+        assert len(sessions) == 2 and all(r["task"]["name"] == "two_shelves" for r in sessions)
+        assert "No human reference" in (folder / "leaderboard.md").read_text()
+
+
+def test_example_metric_passes_its_tests_and_becomes_a_leaderboard_column(tmp_path):
+    example = REPO / "plugins/examples/hirlbench-example-metric"
+    _own_tests(example, "2 passed")
+    target = tmp_path / "site"
+    pip = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--quiet", "--target", str(target),
+                          str(example)], capture_output=True, text=True, timeout=600)
+    assert pip.returncode == 0, pip.stderr
+    env = {"PYTHONPATH": os.pathsep.join([str(target), os.environ.get("PYTHONPATH", "")])}
+    run = _cli("run", "--teacher", "huang", "--tasks", "reach", "--sessions", "3", "--backend", "kinematic",
+               "--out", str(tmp_path / "run"), env=env)
+    assert run.returncode == 0, run.stderr[-2000:]
+    rows = json.loads((tmp_path / "run" / "leaderboard.json").read_text())
+    huang = next(r for r in rows if r["teacher"] == "huang")
+    assert 0.0 <= huang["positive_share"] <= 1.0
+    assert huang["feedback_agreement"] is None  # simulated records carry no step rows yet: NaN, shown empty
+    assert "positive share" in (tmp_path / "run" / "leaderboard.md").read_text()
