@@ -318,7 +318,7 @@ def _with_steps(sessions: list[dict]) -> list[dict]:
         rows = []
         for t in range(12):
             label = "feedback" if (t + i) % 3 == 0 else "demonstration" if (t + i) % 5 == 0 else "none"
-            rows.append({"participant_id": f"p{i}", "session_id": f"s{i}", "task": "reach", "episode": 0, "step": t + 1,
+            rows.append({"participant_id": f"p{i}", "session_id": f"s{i}", "task": "sample_task", "episode": 0, "step": t + 1,
                          "t_episode": float(t + 1), "t_session": float(t + 1), "state_key": f"{t % 4},0,0",
                          "action": t % 6, "reward": -1.0, "cum_reward": -float(t + 1), "distance_to_goal": 0.1,
                          "label": label, "feedback_value": (1 if t % 2 else -1) if label == "feedback" else None,
