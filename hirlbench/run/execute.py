@@ -266,7 +266,8 @@ def run_benchmark(config: RunConfig, progress: Progress | None = None, *, leader
     tasks = list(config.tasks)
     task_versions = {t: reg.task(t).version for t in tasks}
     dataset = open_dataset(config.dataset)
-    check_coverage(dataset.name, dataset.frame, tasks, [reg.teacher(t) for t in config.teachers])
+    uncovered = check_coverage(dataset.name, dataset.frame, tasks, [reg.teacher(t) for t in config.teachers])
+    covered = [t for t in tasks if t not in uncovered]  # tasks with human sessions (steps, likelihood)
     store = RecordStore(out)
     if config.resume:
         check_resume(store, config.seed, dataset.sha256)
@@ -287,9 +288,9 @@ def run_benchmark(config: RunConfig, progress: Progress | None = None, *, leader
         done = store.keys()
         first = _human_records(dataset, tasks, task_versions, data.folds, config.seed, done)
         if config.steps:
-            for rec in first:
+            for rec in (r for r in first if r["task"]["name"] in covered):
                 write_human_steps(out, rec["key"], dataset.frame[dataset.frame["task"] == rec["task"]["name"]])
-        likely = likelihood_records(plans, dataset, data.folds, ctx.content, tasks, task_versions, config.seed, done,
+        likely = likelihood_records(plans, dataset, data.folds, ctx.content, covered, task_versions, config.seed, done,
                                     notes)
         store.add_chunk(first + [rec for rec in predictive if rec["key"] not in done] + likely)  # one part
         size = KINEMATIC_CHUNK if all(reg.task(t).batched(config.backend) for t in tasks) else CHUNK
