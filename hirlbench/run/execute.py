@@ -24,6 +24,8 @@ from dataclasses import dataclass, field, replace
 from typing import Any, Iterator, Protocol, Sequence
 
 from hirlbench.errors import PluginError
+from hirlbench.run.coverage import check_coverage
+from hirlbench.run.resume import check_resume_params
 from hirlbench.run.config import RunConfig, RunConfigError, check_config, check_scheduler, default_jobs, machine_cores
 from hirlbench.run.keys import SessionKey, human_key, session_seed
 from hirlbench.run.outdir import FolderLock, check_output_folder, claim
@@ -103,7 +105,7 @@ def run_chunk(plan: TeacherPlan, task: str, indices: Sequence[int], ctx: RunCont
     ids = [f"{plan.name}-{task}-{i:04d}" for i in indices]
     fold = indices[0] % ctx.folds if len(indices) else 0
     assert all(i % ctx.folds == fold for i in indices), "a chunk holds sessions of one fold"
-    content = ctx.content[fold][task]
+    content = ctx.content[fold].get(task)  # None: the dataset does not cover the task (run.coverage)
     extra = {"content_policy": content}
     source = _teacher_source(plan, content, ctx)
     started = time.perf_counter()
@@ -264,6 +266,8 @@ def run_benchmark(config: RunConfig, progress: Progress | None = None, *, leader
     tasks = list(config.tasks)
     task_versions = {t: reg.task(t).version for t in tasks}
     dataset = open_dataset(config.dataset)
+    uncovered = check_coverage(dataset.name, dataset.frame, tasks, [reg.teacher(t) for t in config.teachers])
+    covered = [t for t in tasks if t not in uncovered]  # tasks with human sessions (steps, likelihood)
     store = RecordStore(out)
     if config.resume:
         check_resume(store, config.seed, dataset.sha256)
@@ -278,6 +282,8 @@ def run_benchmark(config: RunConfig, progress: Progress | None = None, *, leader
     plans, predictive = plan_teachers(config, dataset, data, n_jobs=jobs, notes=notes)
     ctx = run_context(config, dataset, data, task_versions)
     learners = plan_learners(config)
+    if config.resume:
+        check_resume_params(str(store.folder), store.iter_records(), plans, learners)
 
     with FolderLock(out):  # from here on the folder is written; nothing above wrote anything
         claim(out)
@@ -287,9 +293,9 @@ def run_benchmark(config: RunConfig, progress: Progress | None = None, *, leader
         done = store.keys()
         first = _human_records(dataset, tasks, task_versions, data.folds, config.seed, done)
         if config.steps:
-            for rec in first:
+            for rec in (r for r in first if r["task"]["name"] in covered):
                 write_human_steps(out, rec["key"], dataset.frame[dataset.frame["task"] == rec["task"]["name"]])
-        likely = likelihood_records(plans, dataset, data.folds, ctx.content, tasks, task_versions, config.seed, done,
+        likely = likelihood_records(plans, dataset, data.folds, ctx.content, covered, task_versions, config.seed, done,
                                     notes)
         store.add_chunk(first + [rec for rec in predictive if rec["key"] not in done] + likely)  # one part
         size = KINEMATIC_CHUNK if all(reg.task(t).batched(config.backend) for t in tasks) else CHUNK
