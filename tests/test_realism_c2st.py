@@ -148,3 +148,18 @@ def test_check_teacher_checks_the_stated_distribution():
 
     with pytest.raises(ContractError, match="sum to 1"):
         check_teacher(TeacherSpec(name="wrong_dist", factory=Wrong, family="scripted", description="x"), task="reach")
+
+
+def test_a_session_with_feedback_and_no_demonstration_has_one_event_per_feedback():
+    """Regression: a feedback-only session (huang's) indexed an empty demonstration-run table."""
+    from hirlbench.data.catalog import open_dataset
+    from hirlbench.data.events import event_table
+
+    frame = open_dataset(None).frame
+    both = frame.groupby("session_id")["label"].agg(lambda x: {"feedback", "demonstration"} <= set(x))
+    rows = frame[frame["session_id"] == both[both].index[0]].copy()
+    rows.loc[rows["label"] == "demonstration", ["label", "demo_id"]] = ["none", None]
+    n_fb = int((rows["label"] == "feedback").sum())
+    assert n_fb > 0
+    table = event_table(rows, None)
+    assert len(table) == n_fb and set(table["label"]) == {2.0} and (table["demo_length"] == 0).all()

@@ -195,6 +195,8 @@ def pilot(
     else:
         config = _config(reg, task, out, pace, time_limit, 150, feedback_budget, learner, seed, None, 300.0, credit,
                          practice_moves, max(participants, 4))
+    from hirlbench.errors import OutputFolderError
+
     if out.exists() and any(out.iterdir()):
         fail(f"--out {str(out)!r} is not empty; the pilot records into a new folder")
     try:

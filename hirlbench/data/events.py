@@ -90,8 +90,10 @@ def event_table(rows: pd.DataFrame, optimal: Mapping[str, frozenset[int]] | None
     starts = is_demo & (new_sess | np.r_[True, demo[1:] != demo[:-1]])
     # demonstration runs: length and good moves of each, read at its first row
     run = np.cumsum(starts) - 1
-    run_len = np.bincount(run[is_demo], minlength=int(starts.sum()))
-    run_good = np.bincount(run[is_demo], weights=np.nan_to_num(good[is_demo]), minlength=int(starts.sum()))
+    # (at least one bin: a session of feedback only indexes bin 0, masked out, in the features below)
+    runs = max(int(starts.sum()), 1)
+    run_len = np.bincount(run[is_demo], minlength=runs)
+    run_good = np.bincount(run[is_demo], weights=np.nan_to_num(good[is_demo]), minlength=runs)
     # recent history within the session
     lo = np.maximum(first[sess], idx - RECENT)
     cg = np.r_[0.0, np.cumsum(np.nan_to_num(good))]
