@@ -58,7 +58,7 @@ def test_run_writes_records_leaderboard_and_figures(reference):
         for field in ("schema_version", "hirlbench_version", "packages", "key", "run"):
             assert field in rec, (field, rec["key"])
     session = next(r for r in records if r["kind"] == "session" and r["teacher"]["name"] == "logistic")
-    assert session["teacher"]["decision"] == "argmax" and session["backend"] == "kinematic"
+    assert session["teacher"]["decision"] == "sample" and session["backend"] == "kinematic"
     assert session["task"]["geometry"] and session["session_config"]["learner"]["gamma"] == 0.9
     board = json.loads((out / "leaderboard.json").read_text())
     assert {"teacher", "task", "realism", "success_rate"} <= set(board[0])

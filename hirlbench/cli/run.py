@@ -26,7 +26,7 @@ def run(
     sessions: int = typer.Option(30, "--sessions", min=1, help="Sessions per teacher and task."),
     seed: int = typer.Option(0, "--seed", min=0, help="Root seed (same seed, same numbers, whatever --jobs)."),
     dataset: Optional[str] = typer.Option(None, "--dataset", help="Dataset name or file (default: the bundled hirl-synth-v2)."),
-    decision: List[str] = typer.Option(["argmax"], "--decision", metavar="<argmax|sample>[,...]", help="Learned teachers: argmax (the paper's) or sample; repeatable, or a comma list (argmax,sample) for both."),
+    decision: List[str] = typer.Option(["sample"], "--decision", metavar="<argmax|sample>[,...]", help="Learned teachers: sample (default: a label drawn from the calibrated probabilities) or argmax (the paper's); repeatable, or a comma list (argmax,sample) for both."),
     params_files: List[Path] = typer.Option([], "--params", help="JSON params file: a `hirlbench tune` result (for the teacher it names), {\"TEACHER\": {...}} per teacher, or a plain mapping (for every --teacher); repeatable, later files win (docs/plugin-hooks.md)."),
     param: List[str] = typer.Option([], "--param", metavar="TEACHER.NAME=VALUE", help="Set one teacher parameter, typed by its declared default (repeatable; wins over --params; `hirlbench list teachers --json` lists them)."),
     learner_param: List[str] = typer.Option([], "--learner-param", metavar="LEARNER.NAME=VALUE", help="Set one learner parameter (repeatable; `hirlbench list learners --json`)."),

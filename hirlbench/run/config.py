@@ -55,7 +55,7 @@ class RunConfig:
     seed: int = 0
     dataset: str | None = None
     #: learned teachers' decision modes, in order: "argmax", "sample" or both (a comma list is read too)
-    decision: str | Sequence[str] = "argmax"
+    decision: str | Sequence[str] = "sample"
     params: dict[str, dict] = field(default_factory=dict)  #: teacher -> estimator/teacher params
     backend: str = "pybullet"
     jobs: int | None = 1  #: worker processes (fold fits and sessions); None: :func:`default_jobs`
