@@ -471,24 +471,10 @@ def generator_record(
     # rows inside a demonstration carry p_demonstration 1 (the teacher is not asked there)
     P_test = P[test] / P[test].sum(axis=1, keepdims=True)
     participants = frame["participant_id"].astype(str)
-    return {
-        "kind": "predictive",
-        "teacher": "generator",
-        "reference": "generator ceiling (synthetic data only)",
-        "teacher_version": None,
-        "plugin": None,
-        "params": {"rule": "argmax(p * w), w per fold", "w": [round(float(v), 4) for v in weights]},
-        "protocol": protocol,
-        "seed": seed,
-        **_split_sizes(splits, test, participants, protocol),
-        **scores(y[test], np.concatenate(preds)),
-        **probability_scores(P_test, y[test]),
-        "feature_importances": None,
-        "sampler_fallback": [],
-        "fit_seconds": 0.0,
-        "dataset": data.name,
-        "dataset_sha256": data.sha256,
-    }
+    return _reference_record(
+        "generator", "generator ceiling (synthetic data only)",
+        {"rule": "argmax(p * w), w per fold", "w": [round(float(v), 4) for v in weights]},
+        data, protocol, seed, splits, test, participants, y[test], np.concatenate(preds), P_test)
 
 
 def constant_rate_record(dataset: Dataset | pd.DataFrame, protocol: str, seed: int, folds: int = DEFAULT_FOLDS) -> dict:
@@ -510,19 +496,28 @@ def constant_rate_record(dataset: Dataset | pd.DataFrame, protocol: str, seed: i
         preds.append(np.full(len(test), int(np.argmax(p))))
     test = np.concatenate(tests)
     participants = frame["participant_id"].astype(str)
+    return _reference_record(
+        "constant_rate", "constant rate baseline (training folds' label shares)",
+        {"rule": "P = training label shares, per fold", "shares": [[round(float(v), 4) for v in p] for p in shares]},
+        data, protocol, seed, splits, test, participants, y[test], np.concatenate(preds), np.concatenate(probas))
+
+
+def _reference_record(name: str, reference: str, params: dict, data: Dataset, protocol: str, seed: int, splits: list,
+                      test: np.ndarray, participants: pd.Series, y_test: np.ndarray, y_pred: np.ndarray,
+                      proba: np.ndarray) -> dict:
+    """A reference row's predictive record (the generator, the constant rate): scored like a model's."""
     return {
         "kind": "predictive",
-        "teacher": "constant_rate",
-        "reference": "constant rate baseline (training folds' label shares)",
+        "teacher": name,
+        "reference": reference,
         "teacher_version": None,
         "plugin": None,
-        "params": {"rule": "P = training label shares, per fold",
-                   "shares": [[round(float(v), 4) for v in p] for p in shares]},
+        "params": params,
         "protocol": protocol,
         "seed": seed,
         **_split_sizes(splits, test, participants, protocol),
-        **scores(y[test], np.concatenate(preds)),
-        **probability_scores(np.concatenate(probas), y[test]),
+        **scores(y_test, y_pred),
+        **probability_scores(proba, y_test),
         "feature_importances": None,
         "sampler_fallback": [],
         "fit_seconds": 0.0,
