@@ -45,3 +45,30 @@ class PluginError(HirlbenchError):
 
 class SchedulerError(HirlbenchError):
     """A Dask scheduler address that is malformed or does not answer."""
+
+
+#: errno names of faults of the machine (space, quota, size limit, device), not of the request: exit code 1
+FAULT_ERRNOS = frozenset({"ENOSPC", "EDQUOT", "EFBIG", "EIO", "ENOMEM", "EMFILE", "ENFILE", "EROFS"})
+
+
+def os_error_sentence(exc: OSError, command: str = "") -> tuple[str, int]:
+    """(one sentence, exit code) for an ``OSError`` that reached the command line.
+
+    A fault of the machine (disk full, quota, file-size limit, I/O error: :data:`FAULT_ERRNOS`)
+    exits 1 and says how to continue (``run``: ``--resume``); anything else (a missing folder, a
+    permission, a name that is taken) is a mistaken path: exit 2, like every other mistake.
+    Writes are atomic (temp file + rename), so either way nothing was left half-written.
+    """
+    import errno as errno_mod
+    import os
+
+    name = errno_mod.errorcode.get(exc.errno or 0, "")
+    what = exc.strerror or type(exc).__name__
+    path = exc.filename if exc.filename is not None else None
+    where = f" {os.fsdecode(path)!r}" if path is not None else ""
+    if name in FAULT_ERRNOS:
+        then = ("free space (or raise the limit) and rerun with --resume to continue from the finished records"
+                if command == "run" else "free space (or raise the limit) and run the command again")
+        return f"cannot write{where}: {what} ({name}); nothing was left half-written — {then}", 1
+    second = f" and {os.fsdecode(exc.filename2)!r}" if getattr(exc, "filename2", None) else ""
+    return f"cannot use{where}{second}: {what}" + (f" ({name})" if name else "") + "; check the path and its permissions", 2

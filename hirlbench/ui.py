@@ -71,3 +71,29 @@ def quiet_stdout():
     finally:
         os.dup2(saved, 1)
         os.close(saved)
+
+
+@contextlib.contextmanager
+def stdout_to_stderr(active: bool = True):
+    """While the block runs, what is printed to stdout (Python's or a C library's, fd 1) goes to stderr.
+
+    ``run --json`` wraps the run in it, so a plugin that prints cannot corrupt the JSON object
+    printed on stdout afterwards. ``active=False``: a no-op.
+    """
+    if not active:
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(1)
+    old = sys.stdout
+    try:
+        os.dup2(2, 1)
+        sys.stdout = sys.stderr
+        yield
+    finally:
+        try:
+            sys.stderr.flush()
+        finally:
+            sys.stdout = old
+            os.dup2(saved, 1)
+            os.close(saved)

@@ -529,8 +529,9 @@ def test_a_resumed_run_retries_the_failed_sessions(hb, tmp_path, bad_plugin_regi
     out = tmp_path / "run"
     code, _out, _err = hb("run", "--teacher", "raises_third", *BASE, "--out", out)
     assert code == 1
-    monkeypatch.setattr(RaisesOnThirdCall, "decide", lambda self, ctx: None)  # the plugin got fixed
-    code, _out, err = hb("run", "--teacher", "raises_third", *BASE, "--out", out, "--resume")
+    monkeypatch.setattr(RaisesOnThirdCall, "decide", lambda self, ctx: None)  # the plugin got fixed (in this process:
+    code, _out, err = hb("run", "--teacher", "raises_third", *BASE, "--out", out, "--resume",  # a child would import the old one)
+                         "--plugin-isolation", "none")
     assert code == 0, err
     kinds = [r["kind"] for r in RecordStore(out).read() if r["key"].startswith("session|")]
     assert kinds == ["session", "session"]

@@ -66,7 +66,15 @@ def main() -> None:
         err_console.print(f"[bold red]error:[/] {message}{where}", highlight=False, soft_wrap=True)
         sys.exit(exc.exit_code)
     except (KeyboardInterrupt, typer.Abort):
-        err_console.print("interrupted; finished records are kept, rerun with --resume to continue")
-        sys.exit(130)
+        code = 130
+    except OSError as exc:  # disk full, a file-size limit, a path that cannot be used: one sentence
+        from hirlbench.errors import os_error_sentence
+
+        message, exit_code = os_error_sentence(exc, sys.argv[1] if len(sys.argv) > 1 else "")
+        err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+        sys.exit(exit_code)
+    if code == 130:  # typer turns a KeyboardInterrupt into the return value 130, silently
+        err_console.print("interrupted; the previous results are unchanged and finished records are kept, "
+                          "rerun with --resume to continue", highlight=False)
     sys.exit(code if isinstance(code, int) else 0)
 

@@ -7,7 +7,7 @@ from typing import List, Optional
 
 import typer
 
-from hirlbench.ui import console, progress
+from hirlbench.ui import console, fail, progress, registry
 
 
 def bench(
@@ -24,6 +24,13 @@ def bench(
     """Measure the speed ratios (loop overhead, decision, kinematic, parallel, sessions/hour) and what limits each."""
     from hirlbench.tools.bench import run_bench
 
+    reg = registry()
+    if task is not None:
+        reg.task(task)  # an unknown name raises with a suggestion, whatever else was asked
+    for name in teacher:
+        reg.teacher(name)
+    if (task is not None or teacher) and not (throughput or scaling):
+        fail("--task and --teacher choose what --throughput or --scaling measure; add one of them, or leave them out")
     if throughput or scaling:
         _task_throughput(task, teacher, sessions, batch_size, throughput=throughput, scaling=scaling, as_json=as_json,
                          vectorised_only=vectorised_only)

@@ -16,6 +16,7 @@ import typer
 from hirlbench.plugin.manager import get_registry
 from hirlbench.plugin.registry import KINDS
 from hirlbench.run.config import EXECUTORS, FIT_ROWS
+from hirlbench.sim.isolation import ISOLATION_MODES
 from hirlbench.sim.teaching import DECISION_MODES
 
 
@@ -29,6 +30,8 @@ Decision = _enum("Decision", DECISION_MODES)
 Executor = _enum("Executor", EXECUTORS)
 #: ``--fit-rows``: which rows a deployed model is fitted on
 FitRows = _enum("FitRows", FIT_ROWS)
+#: ``--plugin-isolation``: which plugin teachers run in a child process (hirlbench.sim.isolation)
+PluginIsolation = _enum("PluginIsolation", ISOLATION_MODES)
 
 
 #: :data:`hirlbench.fit.evaluate.PROTOCOLS`, written out so that building the command line does not

@@ -111,7 +111,7 @@ def validate(
 
 def generate(
     out: Path = typer.Option(..., "--out", help="Output folder (created; existing files are replaced atomically)."),
-    participants: int = typer.Option(30, "--participants", min=1, help="Number of persona participants."),
+    participants: int = typer.Option(30, "--participants", min=1, max=1_000_000, help="Number of persona participants."),
     seed: int = typer.Option(0, "--seed", min=0, help="Root seed; the same seed gives a byte-identical data file."),
     tasks: Optional[str] = typer.Option(None, "--tasks", metavar="TASK[,TASK...]", help=tasks_help()),
     backend: Backend = typer.Option(default_backend(), "--backend", help="The tasks' simulator."),

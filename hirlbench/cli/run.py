@@ -9,10 +9,10 @@ from typing import Any, List, Optional
 import typer
 
 from hirlbench.cli.choices import (
-    Backend, Decision, Executor, FitRows, default_backend, split_choices, split_tasks, tasks_help,
+    Backend, Decision, Executor, FitRows, PluginIsolation, default_backend, split_choices, split_tasks, tasks_help,
 )
 from hirlbench.sim.guard import DEFAULT_DECISION_TIME_LIMIT_S
-from hirlbench.ui import console, err_console, fail, progress, registry
+from hirlbench.ui import console, err_console, fail, progress, registry, stdout_to_stderr
 
 
 def run(
@@ -22,7 +22,7 @@ def run(
     learner: List[str] = typer.Option([], "--learner", "-l", help="Learner every teacher teaches (repeatable; default: the first registered learner, `hirlbench list learners`)."),
     all_learners: bool = typer.Option(False, "--all-learners", help="Every registered learner."),
     tasks: Optional[str] = typer.Option(None, "--tasks", metavar="TASK[,TASK...]", help=tasks_help()),
-    sessions: int = typer.Option(30, "--sessions", min=1, help="Sessions per teacher and task."),
+    sessions: int = typer.Option(30, "--sessions", min=1, max=10**12, help="Sessions per teacher and task."),
     seed: int = typer.Option(0, "--seed", min=0, help="Root seed (same seed, same numbers, whatever --jobs)."),
     dataset: Optional[str] = typer.Option(None, "--dataset", help="Dataset name or file (default: the bundled hirl-synth-v2)."),
     decision: List[str] = typer.Option(["argmax"], "--decision", metavar="<argmax|sample>[,...]", help="Learned teachers: argmax (the paper's) or sample; repeatable, or a comma list (argmax,sample) for both."),
@@ -40,6 +40,8 @@ def run(
     decision_time_limit: float = typer.Option(DEFAULT_DECISION_TIME_LIMIT_S, "--decision-time-limit", min=0.001,
                                               help="Seconds one teacher decision may take before that teacher's session fails."),
     as_json: bool = typer.Option(False, "--json", help="Print the run's summary and leaderboard rows as one JSON object (tables are not printed)."),
+    plugin_isolation: PluginIsolation = typer.Option(PluginIsolation.auto, "--plugin-isolation",
+                                                     help="Run plugin teachers in a child process that is killed past the time limit and cannot end the run: auto (plugins not built in), process (every plugin), none."),
 ) -> None:
     """The main job: fit, deploy, score; records, leaderboard and figures in --out.
 
@@ -71,10 +73,11 @@ def run(
         decision=split_choices(decision, Decision, "--decision"), params=_params(params_files, names),
         backend=backend.value, jobs=jobs, executor=executor.value, scheduler=scheduler, out=out, resume=resume,
         compiled=not no_compile, folds=folds, fit_rows=fit_rows.value, force=force,
-        decision_time_limit_s=decision_time_limit, learners=learners,
+        decision_time_limit_s=decision_time_limit, learners=learners, plugin_isolation=plugin_isolation.value,
     )
     with progress() as bar:
-        result = run_benchmark(config, _Bar(bar))
+        with stdout_to_stderr(as_json):  # a plugin's prints never reach the JSON on stdout
+            result = run_benchmark(config, _Bar(bar))
     report = leaderboard_report(result.leaderboard)
     if as_json:
         print(json.dumps({**result.as_dict(), "leaderboard": report}, indent=2, default=str))

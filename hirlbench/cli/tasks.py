@@ -12,7 +12,7 @@ from hirlbench.ui import console, err_console, progress, registry
 
 def check(
     task: List[str] = typer.Argument(None, help="Tasks to check (default: every registered task)."),
-    moves: int = typer.Option(2000, "--moves", min=1, help="Random moves per check."),
+    moves: int = typer.Option(2000, "--moves", min=1, max=10_000_000, help="Random moves per check."),
     seed: int = typer.Option(0, "--seed", min=0, help="Seed of the random moves."),
     as_json: bool = typer.Option(False, "--json", help="Print the rows as a JSON list."),
 ) -> None:

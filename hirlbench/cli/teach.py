@@ -64,6 +64,13 @@ def teach(
             check_participant_id(participant)
         except Refused as exc:
             fail(f"--participant {participant!r}: {exc}")
+    from hirlbench.errors import OutputFolderError
+    from hirlbench.run.outdir import check_output_folder
+
+    try:  # a file, a dangling link, a read-only place: one sentence before the server starts (as run, generate, tune)
+        check_output_folder(out, force=True)
+    except OutputFolderError as exc:
+        fail(str(exc))
     loopback = _is_loopback(host)
     if token is not None and len(token) < 16:
         fail("--token must be at least 16 characters")

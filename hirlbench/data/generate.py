@@ -8,6 +8,8 @@ data file, whatever the number of workers.
 from __future__ import annotations
 
 import json
+import os
+import shutil
 import platform
 import time
 from dataclasses import dataclass
@@ -18,6 +20,7 @@ import numpy as np
 import pandas as pd
 
 DATA_FILE = "sessions.parquet"
+STAGE_NAME = ".hirlbench-generate"  #: where `dataset generate` writes before it moves the files into --out
 
 
 @dataclass(frozen=True)
@@ -160,7 +163,28 @@ def generate(
     personas = {p["participant_id"]: p for _, p in results}
     validate(frame, source="generated dataset", known_tasks=tasks)
     out.mkdir(parents=True, exist_ok=True)
-    data_path = out / DATA_FILE
+    stage = out / STAGE_NAME  # every file is written here first, then moved into place: never a data file without its card
+    if stage.exists():
+        shutil.rmtree(stage)
+    stage.mkdir()
+    try:
+        card = _write_dataset(frame, stage, out, reg, tasks, teacher, default_teacher, participants, seed, backend,
+                              rows_per_move, name, personas, started)
+        for file in (DATA_FILE, "datacard.json", "datacard.md", "SHA256SUMS"):
+            os.replace(stage / file, out / file)  # renames need no space: once written, all of them land
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+    return card
+
+
+def _write_dataset(frame, stage: Path, out: Path, reg, tasks, teacher, default_teacher, participants, seed, backend,
+                   rows_per_move, name, personas, started) -> dict:
+    """Write the data file, its datacards and checksums into ``stage``; the datacard."""
+    from hirlbench.data.io import sha256_file, write_table
+    from hirlbench.data.summary import summarize
+    from hirlbench.run.records import atomic_write_text, jsonable
+
+    data_path = stage / DATA_FILE
     write_table(frame, data_path)
     digest = sha256_file(data_path)
     from hirlbench.data.judge import optimal_moves
@@ -195,9 +219,9 @@ def generate(
         "summary": stats,
         "personas": list(personas.values()),
     }
-    atomic_write_text(out / "datacard.json", json.dumps(card, indent=2, sort_keys=True, default=jsonable) + "\n")
-    atomic_write_text(out / "datacard.md", datacard_markdown(card))
-    atomic_write_text(out / "SHA256SUMS", f"{digest}  {DATA_FILE}\n")
+    atomic_write_text(stage / "datacard.json", json.dumps(card, indent=2, sort_keys=True, default=jsonable) + "\n")
+    atomic_write_text(stage / "datacard.md", datacard_markdown(card))
+    atomic_write_text(stage / "SHA256SUMS", f"{digest}  {DATA_FILE}\n")
     return card
 
 

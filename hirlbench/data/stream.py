@@ -85,13 +85,15 @@ def validate_file(
 
     def check(block: pd.DataFrame) -> None:
         nonlocal base
-        ids = block[SESSION].astype("str")
-        if finished.intersection(ids.unique()):
-            raise _NotContiguous()
         if numbering == "csv":
             span = f"rows of lines {base + 2:,}-{base + len(block) + 1:,}"
         else:
             span = f"rows of rows {base:,}-{base + len(block) - 1:,}"
+        if SESSION not in block.columns:  # the schema check names the missing column (issue 25: was a KeyError)
+            validate_block(block, str(p), known, numbering=numbering, offset=base, span=span)
+        ids = block[SESSION].astype("str")
+        if finished.intersection(ids.unique()):
+            raise _NotContiguous()
         typed = validate_block(block, str(p), known, numbering=numbering, offset=base, span=span)
         stats["rows"] += len(typed)
         stats["blocks"] += 1

@@ -315,6 +315,11 @@ def fit_and_score(
     splits = fold_splits(frame, protocol, seed, folds)
     X = compute_features(frame) if features is None else features
     y = label_codes(frame)
+    present = sorted({LABELS[int(c)] for c in np.unique(y)})
+    if len(present) < 2:  # every model scores the same trivial macro-F1: nothing is measured
+        raise EvaluationError(
+            f"dataset {data.name!r} has only {', '.join(map(repr, present)) or 'no'} labels; predicting teaching "
+            "decisions needs at least two of 'none', 'demonstration' and 'feedback'")
     participants = frame["participant_id"].astype(str)
     built = []
     for train, test in splits:

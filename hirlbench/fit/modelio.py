@@ -83,10 +83,56 @@ def _refused(data: bytes, trusted: set[str]) -> list[str]:
     return [t for t in sio.get_untrusted_types(data=data) if not _is_allowed_class(t, trusted)]
 
 
-def load_model(path: str | Path, trusted: Iterable[str] = ()) -> Any:
+#: what a model file may inflate to, in all (a fitted layered_rf is ~0.1 GB) — ``load_model(max_bytes=)``
+MAX_MODEL_BYTES = 2 * 1024**3
+#: an entry that inflates more than this many times over is a zip bomb (deflate's limit is ~1032x) once it is large
+MAX_RATIO = 200
+_RATIO_FROM_BYTES = 16 * 1024**2
+#: how deep the file's schema may nest (skops walks it recursively; real models nest a few dozen levels)
+MAX_SCHEMA_DEPTH = 200
+
+
+def check_archive(data: bytes, where: str, max_bytes: int = MAX_MODEL_BYTES) -> None:
+    """Refuse, from the zip's directory alone (nothing is inflated), a model file that is not a zip,
+    that would inflate beyond ``max_bytes``, holds an entry compressed beyond :data:`MAX_RATIO`
+    (a zip bomb), or whose schema nests deeper than :data:`MAX_SCHEMA_DEPTH`."""
+    import io
+    import zipfile
+
+    from hirlbench.safejson import nesting_depth
+
+    try:
+        archive = zipfile.ZipFile(io.BytesIO(data))
+        infos = archive.infolist()
+    except (zipfile.BadZipFile, ValueError, OSError) as exc:
+        raise UntrustedModelError(f"model file {where} is not a skops model file ({exc}); it was not loaded") from None
+    total = sum(i.file_size for i in infos)
+    if total > max_bytes:
+        raise UntrustedModelError(f"model file {where} would inflate to {total:,} bytes, over the limit of "
+                                  f"{max_bytes:,}; it was not loaded")
+    for info in infos:
+        if info.file_size > _RATIO_FROM_BYTES and info.file_size > MAX_RATIO * max(info.compress_size, 1):
+            raise UntrustedModelError(
+                f"model file {where}: {info.filename!r} inflates {info.file_size / max(info.compress_size, 1):,.0f} times "
+                f"over ({info.file_size:,} bytes), a zip bomb; it was not loaded")
+    try:
+        schema = archive.read("schema.json")  # small: its size was checked above
+    except KeyError:
+        raise UntrustedModelError(f"model file {where} has no schema.json: not a skops model file; it was not loaded") from None
+    except (zipfile.BadZipFile, OSError, RuntimeError) as exc:
+        raise UntrustedModelError(f"model file {where} cannot be read ({exc}); it was not loaded") from None
+    depth = nesting_depth(schema)
+    if depth > MAX_SCHEMA_DEPTH:
+        raise UntrustedModelError(f"model file {where}: its schema nests {depth} levels deep (at most "
+                                  f"{MAX_SCHEMA_DEPTH}); it was not loaded")
+
+
+def load_model(path: str | Path, trusted: Iterable[str] = (), max_bytes: int = MAX_MODEL_BYTES) -> Any:
     """Load a model written by :func:`save_model`; refuse files with types outside the allow-list.
 
     trusted: extra fully qualified type names to accept (e.g. a plugin's own estimator class).
+    max_bytes: what the file may inflate to in all (:func:`check_archive`: zip bombs and schemas
+    nested too deeply are refused before skops reads anything).
     The file is read once, so what was checked is what is loaded.
     """
     import skops.io as sio
@@ -95,7 +141,11 @@ def load_model(path: str | Path, trusted: Iterable[str] = ()) -> Any:
     if not path.is_file():
         raise FileNotFoundError(f"no model file at {str(path)!r}")
     data = path.read_bytes()
-    refused = _refused(data, set(trusted))
+    check_archive(data, repr(str(path)), max_bytes)
+    try:
+        refused = _refused(data, set(trusted))
+    except RecursionError:  # pragma: no cover - the depth check comes first
+        raise UntrustedModelError(f"model file {str(path)!r}: its schema nests too deeply; it was not loaded") from None
     if refused:
         raise UntrustedModelError(
             f"model file {str(path)!r} holds types outside the allow-list and was not loaded: "

@@ -27,6 +27,7 @@ from hirlbench.data.features import compute_features
 from hirlbench.fit.evaluate import EvaluationError, check_protocol, label_codes, resolve_params, split
 from hirlbench.plugin.registry import MetricSpec, TeacherSpec, resolve, unknown_message
 from hirlbench.run.records import atomic_write_text
+from hirlbench.safejson import loads_limited
 
 INNER_FOLDS = 3
 DEFAULT_OUT = Path("hirlbench-results") / "tune"
@@ -221,6 +222,7 @@ def check_storage(storage: str | None, out_dir: Path) -> None:
         try:
             import sqlalchemy
 
+            url = sqlalchemy.engine.make_url(storage)
             sqlalchemy.create_engine(storage)  # imports the driver; does not connect
         except ModuleNotFoundError as exc:
             raise TuneError(
@@ -229,6 +231,12 @@ def check_storage(storage: str | None, out_dir: Path) -> None:
             ) from None
         except Exception as exc:  # sqlalchemy.exc.ArgumentError, NoSuchModuleError ...
             raise TuneError(f"--storage {storage!r} is not a database URL SQLAlchemy can use ({type(exc).__name__}: {exc})") from None
+        if url.get_backend_name() == "sqlite" and url.database not in (None, "", ":memory:"):
+            # SQLite creates the file, not its folder: a missing folder fails deep inside SQLAlchemy
+            check_output_folder(Path(url.database).parent, force=True, what="the --storage database's folder")
+            if not Path(url.database).parent.is_dir():
+                raise TuneError(f"--storage {storage!r}: the folder {str(Path(url.database).parent)!r} does not exist; "
+                                "create it first, or leave out --storage for a journal file")
         return
     if storage is None:
         check_output_folder(out_dir, force=True, what="--out")
@@ -250,7 +258,7 @@ def _is_journal(path: Path) -> bool:
     try:
         with path.open("rb") as fh:
             first = fh.readline(1 << 20)
-        entry = json.loads(first)
+        entry = loads_limited(first)
     except (OSError, ValueError):
         return False
     return isinstance(entry, dict) and "op_code" in entry

@@ -175,15 +175,10 @@ def blame_params(spec: Any, params: Mapping[str, Any], what: str = "teacher") ->
 def read_params_file(path: str | Path) -> tuple[str | None, dict[str, Any]]:
     """(teacher or None, params) from a params file: ``hirlbench tune``'s format
     (``{"teacher": NAME, "params": {...}}``) or a plain JSON mapping of parameters."""
+    from hirlbench.safejson import read_json_file
+
     path = Path(path)
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ParamsError(f"params file {str(path)!r} does not exist") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ParamsError(f"params file {str(path)!r} cannot be read ({exc})") from None
-    except json.JSONDecodeError as exc:
-        raise ParamsError(f"params file {str(path)!r} is not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    data = read_json_file(path, "params file", ParamsError)  # no FIFO, no 100,000-deep nesting, no 5,000-digit int
     if not isinstance(data, dict):
         raise ParamsError(f"params file {str(path)!r} must hold a JSON object, not a {type(data).__name__}")
     if "params" in data and "teacher" in data:

@@ -205,7 +205,7 @@ def render_markdown(view: Sequence[dict]) -> str:
     out = ["", "# Learners × teachers", "",
            f"Each cell: {head} (means; intervals in leaderboard.json). Rankings: docs/learners.md."]
     for section, header, rows, rank in _tables(view):
-        out += ["", f"## {section} · learners", "", "| " + " | ".join(header) + " |",
+        out += ["", f"## {_md_text(section)} · learners", "", "| " + " | ".join(header) + " |",
                 "|" + "|".join([":---"] + ["---:"] * (len(header) - 1)) + "|"]
         out += ["| " + " | ".join(r) + " |" for r in rows]
         if rank is not None:
@@ -230,3 +230,8 @@ def render_html(view: Sequence[dict]) -> str:
             text = _ranking_lines(rank)[-1].replace("`", "")
             out.append(f'<p class="note">{esc(text)}</p>')
     return "\n".join(out) + "\n"
+
+
+def _md_text(text: object) -> str:
+    """``text`` safe in a Markdown heading (``<``, ``>``, ``&`` as entities), as the HTML table escapes it."""
+    return str(text).replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")

@@ -133,7 +133,7 @@ def render_markdown(rows: Sequence[dict], registry: Any = None) -> str:
     ]
     display = display_columns(rows, registry)
     for section, members in _sections(rows).items():
-        out += ["", f"## {section}", ""]
+        out += ["", f"## {md_text(section)}", ""]
         out.append("| " + " | ".join(h for h, *_ in display) + " |")
         out.append("|" + "|".join("---:" if how in ("int", "ci", "num", "p") else ":---" for _, _, how, _ in display) + "|")
         for row in members:
@@ -289,6 +289,12 @@ def print_tables(rows: Sequence[dict], console: Any, registry: Any = None) -> No
         console.print(table)
 
 
+def md_text(text: Any) -> str:
+    """``text`` safe in Markdown prose: ``<``, ``>`` and ``&`` as entities (a dataset folder named
+    ``<b>x</b>`` is shown, not rendered), as ``leaderboard.html`` escapes it."""
+    return str(text).replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
+
+
 def render_failed_markdown(failed: Sequence[dict]) -> str:
     """A Markdown section listing the failed teachers ('' when none failed)."""
     if not failed:
@@ -296,6 +302,6 @@ def render_failed_markdown(failed: Sequence[dict]) -> str:
     lines = ["", "## Failed teachers", "", "| teacher | task | plugin | failed sessions | reason |", "|:---|:---|:---|---:|:---|"]
     for f in failed:
         version = f" v{f['teacher_version']}" if f.get("teacher_version") is not None else ""
-        reason = str(f.get("reason") or "").replace("|", "\\|")
+        reason = md_text(f.get("reason") or "").replace("|", "\\|")
         lines.append(f"| `{f['teacher']}`{version} | {f['task']} | {f['plugin']} | {f['n_failed_sessions']} | {reason} |")
     return "\n".join(lines) + "\n"

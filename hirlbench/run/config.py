@@ -45,6 +45,12 @@ def default_jobs() -> int:
     return min(machine_cores(), MAX_DEFAULT_JOBS)
 
 
+#: --sessions above this overflow the session plan's index arithmetic (refused before anything is touched)
+MAX_SESSIONS = 10**12
+#: more folds than any dataset has participants (beyond the participants, a sentence later)
+MAX_FOLDS = 10**6
+
+
 @dataclass
 class RunConfig:
     """Everything a run depends on (recorded)."""
@@ -71,6 +77,7 @@ class RunConfig:
     force: bool = False  #: write into a folder that holds files hirlbench did not write
     decision_time_limit_s: float | None = DEFAULT_DECISION_TIME_LIMIT_S  #: per ``decide`` call; None: none
     steps: bool = True  #: write every session's rows to ``steps/`` (hirlbench.run.steps): the conditional realism reads them
+    plugin_isolation: str = "auto"  #: plugin teachers in a child process: auto (not built in), process, none
 
     @property
     def decisions(self) -> tuple[str, ...]:
@@ -88,6 +95,12 @@ def check_config(config: RunConfig, reg: Any) -> None:
         raise RunConfigError(f"--seed must be a whole number >= 0, got {config.seed!r}")
     if not isinstance(config.sessions, int) or config.sessions < 1:
         raise RunConfigError(f"--sessions must be at least 1, got {config.sessions!r}")
+    if config.sessions > MAX_SESSIONS:  # issue 25: checked before anything is touched
+        raise RunConfigError(f"--sessions must be at most {MAX_SESSIONS:,} (10**12), got {config.sessions:,}")
+    for option, names in (("--teacher", config.teachers), ("--tasks", config.tasks), ("--learner", config.learners)):
+        twice = sorted({n for n in names if list(names).count(n) > 1})
+        if twice:  # every session would run twice and then conflict with itself
+            raise RunConfigError(f"{option} names {twice[0]!r} twice; name each once")
     if config.jobs is not None and (not isinstance(config.jobs, int) or config.jobs < 1):
         raise RunConfigError(f"--jobs must be at least 1, got {config.jobs!r}")
     if not list(config.teachers):
@@ -108,10 +121,16 @@ def check_config(config: RunConfig, reg: Any) -> None:
         raise RunConfigError(f"--executor must be {' or '.join(EXECUTORS)}, got {config.executor!r}")
     if isinstance(config.folds, bool) or not isinstance(config.folds, int) or config.folds < 2:
         raise RunConfigError(f"--folds must be at least 2, got {config.folds!r}")
+    if config.folds > MAX_FOLDS:
+        raise RunConfigError(f"--folds must be at most {MAX_FOLDS:,} (folds are dealt over participants), got {config.folds:,}")
     if config.fit_rows not in FIT_ROWS:
         raise RunConfigError(f"--fit-rows must be {' or '.join(FIT_ROWS)}, got {config.fit_rows!r}")
     if config.scheduler is not None and config.executor != "dask":
         raise RunConfigError("--scheduler needs --executor dask")
+    from hirlbench.sim.isolation import ISOLATION_MODES
+
+    if config.plugin_isolation not in ISOLATION_MODES:
+        raise RunConfigError(f"--plugin-isolation must be one of {', '.join(ISOLATION_MODES)}, got {config.plugin_isolation!r}")
     limit = config.decision_time_limit_s
     if limit is not None and (not isinstance(limit, (int, float)) or not limit > 0 or limit != limit):
         raise RunConfigError(f"--decision-time-limit must be a positive number of seconds, got {limit!r}")

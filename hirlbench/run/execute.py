@@ -18,6 +18,7 @@ plugin's failing teacher fails its own sessions with ``error`` records (see ``do
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 from dataclasses import dataclass, field, replace
@@ -30,6 +31,7 @@ from hirlbench.run.outdir import FolderLock, check_output_folder, claim
 from hirlbench.run.plan import (
     LearnerPlan, RunContext, TeacherPlan, fit_data, plan_learners, plan_teachers, run_context,
 )
+from hirlbench.run.staging import Staging
 from hirlbench.run.records import RecordStore, human_sessions, provenance
 from hirlbench.sim.guard import guarded_factory
 from hirlbench.sim.session import DEFAULT_BATCH_SIZE
@@ -173,8 +175,10 @@ def _teacher_source(plan: TeacherPlan, content: Any, ctx: RunContext) -> Any:
 
         return LearnedPlan(plan.predictor, content, plan.decision)
     from hirlbench.plugin import manager
+    from hirlbench.sim.isolation import isolation_for
 
-    return guarded_factory(manager.get_registry().teacher(plan.name), dict(plan.params), ctx.time_limit_s)
+    spec = manager.get_registry().teacher(plan.name)
+    return guarded_factory(spec, dict(plan.params), ctx.time_limit_s, isolate=isolation_for(spec, ctx.isolation))
 
 
 _WATCHING: list[int] = []
@@ -246,14 +250,16 @@ def run_benchmark(config: RunConfig, progress: Progress | None = None, *, leader
     figures beside them (bootstrapped with the run's seed); returns a :class:`RunResult`.
 
     Every input is checked first (options, output folder, scheduler, dataset, parameters, fits);
-    only then is the folder locked and written. The records are read once at the end, as they
+    only then is the folder locked and written. A run without ``--resume`` is written into a staging
+    folder and swapped in only when it has finished (:mod:`hirlbench.run.staging`): a refused,
+    interrupted or failing run leaves the previous records and leaderboard byte-identical. The records are read once at the end, as they
     are merged into ``records.jsonl`` (:meth:`RecordStore.consolidate`), and the leaderboard is
     built from what that pass gathered, under the folder's lock: it is part of the run's output.
     """
     from hirlbench.data.catalog import open_dataset
     from hirlbench.plugin import manager
     from hirlbench.run.likelihood import likelihood_records
-    from hirlbench.run.steps import clear_steps, write_human_steps
+    from hirlbench.run.steps import write_human_steps
 
     started = time.perf_counter()
     reg = manager.get_registry()
@@ -264,8 +270,9 @@ def run_benchmark(config: RunConfig, progress: Progress | None = None, *, leader
     tasks = list(config.tasks)
     task_versions = {t: reg.task(t).version for t in tasks}
     dataset = open_dataset(config.dataset)
-    store = RecordStore(out)
-    if config.resume:
+    staging = Staging(out)
+    store = RecordStore(staging.folder if config.resume and staging.pending() else out)
+    if config.resume:  # an interrupted run without --resume is continued in its staging folder
         check_resume(store, config.seed, dataset.sha256)
     notes: list[str] = []
     jobs = _jobs(config, notes)
@@ -275,15 +282,18 @@ def run_benchmark(config: RunConfig, progress: Progress | None = None, *, leader
     learners = plan_learners(config)
 
     with FolderLock(out):  # from here on the folder is written; nothing above wrote anything
-        claim(out)
-        if not config.resume:
-            store.reset()
-            clear_steps(out)
+        claim(out)  # finishes a swap a kill interrupted
+        if not config.resume:  # the previous records stay until this run has finished (run/staging.py)
+            store = RecordStore(staging.start())
+        elif not staging.pending():  # claim() finished a swap: the staged run is the folder's now
+            store = RecordStore(out)
+        if ctx.steps_dir is not None:  # the session rows go beside the records they belong to (staged too)
+            ctx = dataclasses.replace(ctx, steps_dir=str(store.folder.resolve()))
         done = store.keys()
         first = _human_records(dataset, tasks, task_versions, data.folds, config.seed, done)
         if config.steps:
             for rec in first:
-                write_human_steps(out, rec["key"], dataset.frame[dataset.frame["task"] == rec["task"]["name"]])
+                write_human_steps(store.folder, rec["key"], dataset.frame[dataset.frame["task"] == rec["task"]["name"]])
         likely = likelihood_records(plans, dataset, data.folds, ctx.content, tasks, task_versions, config.seed, done,
                                     notes)
         store.add_chunk(first + [rec for rec in predictive if rec["key"] not in done] + likely)  # one part
@@ -306,16 +316,21 @@ def run_benchmark(config: RunConfig, progress: Progress | None = None, *, leader
             n_done += len(records)
             if progress is not None:
                 progress.advance(len(records))
+        from hirlbench.sim.isolation import shutdown
+
+        shutdown()  # this process's plugin children: the sessions are done
         gathered, board = None, None
         if leaderboard:
             from hirlbench.report.leaderboard import build_leaderboard, gather_records
 
             read: list[Any] = []
-            path = store.consolidate(lambda recs: read.append(gather_records(recs, steps=out)))
+            path = store.consolidate(lambda recs: read.append(gather_records(recs, steps=store.folder)))
             gathered = read[0]
-            board = build_leaderboard(gathered, out, seed=config.seed)
+            board = build_leaderboard(gathered, store.folder, seed=config.seed)  # beside the records it is built from
         else:
             path = store.consolidate()
+        if store.folder == staging.folder:
+            path, board = staging.commit(path, board)
     planned = config.sessions * len({(p.name, p.decision) for p in plans}) * len(learners) * len(tasks)
     return RunResult(
         records=str(path), sessions_run=n_done, sessions_skipped=planned - n_done,

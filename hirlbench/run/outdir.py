@@ -32,6 +32,7 @@ LOCK_NAME = ".hirlbench.lock"
 OWN_NAMES = frozenset({
     "records.jsonl", "parts", "steps", "leaderboard.md", "leaderboard.csv", "leaderboard.json",
     "leaderboard.html", "fig4.png", "fig5.png", MARKER, LOCK_NAME,
+    ".hirlbench-staging", ".hirlbench-swap.json",  # hirlbench.staging: a run not yet swapped in
 })
 #: temp files of ``results.atomic_write_bytes`` (``.<name>.<random>.tmp``)
 TEMP_RE = re.compile(r"^\..+\.[A-Za-z0-9_]+\.tmp$")
@@ -105,7 +106,7 @@ def _looks_like_records(path: Path) -> bool:
         return path.stat().st_size == 0 or not first
     try:
         rec = json.loads(first)
-    except ValueError:
+    except (ValueError, RecursionError):
         return False
     return isinstance(rec, dict) and "key" in rec and "schema_version" in rec
 
@@ -113,6 +114,9 @@ def _looks_like_records(path: Path) -> bool:
 def check_output_folder(out: str | Path, *, force: bool = False, what: str = "--out") -> Path:
     """Refuse an unusable output folder with one sentence; writes nothing. Returns the path."""
     out = Path(out)
+    if out.is_symlink() and not out.exists():
+        raise OutputFolderError(f"{what} {str(out)!r} is a symbolic link to {os.readlink(out)!r}, which does not exist; "
+                                "create the folder it points to, or choose another folder")
     if out.exists() and not out.is_dir():
         raise OutputFolderError(f"{what} {str(out)!r} is a file, not a folder; choose a folder for the results")
     base = _existing_ancestor(out)
@@ -203,7 +207,11 @@ def claim(folder: str | Path) -> None:
         from hirlbench.run.records import atomic_write_text
 
         atomic_write_text(marker, json.dumps({"written_by": "hirlbench", "what": "a hirlbench output folder"}) + "\n")
+    from hirlbench.run.staging import STAGING_NAME, recover
+
+    recover(folder)
     clean_temp_files(folder)
+    clean_temp_files(folder / STAGING_NAME)
 
 
 def clean_temp_files(folder: str | Path) -> list[Path]:

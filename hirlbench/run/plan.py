@@ -95,6 +95,7 @@ class RunContext:
     task_versions: dict[str, int]
     dataset: dict[str, Any]  #: the dataset's provenance (name, path, sha256)
     time_limit_s: float | None  #: per ``decide`` call
+    isolation: str = "auto"  #: which plugin teachers run in a child process (:mod:`hirlbench.sim.isolation`)
     parent_pid: int = field(default_factory=os.getpid)
     steps_dir: str | None = None  #: where jobs write their sessions' rows (``steps/``), None: not kept
 
@@ -216,6 +217,6 @@ def run_context(config: RunConfig, dataset: Any, data: FitData, task_versions: d
         setup=setup_digest(session_config),
         content=[content_policies(frame[~who.isin(held)]) for held in data.folds],
         folds=config.folds, task_versions=task_versions, dataset=dataset.provenance(),
-        time_limit_s=config.decision_time_limit_s,
+        time_limit_s=config.decision_time_limit_s, isolation=config.plugin_isolation,
         steps_dir=str(Path(config.out).resolve()) if config.steps else None,
     )

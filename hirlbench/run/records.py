@@ -30,6 +30,7 @@ import numpy as np
 import pandas as pd
 
 from hirlbench.errors import HirlbenchError, RecordConflictError
+from hirlbench.run.recordshape import record_shape_problem
 
 RECORD_SCHEMA_VERSION = 1
 RECORDS_FILE = "records.jsonl"
@@ -357,8 +358,14 @@ def _loads(text: str | bytes, where: str) -> dict[str, Any]:
         raise RecordFileError(f"{where} is not a JSON record ({exc.msg})") from None
     except UnicodeDecodeError:
         raise RecordFileError(f"{where} is not a JSON record (not UTF-8 text)") from None
+    except (RecursionError, ValueError) as exc:  # nested thousands deep; an integer of > 4,300 digits
+        reason = "nested too deeply" if isinstance(exc, RecursionError) else " ".join(str(exc).split())[:120]
+        raise RecordFileError(f"{where} is not a record hirlbench wrote ({reason})") from None
     if not isinstance(rec, dict) or not isinstance(rec.get("key"), str):
         raise RecordFileError(f"{where} is not a hirlbench record (no 'key')")
+    problem = record_shape_problem(rec)
+    if problem:
+        raise RecordFileError(f"{where} is not a record as hirlbench writes it: {problem} (docs/records.md)")
     return rec
 
 

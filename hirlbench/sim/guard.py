@@ -34,6 +34,55 @@ class _DecisionTimeout(BaseException):
     """Raised inside a ``decide`` call by the watchdog (a BaseException: plugins' ``except Exception`` cannot swallow it)."""
 
 
+class _UserInterrupts:
+    """Tells a Ctrl-C of the user from a ``KeyboardInterrupt`` a plugin raised itself.
+
+    Installed (main thread only) with the watchdog: the SIGINT handler notes the signal, then
+    does what the previous handler did (Python's raises ``KeyboardInterrupt``). A
+    ``KeyboardInterrupt`` out of a plugin's call with no SIGINT noted is the plugin's own: a
+    plugin failure, not the end of the run.
+    """
+
+    def __init__(self) -> None:
+        self.seen = 0
+        self.installed = False
+        self.previous: Any = None
+
+    def install(self) -> None:
+        if self.installed or threading.current_thread() is not threading.main_thread():
+            return
+        previous = signal.getsignal(signal.SIGINT)
+        if previous is None or previous == signal.SIG_IGN:
+            return
+        self.previous = previous
+        signal.signal(signal.SIGINT, self._handler)
+        self.installed = True
+
+    def _handler(self, signum: int, frame: Any) -> None:
+        self.seen += 1
+        if callable(self.previous):
+            self.previous(signum, frame)
+        else:
+            raise KeyboardInterrupt
+
+    def the_users(self) -> bool:
+        """Whether a KeyboardInterrupt now is the user's (or cannot be told apart: not installed)."""
+        return self.seen > 0 or not self.installed
+
+
+_INTERRUPTS = _UserInterrupts()
+
+
+def plugin_base_exception(exc: BaseException, what: str) -> str | None:
+    """The failure sentence for ``SystemExit`` or a plugin's own ``KeyboardInterrupt`` out of ``what``;
+    None when ``exc`` is the user's Ctrl-C (or any other BaseException), which must end the run."""
+    if isinstance(exc, SystemExit):
+        return f"{what} called sys.exit({'' if exc.code is None else exc.code!r})"
+    if isinstance(exc, KeyboardInterrupt) and not _INTERRUPTS.the_users():
+        return f"{what} raised KeyboardInterrupt (the plugin's own, not a Ctrl-C)"
+    return None
+
+
 class _Watchdog:
     """One thread per process that interrupts the main thread's ``decide`` call once it is past its deadline.
 
@@ -55,6 +104,7 @@ class _Watchdog:
         if not hasattr(signal, "pthread_kill") or threading.current_thread() is not threading.main_thread():
             return False
         self.poll = min(self.poll, max(limit / 4, 0.005))
+        _INTERRUPTS.install()
         if self.thread is None or not self.thread.is_alive():
             self.previous = signal.signal(signal.SIGALRM, self._handler)
             self.thread = threading.Thread(target=self._loop, name="hirlbench-decision-watchdog", daemon=True)
@@ -109,6 +159,11 @@ class GuardedTeacher:
             self.teacher.reset(session_context)
         except Exception as exc:
             raise self.fail(f"reset raised {type(exc).__name__}: {_one_line(exc)}") from exc
+        except BaseException as exc:  # sys.exit, a KeyboardInterrupt of the plugin's own
+            reason = plugin_base_exception(exc, "reset")
+            if reason is None:
+                raise
+            raise self.fail(reason) from None
 
     def _timed(self, what: str, limit: float | None, call: Any, *args: Any, call_no: int | None = None) -> Any:
         """``call(*args)`` within ``limit`` seconds (None: no limit): :func:`timed_call`."""
@@ -180,6 +235,11 @@ class GuardedPredictor:
             out = fn(*args)
         except Exception as exc:
             raise PluginError(self.plugin, self.name, f"{attr} raised {type(exc).__name__}: {_one_line(exc)}") from exc
+        except BaseException as exc:  # sys.exit, a KeyboardInterrupt of the plugin's own
+            reason = plugin_base_exception(exc, attr)
+            if reason is None:
+                raise
+            raise PluginError(self.plugin, self.name, reason) from None
         if attr == "predict_proba":
             arr = np.asarray(out, dtype=float) if _numeric(out) else None
             rows = len(args[0]) if args else None
@@ -203,10 +263,18 @@ def _numeric(value: Any) -> bool:
         return False
 
 
-def guarded_factory(spec: Any, params: dict[str, Any], time_limit_s: float | None) -> Any:
-    """``k -> GuardedTeacher`` building ``spec``'s teacher with ``params``; a failing build is a PluginError."""
+def guarded_factory(spec: Any, params: dict[str, Any], time_limit_s: float | None, isolate: bool = False) -> Any:
+    """``k -> GuardedTeacher`` building ``spec``'s teacher with ``params``; a failing build is a PluginError.
 
-    def build(*_: Any) -> GuardedTeacher:
+    ``isolate``: build and run the teacher in a child process instead
+    (:class:`hirlbench.sim.isolation.IsolatedTeacher`: killable on the time limit; it cannot end the run).
+    """
+
+    def build(*_: Any) -> Any:
+        if isolate:
+            from hirlbench.sim.isolation import IsolatedTeacher
+
+            return IsolatedTeacher(spec, params, time_limit_s)
         try:
             teacher = spec.build(**params)
         except Exception as exc:
@@ -239,6 +307,11 @@ def timed_call(what: str, limit: float | None, call: Any, args: tuple, *, watch:
         raise
     except Exception as exc:  # noqa: BLE001 - a plugin's failure is reported, not propagated
         raise fail(f"{what} raised {type(exc).__name__}: {_one_line(exc)}{_nth(call_no)}") from exc
+    except BaseException as exc:  # sys.exit, a KeyboardInterrupt of the plugin's own (not a Ctrl-C)
+        reason = plugin_base_exception(exc, what)
+        if reason is None:
+            raise
+        raise fail(f"{reason}{_nth(call_no)}") from None
     if limit is not None:
         elapsed = time.monotonic() - started
         if elapsed > limit:
