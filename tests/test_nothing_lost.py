@@ -163,6 +163,7 @@ def test_a_swap_interrupted_by_a_kill_is_finished_by_the_next_run(hb, previous, 
     monkeypatch.setattr(staging, "_finish_swap", real)
     code, _out, err = hb("run", "--teacher", "none", *BASE, "--out", previous, "--resume")
     assert code == 0, err
+    assert "0 sessions run, 2 already done" in err  # the swapped-in run was complete: nothing is run again
     assert not (previous / staging.SWAP_JOURNAL).exists() and not (previous / staging.STAGING_NAME).exists()
     teachers = {r["teacher"]["name"] for r in RecordStore(previous).read() if r["kind"] == "session"}
     assert teachers == {"none"}

@@ -103,7 +103,8 @@ def test_killed_run_leaves_whole_records_and_resume_completes_it(tmp_path):
     assert full.returncode == 0, full.stderr[-3000:]
     total = len(RecordStore(ref).read())
     proc = subprocess.Popen([*base, "--out", str(killed)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    parts = killed / "parts"
+    staged = killed / ".hirlbench-staging"  # a run without --resume is staged until it finishes (issue 25)
+    parts = staged / "parts"
     deadline = time.time() + 300
     while time.time() < deadline and proc.poll() is None:
         if records_in_parts(parts) >= 6:
@@ -111,8 +112,9 @@ def test_killed_run_leaves_whole_records_and_resume_completes_it(tmp_path):
         time.sleep(0.01)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    interrupted = RecordStore(killed).read()  # raises on a broken record
+    interrupted = RecordStore(staged).read()  # raises on a broken record
     assert 0 < len(interrupted) < total, "the run was not caught mid-way"
+    assert not (killed / "records.jsonl").exists()  # nothing was swapped in
     res = subprocess.run([*base, "--out", str(killed), "--resume"], capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-3000:]
     assert "already done" in res.stderr

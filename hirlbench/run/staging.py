@@ -23,6 +23,7 @@ from typing import Any
 
 STAGING_NAME = ".hirlbench-staging"
 SWAP_JOURNAL = ".hirlbench-swap.json"
+STEPS = "steps"  #: hirlbench.run.steps' folder of session rows (moved as a whole)
 #: what a run writes that the swap replaces, in the order it is moved (the records first)
 OUTPUTS = ("records.jsonl", "leaderboard.json", "leaderboard.csv", "leaderboard.md", "leaderboard.html",
            "fig4.png", "fig5.png")
@@ -55,6 +56,8 @@ class Staging:
         from hirlbench.run.records import atomic_write_text
 
         names = [n for n in OUTPUTS if (self.folder / n).is_file()]
+        if (self.folder / STEPS).is_dir():
+            names.append(STEPS)
         if "records.jsonl" not in names:
             raise RuntimeError(f"{self.folder}: a staged run is committed only after its records are merged")
         atomic_write_text(self.out / SWAP_JOURNAL, json.dumps({"move": names}) + "\n")
@@ -82,7 +85,7 @@ def _finish_swap(out: Path) -> None:
     try:
         names = json.loads(journal.read_text(encoding="utf-8"))["move"]
     except (OSError, ValueError, KeyError, TypeError):
-        names = [n for n in OUTPUTS if (staging / n).is_file()]
+        names = [n for n in OUTPUTS if (staging / n).is_file()] + ([STEPS] if (staging / STEPS).is_dir() else [])
     from hirlbench.run.outdir import TEMP_RE
     from hirlbench.run.records import PART_NAME
 
@@ -97,12 +100,13 @@ def _finish_swap(out: Path) -> None:
         src = staging / name
         if src.is_file():
             os.replace(src, out / name)
-    if (staging / "steps").is_dir():  # the session rows of the staged run replace the old run's
-        if (out / "steps").exists():
-            shutil.rmtree(out / "steps")
-        os.replace(staging / "steps", out / "steps")
-    elif (out / "steps").is_dir() and "records.jsonl" in names:  # the new run wrote none (--no-steps): the old ones are not its
-        shutil.rmtree(out / "steps")
+    if STEPS in names:  # the session rows of the staged run replace the old run's
+        if (staging / STEPS).is_dir():
+            if (out / STEPS).exists():
+                shutil.rmtree(out / STEPS)
+            os.replace(staging / STEPS, out / STEPS)
+    elif (out / STEPS).is_dir():  # the new run wrote none: the old run's rows are not its
+        shutil.rmtree(out / STEPS)
     for name in OUTPUTS:  # the old run's tables the new run did not write are not the new run's
         if name not in names and (out / name).is_file():
             (out / name).unlink()
