@@ -137,19 +137,19 @@ def test_an_interrupted_fresh_run_keeps_the_previous_results_and_resume_finishes
         return real(*args, **kwargs)
 
     monkeypatch.setattr(run_module, "run_chunk", interrupted)
-    code, _out, err = hb("run", "--teacher", "none", "--teacher", "huang", *BASE, "--out", previous)
+    code, _out, err = hb("run", "--teacher", "none", "--teacher", "persona", *BASE, "--out", previous)
     assert code == 130, err
     assert "previous results are unchanged" in err, repr(err)
     assert results_of(previous) == before  # records.jsonl, leaderboard, figures: byte-identical
     assert (previous / ".hirlbench-staging" / "parts").is_dir()  # the finished job is kept for --resume
     monkeypatch.setattr(run_module, "run_chunk", real)
-    code, _out, err = hb("run", "--teacher", "none", "--teacher", "huang", *BASE, "--out", previous, "--resume")
+    code, _out, err = hb("run", "--teacher", "none", "--teacher", "persona", *BASE, "--out", previous, "--resume")
     assert code == 0, err
     assert "1 already done" in err or "2 already done" in err
     teachers = {r["teacher"]["name"] for r in RecordStore(previous).read() if r["kind"] == "session"}
-    assert teachers == {"none", "huang"}  # the new run replaced the old one (oracle) whole
+    assert teachers == {"none", "persona"}  # the new run replaced the old one (oracle) whole
     assert not (previous / ".hirlbench-staging").exists()
-    assert "`huang`" in (previous / "leaderboard.md").read_text() and "`oracle`" not in (previous / "leaderboard.md").read_text()
+    assert "`persona`" in (previous / "leaderboard.md").read_text() and "`oracle`" not in (previous / "leaderboard.md").read_text()
 
 
 def test_a_swap_interrupted_by_a_kill_is_finished_by_the_next_run(hb, previous, monkeypatch):
@@ -204,7 +204,7 @@ def _count_writes(monkeypatch, hb, *args) -> int:
 
 @pytest.mark.parametrize("which", ["first", "middle", "last"])
 def test_a_full_disk_during_a_run_is_one_sentence_and_resume_completes(which, hb, previous, tmp_path, monkeypatch):
-    args = ["run", "--teacher", "none", "--teacher", "huang", *BASE]
+    args = ["run", "--teacher", "none", "--teacher", "persona", *BASE]
     clean = tmp_path / "clean"
     shutil.copytree(previous, clean)  # the same run on a copy of the folder: its writes, counted
     n = _count_writes(monkeypatch, hb, *args, "--out", clean)
@@ -748,7 +748,7 @@ def test_fault_injection_at_random_points_of_a_run(previous, tmp_path, monkeypat
     """An OSError (disk full, file-size limit, I/O error) injected into the atomic writer at a point
     hypothesis picks: exit 1, one sentence, the previous results byte-identical, and --resume
     gives the same leaderboard as an undisturbed run."""
-    args = ["run", "--teacher", "none", "--teacher", "huang", *BASE]
+    args = ["run", "--teacher", "none", "--teacher", "persona", *BASE]
     clean = tmp_path / "clean"
     shutil.copytree(previous, clean)
     n = _count_writes(monkeypatch, hb, *args, "--out", clean)

@@ -37,8 +37,9 @@ class Staging:
         self.folder = self.out / STAGING_NAME
 
     def pending(self) -> bool:
-        """Whether an interrupted run without ``--resume`` left records here to continue."""
-        return self.folder.is_dir() and ((self.folder / "records.jsonl").is_file() or (self.folder / "parts").is_dir())
+        """Whether a run without ``--resume`` was started here and not swapped in (interrupted, or
+        failed before its first record was written): ``--resume`` continues that run."""
+        return self.folder.is_dir()
 
     def start(self) -> Path:
         """An empty staging folder for a fresh run (an interrupted fresh run's leftovers are dropped)."""
