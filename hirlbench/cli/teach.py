@@ -64,6 +64,12 @@ def teach(
     else:
         config = _config(reg, task, out, pace, time_limit, demo_budget, feedback_budget, learner, seed, participant,
                          abandon_after, credit, practice_moves, max_live)
+    from hirlbench.run.outdir import check_output_folder
+
+    try:  # a file, a dangling link, a read-only place: one sentence before the server starts (as run, generate, tune)
+        check_output_folder(config.out, force=True)
+    except OutputFolderError as exc:
+        fail(str(exc))
     loopback = _is_loopback(host)
     if token is not None and not (16 <= len(token) <= 200 and all(33 <= ord(c) < 127 for c in token)):
         fail("--token must be 16-200 printable ASCII characters (no spaces)")

@@ -29,7 +29,6 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 NAN = float("nan")
-from hirlbench.run.steps import MAX_EVENT_SESSIONS as MAX_SESSIONS  # noqa: E402  (sessions of a row that enter the test)
 #: people-vs-people splits of the ceiling (each is one classifier fit per fold)
 CEILING_SPLITS = 10
 _PARAMS = dict(max_iter=100, learning_rate=0.1, max_leaf_nodes=15, min_samples_leaf=10, l2_regularization=1.0)
