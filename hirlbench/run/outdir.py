@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from hirlbench.errors import OutputFolderError
+from hirlbench.run.records import TEMP_RE
 
 MARKER = ".hirlbench-folder.json"
 LOCK_NAME = ".hirlbench.lock"
@@ -34,8 +35,7 @@ OWN_NAMES = frozenset({
     "leaderboard.html", "fig4.png", "fig5.png", MARKER, LOCK_NAME,
     ".hirlbench-staging", ".hirlbench-swap.json",  # hirlbench.staging: a run not yet swapped in
 })
-#: temp files of ``results.atomic_write_bytes`` (``.<name>.<random>.tmp``)
-TEMP_RE = re.compile(r"^\..+\.[A-Za-z0-9_]+\.tmp$")
+
 #: the parts ``results.RecordStore`` writes (``results.PART_NAME``; kept here so the CLI starts without pandas)
 _PART_RE = re.compile(r"^[0-9a-f]{40}\.json$|^([0-9]{10})-[0-9a-f]{40}\.jsonl$")
 

@@ -39,6 +39,9 @@ _PACKAGES = (
     "pybullet", "onnxruntime", "skl2onnx", "optuna", "pluggy",
 )
 
+#: temp files of :func:`atomic_write_bytes` (``.<name>.<random>.tmp``)
+TEMP_RE = re.compile(r"^\..+\.[A-Za-z0-9_]+\.tmp$")
+
 
 @lru_cache(maxsize=1)
 def package_versions() -> dict[str, str]:

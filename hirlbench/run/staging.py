@@ -87,8 +87,7 @@ def _finish_swap(out: Path) -> None:
         names = json.loads(journal.read_text(encoding="utf-8"))["move"]
     except (OSError, ValueError, KeyError, TypeError):
         names = [n for n in OUTPUTS if (staging / n).is_file()] + ([STEPS] if (staging / STEPS).is_dir() else [])
-    from hirlbench.run.outdir import TEMP_RE
-    from hirlbench.run.records import PART_NAME
+    from hirlbench.run.records import PART_NAME, TEMP_RE
 
     parts = out / "parts"
     if parts.is_dir():  # parts of an interrupted --resume of the old records: superseded (other files stay)
