@@ -235,7 +235,8 @@ def test_learned_teacher_calls_predict_proba_once_per_step_and_equals_the_scalar
         sc = _scalar("reach", teacher, seed, config, session_id=f"session-{seed}")
         assert v["outcome"] == sc.outcome and v["rows"].equals(sc.rows)
         assert v["content_sources"] == dict(teacher.sources)
-    assert any(v["outcome"]["demonstrations"] + v["outcome"]["feedback"] for v in vec)  # it did intervene
+    if decision == "sample":  # the tuned v3 rule rarely intervenes under argmax (docs/benchmark.md)
+        assert any(v["outcome"]["demonstrations"] + v["outcome"]["feedback"] for v in vec)  # it did intervene
     regrouped = run_sessions_vectorised("reach", LearnedPlan(tiny_plan.predictor, tiny_plan.policy, decision),
                                         seeds, config, batch_size=4)
     assert [r["outcome"] for r in regrouped] == [v["outcome"] for v in vec]

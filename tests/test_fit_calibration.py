@@ -39,9 +39,9 @@ def test_tuned_weights_raise_macro_f1_over_the_argmax_on_rare_labels():
     P, _, y = _overconfident()
     w = cal.tune_weights(P, y)
     assert w[0] == 1.0 and (w[1:] > 1).all()
-    assert cal.macro_f1(y, cal.weighted_labels(P, w)) > cal.macro_f1(y, np.argmax(P, axis=1)) + 0.05
+    assert cal._mean_class_f1(y, cal.weighted_labels(P, w)) > cal._mean_class_f1(y, np.argmax(P, axis=1)) + 0.05
     t = cal.tune_thresholds(P, y)
-    assert cal.macro_f1(y, cal.staged_labels(P, t)) >= cal.macro_f1(y, cal.staged_labels(P, [0.5, 0.5]))
+    assert cal._mean_class_f1(y, cal.staged_labels(P, t)) >= cal._mean_class_f1(y, cal.staged_labels(P, [0.5, 0.5]))
 
 
 def test_macro_f1_is_scikit_learns():
@@ -49,7 +49,7 @@ def test_macro_f1_is_scikit_learns():
 
     rng = np.random.default_rng(1)
     y, pred = rng.integers(0, 3, 300), rng.integers(0, 2, 300)  # label 2 never predicted
-    assert cal.macro_f1(y, pred) == pytest.approx(f1_score(y, pred, average="macro", labels=[0, 1, 2], zero_division=0))
+    assert cal._mean_class_f1(y, pred) == pytest.approx(f1_score(y, pred, average="macro", labels=[0, 1, 2], zero_division=0))
 
 
 def test_staged_labels_read_the_two_stages_from_the_three_probabilities():
@@ -86,5 +86,7 @@ def test_inner_folds_hold_each_participant_out_once():
         assert not set(groups[held]) & set(groups[~held])
     blocks = cal.inner_folds(None, 10, 3, seed=0)
     assert [np.flatnonzero(b).tolist() for b in blocks] == [[0, 1, 2], [3, 4, 5], [6, 7, 8, 9]]
+    small = cal.inner_folds(groups[:8], 8, 3, seed=0)  # two people: one inner fold each
+    assert len(small) == 2 and np.sum(small, axis=0).tolist() == [1] * 8
     with pytest.raises(ValueError, match="participants"):
-        cal.inner_folds(groups[:8], 8, 3, seed=0)
+        cal.inner_folds(groups[:4], 4, 3, seed=0)

@@ -32,7 +32,9 @@ def test_the_streamed_leaderboard_equals_the_one_built_from_whole_records(tmp_pa
 def test_gathered_sessions_keep_only_metrics_and_trace():
     gathered = gather_records(_records())
     sessions = [s for g in gathered.groups for s in g.sessions]
-    assert sessions and all(set(s) == {"metrics", "trace"} for s in sessions)
+    from hirlbench.report.grouping import SESSION_FIELDS
+
+    assert sessions and all(set(s) <= set(SESSION_FIELDS) and {"metrics", "trace"} <= set(s) for s in sessions)
     assert gathered.n_records == len(_records()) and [f["n_failed_sessions"] for f in gathered.failed] == [6]
     assert [p["key"] for p in gathered.predictive] == sorted(p["key"] for p in _records() if p["kind"] == "predictive")
 
@@ -44,7 +46,7 @@ def test_an_iterator_out_of_key_order_is_refused_not_regrouped():
 
 
 def test_a_lone_ranked_teacher_gets_what_rank_confidence_gives_one_teacher_without_resampling(monkeypatch):
-    import hirlbench_metrics.realism as realism
+    import hirlbench_metrics.c2st as realism  # the headline's rank_confidence
     from hirlbench.report.leaderboard import group_sessions, leaderboard_rows
     from test_leaderboard import session_records
 

@@ -245,13 +245,13 @@ def test_new_packages_install_pass_their_own_tests_and_the_task_runs_on_both_bac
         board = (folder / "leaderboard.md").read_text()
         assert "No human reference: dataset 'hirl-synth-v2' has no sessions of task 'my_task'" in board
         assert "my_metric" in board
-    before = {p.name: p.read_bytes() for p in (tmp_path / "run_kinematic").iterdir()}
+    before = {str(p.relative_to(tmp_path)): p.read_bytes() for p in sorted((tmp_path / "run_kinematic").rglob("*")) if p.is_file()}
     refused = _cli("run", "--teacher", "layered_rf", "--tasks", "reach,my_task", "--resume",
                    "--out", str(tmp_path / "run_kinematic"), env=env)
     assert refused.returncode == 2
     message = " ".join(refused.stderr.split())
     assert "error: teacher 'layered_rf' is learned from human sessions, and dataset 'hirl-synth-v2' has none on task 'my_task'" in message
-    assert {p.name: p.read_bytes() for p in (tmp_path / "run_kinematic").iterdir()} == before
+    assert {str(p.relative_to(tmp_path)): p.read_bytes() for p in sorted((tmp_path / "run_kinematic").rglob("*")) if p.is_file()} == before
 
 
 # -- parameters on the command line ------------------------------------------------------------
@@ -286,12 +286,12 @@ def test_param_is_recorded_and_resume_with_another_value_is_refused(tmp_path):
     sessions = [json.loads(x) for x in (out / "records.jsonl").read_text().splitlines() if '"kind": "session"' in x]
     assert sessions and all(r["teacher"]["params"]["delay"] == 2 and r["learner"]["params"]["alpha"] == 0.3
                             for r in sessions)
-    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    before = {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
     again = _cli("run", "--teacher", "huang", "--param", "huang.delay=3", "--learner-param", "advise.alpha=0.3",
                  "--tasks", "reach", "--sessions", "2", "--backend", "kinematic", "--out", str(out), "--resume")
     assert again.returncode == 2
     assert "--resume: the records in" in again.stderr and "'huang'" in again.stderr and '"delay": 3' in again.stderr
-    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()} == before
 
 
 def test_leaderboard_rows_are_grouped_by_parameters_and_show_them():

@@ -165,7 +165,7 @@ def test_run_with_two_learners_writes_rows_and_a_matrix_carrying_the_learner(tmp
     cells = [e for e in entries if e.get("view") == "learner_matrix"]
     assert len(cells) == 4 and all(c["learner"] in ("advise", "q_learning") for c in cells)
     (ranking,) = [e for e in entries if e.get("view") == "learner_ranking"]
-    assert ranking["realistic_teachers"] == ["layered_rf"] and ranking["learners"] == ["advise", "q_learning"]
+    assert ranking["realistic_teachers"] == ["layered_rf (sample)"] and ranking["learners"] == ["advise", "q_learning"]
     md = (tmp_path / "leaderboard.md").read_text()
     assert "| learner |" in md and "Kendall's τ" in md
 

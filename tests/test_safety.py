@@ -179,7 +179,7 @@ EXPECTED = {
     "unknown task": "did you mean 'reach'",
     "unknown teacher": "did you mean 'oracle'",
     "bad decision mode": "'maybe' is not one of argmax, sample",
-    "one-participant dataset": "need at least 5 participants, the dataset has 1",
+    "one-participant dataset": "cross-fitting needs at least 2 participants, the dataset has 1",
     "resume with another seed": "were made with --seed 0, not 7",
     "resume with another dataset": "were made on another dataset",
 }
@@ -683,7 +683,7 @@ def test_a_billion_sessions_start_at_once_in_constant_memory_and_an_interrupt_ke
         while time.monotonic() - started < 90:
             time.sleep(0.25)
             peak = max(peak, _rss_kb(proc.pid))
-            parts = out / "parts"
+            parts = out / ".hirlbench-staging" / "parts"  # a fresh run writes into its staging folder (run/staging.py)
             if first_session is None and parts.is_dir() and len(list(parts.glob("*.jsonl"))) > 1:  # 1: the human records
                 first_session = time.monotonic() - started
             if first_session is not None and time.monotonic() - started > first_session + 8:
@@ -697,7 +697,8 @@ def test_a_billion_sessions_start_at_once_in_constant_memory_and_an_interrupt_ke
         _out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err[-2000:]
     assert "Traceback" not in err
-    records = [json.loads(line) for part in (out / "parts").glob("*.jsonl") for line in part.read_text().splitlines()]
+    records = [json.loads(line) for part in (out / ".hirlbench-staging" / "parts").glob("*.jsonl")
+               for line in part.read_text().splitlines()]
     assert len(records) > 250
     assert all(rec["key"] for rec in records)
 
@@ -720,7 +721,8 @@ def test_workers_end_with_the_parent(tmp_path):
     while time.monotonic() - started < 120:
         time.sleep(0.5)
         kids = children()
-        if len(kids) >= 2 and (out / "parts").is_dir() and len(list((out / "parts").glob("*.jsonl"))) > 1:
+        parts = out / ".hirlbench-staging" / "parts"  # a fresh run writes into its staging folder
+        if len(kids) >= 2 and parts.is_dir() and len(list(parts.glob("*.jsonl"))) > 1:
             break
     assert len(kids) >= 2
     proc.kill()

@@ -168,7 +168,7 @@ def test_a_second_server_on_the_same_folder_exits_2_naming_the_holder(tmp_path):
     try:
         r = subprocess.run([*HIRLBENCH, "teach", "--port", "0", "--out", str(out)], capture_output=True, text=True,
                            timeout=60)
-        assert r.returncode == 2 and "in use by another hirlbench teach" in r.stderr and f"pid {proc.pid}" in r.stderr, r.stderr
+        assert r.returncode == 2 and "in use by another hirlbench" in r.stderr and f"pid {proc.pid}" in r.stderr, r.stderr
         assert "Traceback" not in r.stderr
         with pytest.raises(OutputFolderError):
             _study(tmp_path)

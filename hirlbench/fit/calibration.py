@@ -90,7 +90,7 @@ class ProbabilityCalibrator:
         return out
 
 
-def macro_f1(y: np.ndarray, pred: np.ndarray) -> float:
+def _mean_class_f1(y: np.ndarray, pred: np.ndarray) -> float:
     """Macro-F1 over the three labels (F1 0 for a label neither true nor predicted), as scikit-learn's."""
     f1 = []
     for k in range(3):
@@ -122,7 +122,7 @@ def tune_weights(P: np.ndarray, y: np.ndarray) -> np.ndarray:
     for a in WEIGHT_GRID:
         for b in WEIGHT_GRID:
             w = np.array([1.0, a, b])
-            score = macro_f1(y, weighted_labels(P, w))
+            score = _mean_class_f1(y, weighted_labels(P, w))
             if score > best:
                 best, best_w = score, w
     return best_w
@@ -135,7 +135,7 @@ def tune_thresholds(P: np.ndarray, y: np.ndarray) -> np.ndarray:
     for t1 in T1_GRID:
         for t2 in T2_GRID:
             t = np.array([t1, t2])
-            score = macro_f1(y, staged_labels(P, t))
+            score = _mean_class_f1(y, staged_labels(P, t))
             if score > best:
                 best, best_t = score, t
     return best_t
@@ -195,8 +195,9 @@ def inner_folds(groups: np.ndarray | None, n_rows: int, k: int, seed: Any) -> li
     if len(groups) != n_rows:
         raise ValueError(f"groups must give one participant per row ({n_rows}), got {len(groups)}")
     ids = np.array(sorted(set(groups.tolist())))
-    if len(ids) < k:
-        raise ValueError(f"{k} inner folds need at least {k} participants among the training rows, got {len(ids)}")
+    if len(ids) < 2:
+        raise ValueError(f"inner folds need at least 2 participants among the training rows, got {len(ids)}")
+    k = min(k, len(ids))  # a small study: one inner fold per participant
     rng = np.random.default_rng(0 if seed is None else seed)
     order = ids[rng.permutation(len(ids))]
     return [np.isin(groups, order[i::k]) for i in range(k)]

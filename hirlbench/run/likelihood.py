@@ -15,6 +15,8 @@ One ``likelihood`` record per (teacher, params, task); docs/records.md.
 
 from __future__ import annotations
 
+from hirlbench.errors import PluginError
+
 from typing import Any, Sequence
 
 import numpy as np
@@ -105,6 +107,10 @@ def likelihood_records(plans: Sequence[Any], dataset: Any, folds: list[list[str]
             except (ValueError, LookupError) as exc:
                 if notes is not None:
                     notes.append(f"decision_nll of {name!r} on {task!r} not defined: {exc}")
+                continue
+            except PluginError as exc:  # a plugin's model that fails here fails its sessions too, in the run
+                if notes is not None:
+                    notes.append(f"decision_nll of {name!r} on {task!r} not defined: {exc.reason}")
                 continue
             y = np.concatenate(labels)
             out.append({
