@@ -217,6 +217,10 @@ class CountingPredictor:
     def predict_labels(self, proba, X):
         return self.inner.predict_labels(proba, X)
 
+    @property
+    def content(self):  # the model's content mode (a wrapper without it would deploy "model" content)
+        return getattr(self.inner, "content", "model")
+
 
 @pytest.mark.parametrize("decision", ["argmax", "sample"])
 def test_learned_teacher_calls_predict_proba_once_per_step_and_equals_the_scalar_teacher(tiny_plan, decision):
