@@ -14,7 +14,7 @@ import html
 import json
 import secrets
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from starlette.applications import Starlette
 from starlette.exceptions import HTTPException
@@ -212,21 +212,20 @@ def create_app(study: Study, *, token: str | None = None, loopback: bool = True,
             raise Refused(404, "no camera image yet")
         return Response(image, media_type="image/png", headers={**NO_STORE, "X-Frame-Version": str(version)})
 
-    async def start(request: Request) -> Response:
-        run = run_of(request)
-        await _body(request, ())
-        with run.live.cond:
-            study.start_next(run)
-            body = run.live.state()
-        return JSONResponse(body, headers=NO_STORE)
+    def begins(what: Callable[[Any], None]) -> Callable[[Request], Any]:
+        """A POST that starts something for the run (its next session, or the practice round)."""
 
-    async def practice(request: Request) -> Response:
-        run = run_of(request)
-        await _body(request, ())
-        with run.live.cond:
-            study.start_practice(run)
-            body = run.live.state()
-        return JSONResponse(body, headers=NO_STORE)
+        async def handler(request: Request) -> Response:
+            run = run_of(request)
+            await _body(request, ())
+            with run.live.cond:
+                what(run)
+                body = run.live.state()
+            return JSONResponse(body, headers=NO_STORE)
+
+        return handler
+
+    start, practice = begins(study.start_next), begins(study.start_practice)
 
     async def visibility(request: Request) -> Response:
         run = run_of(request)
