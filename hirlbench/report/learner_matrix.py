@@ -6,13 +6,17 @@ success under each teacher (the leaderboard rows' values and 95 % intervals), an
 ranking under the reference teacher (``oracle``) beside their ranking under the *realistic*
 teachers (by default every learned teacher: models fitted on human teaching data).
 
-The ranking score is a learner's mean *time to success*: the time to completion of a Done
-session, the whole session time of a Time session (censored at the limit; lower is better), so
-success and speed count together and a ranking exists even when every learner always succeeds.
-Under the realistic teachers it is averaged over them (each teacher × decision mode weighted
-equally). Agreement of the two rankings is Kendall's τ-b over
-the learners' scores, with a 95 % percentile bootstrap interval: every (teacher, learner) cell's
-sessions are resampled with replacement (stratified; fixed seed), the scores and τ recomputed.
+The ranking score is what a learner *learned*: its mean **greedy success** after the session (the
+success rate of its greedy policy with no teacher, ``metrics.greedy_success``; higher is better),
+ties broken by its mean **greedy path ratio** (greedy path length / optimal over its successful
+greedy episodes; lower is better) and then by its mean **time to success** (the time to completion
+of a Done session, the whole session time of a Time session). Time to success is reported beside
+it, not ranked on: under the oracle every learner finishes in 20-45 s because the demonstrations
+do the teaching, while what the learners kept differs. Under the realistic teachers each measure
+is averaged over them (each teacher × decision mode weighted equally). Agreement of the two
+rankings is Kendall's τ-b over the learners' mean greedy success, with a 95 % percentile bootstrap
+interval: every (teacher, learner) cell's sessions are resampled with replacement (stratified;
+fixed seed), the scores and τ recomputed.
 Computed from records alone, like the rest of the leaderboard.
 """
 
@@ -50,8 +54,20 @@ def time_to_success(metrics: dict) -> float:
     return float(metrics.get("session_time") or 0.0)
 
 
-def _times(g: Any) -> np.ndarray:
-    return np.array([time_to_success(r.get("metrics") or {}) for r in g.sessions], dtype=float)
+#: the per-session measures the ranking reads: (name, higher is better)
+MEASURES: tuple[tuple[str, bool], ...] = (("greedy_success", True), ("greedy_path_ratio", False),
+                                          ("time_to_success", False))
+
+
+def _measures(g: Any) -> np.ndarray:
+    """(sessions, 3): greedy success, greedy path ratio (NaN: no greedy success), time to success."""
+    rows = []
+    for r in g.sessions:
+        m = r.get("metrics") or {}
+        ratio = m.get("greedy_path_ratio")
+        rows.append((float(m.get("greedy_success") or 0.0), np.nan if ratio is None else float(ratio),
+                     time_to_success(m)))
+    return np.array(rows, dtype=float).reshape(-1, len(MEASURES))
 
 
 def kendall_tau(x: Sequence[float], y: Sequence[float]) -> float | None:
@@ -64,16 +80,31 @@ def kendall_tau(x: Sequence[float], y: Sequence[float]) -> float | None:
     return None if tau is None or math.isnan(tau) else float(tau)
 
 
-def _ranks(times: dict[str, float]) -> dict[str, int]:
-    """1 = best (shortest time to success); ties share the better rank."""
-    ordered = sorted(times.values())
-    return {k: 1 + ordered.index(v) for k, v in times.items()}
+def _mean(values: np.ndarray) -> float:
+    """The mean of the defined values (NaN when none is)."""
+    values = values[~np.isnan(values)]
+    return float(values.mean()) if len(values) else math.nan
+
+
+def _ranks(scores: dict[str, tuple[float, float, float]]) -> dict[str, int]:
+    """1 = best: highest greedy success, then lowest path ratio (undefined last), then shortest time; ties share the better rank."""
+    def order(v: tuple[float, float, float]) -> tuple[float, float, float]:
+        return (-v[0], math.inf if math.isnan(v[1]) else v[1], v[2])
+
+    ordered = sorted(order(v) for v in scores.values())
+    return {k: 1 + ordered.index(order(v)) for k, v in scores.items()}
 
 
 def _scores(cells: dict[tuple[str, str], np.ndarray], learners: list[str], oracle: str, realistic: list[str]):
-    """Mean time to success per learner under the reference and (averaged) under the realistic teachers."""
-    ref = [float(np.mean(cells[(oracle, lr)])) for lr in learners]
-    real = [float(np.mean([np.mean(cells[(t, lr)]) for t in realistic])) for lr in learners]
+    """Per learner, the three measures' means under the reference and (averaged over them) under the realistic teachers."""
+    def means(cell: np.ndarray) -> np.ndarray:
+        return np.array([_mean(cell[:, k]) for k in range(len(MEASURES))])
+
+    ref = {lr: tuple(means(cells[(oracle, lr)]).tolist()) for lr in learners}
+    real = {}
+    for lr in learners:
+        per = np.array([means(cells[(t, lr)]) for t in realistic])
+        real[lr] = tuple(_mean(per[:, k]) for k in range(len(MEASURES)))
     return ref, real
 
 
@@ -83,41 +114,53 @@ def ranking(groups: Sequence[Any], *, seed: int = 0, n_resamples: int = N_RESAMP
     cells: dict[tuple[str, str], np.ndarray] = {}
     for g in groups:
         if g.learner is not None and g.sessions:
-            cells[(_teacher_label(g), g.learner)] = _times(g)
+            cells[(_teacher_label(g), g.learner)] = _measures(g)
     learners = sorted({lr for _, lr in cells})
     realistic = sorted({_teacher_label(g) for g in groups if _is_realistic(g)})
     realistic = [t for t in realistic if all((t, lr) in cells for lr in learners)]
     if len(learners) < 2 or not realistic or not all((reference, lr) in cells for lr in learners):
         return None
     ref, real = _scores(cells, learners, reference, realistic)
-    tau = kendall_tau(ref, real)
+
+    def tau_of(a: dict, b: dict) -> float | None:
+        return kendall_tau([a[lr][0] for lr in learners], [b[lr][0] for lr in learners])
+
+    tau = tau_of(ref, real)
     rng = np.random.default_rng(seed)
     taus = []
     for _ in range(n_resamples):
         boot = {k: v[rng.integers(0, len(v), len(v))] for k, v in cells.items()}
-        t = kendall_tau(*_scores(boot, learners, reference, realistic))
+        t = tau_of(*_scores(boot, learners, reference, realistic))
         if t is not None:
             taus.append(t)
     low, high = (float(np.percentile(taus, 2.5)), float(np.percentile(taus, 97.5))) if taus else (None, None)
-    ref_scores, real_scores = dict(zip(learners, ref)), dict(zip(learners, real))
-    return {
+    ref_rank, real_rank = _ranks(ref), _ranks(real)
+
+    def column(scores: dict, k: int) -> dict[str, float | None]:
+        return {lr: None if math.isnan(scores[lr][k]) else scores[lr][k] for lr in learners}
+
+    out: dict[str, Any] = {
         "reference_teacher": reference,
         "realistic_teachers": realistic,
         "learners": learners,
-        "score": "mean time to success (s; Time sessions at their session time; lower is better)",
-        "reference_time_to_success": ref_scores,
-        "realistic_time_to_success": real_scores,
-        "reference_rank": _ranks(ref_scores),
-        "realistic_rank": _ranks(real_scores),
-        "best_under_reference": min(learners, key=lambda lr: (ref_scores[lr], lr)),
-        "best_under_realistic": min(learners, key=lambda lr: (real_scores[lr], lr)),
+        "score": "mean greedy success after the session (higher is better; ties: greedy path ratio, then time to success)",
+    }
+    for k, (name, _) in enumerate(MEASURES):
+        out[f"reference_{name}"] = column(ref, k)
+        out[f"realistic_{name}"] = column(real, k)
+    out.update({
+        "reference_rank": ref_rank,
+        "realistic_rank": real_rank,
+        "best_under_reference": min(learners, key=lambda lr: (ref_rank[lr], lr)),
+        "best_under_realistic": min(learners, key=lambda lr: (real_rank[lr], lr)),
         "kendall_tau": tau,
         "tau_ci_low": low,
         "tau_ci_high": high,
         "bootstrap_seed": seed,
         "bootstrap_resamples": n_resamples,
         "resampled_tau_defined": len(taus),
-    }
+    })
+    return out
 
 
 def learner_view(groups: Sequence[Any], *, seed: int = 0, n_resamples: int = N_RESAMPLES) -> list[dict[str, Any]]:
@@ -184,14 +227,19 @@ def _label(e: dict) -> str:
 def _ranking_lines(r: dict) -> list[str]:
     tau = "—" if r["kendall_tau"] is None else f"{r['kendall_tau']:.2f}"
     ci = "" if r["tau_ci_low"] is None else f" [{r['tau_ci_low']:.2f}, {r['tau_ci_high']:.2f}]"
+
+    def cell(side: str, lr: str) -> str:
+        ratio = r[f"{side}_greedy_path_ratio"][lr]
+        return (f"{r[f'{side}_greedy_success'][lr]:.2f} ({r[f'{side}_rank'][lr]}) | "
+                f"{'—' if ratio is None else f'{ratio:.2f}'} | {r[f'{side}_time_to_success'][lr]:.1f}")
+
     return [
-        "| learner | time to success under `" + r["reference_teacher"] + "`, s (rank) | "
-        "under realistic teachers, s (rank) |",
-        "|:---|---:|---:|",
-        *[f"| `{lr}` | {r['reference_time_to_success'][lr]:.1f} ({r['reference_rank'][lr]}) | "
-          f"{r['realistic_time_to_success'][lr]:.1f} ({r['realistic_rank'][lr]}) |" for lr in r["learners"]],
+        "| learner | greedy success under `" + r["reference_teacher"] + "` (rank) | path ratio | time to success, s "
+        "| under realistic teachers (rank) | path ratio | time to success, s |",
+        "|:---|---:|---:|---:|---:|---:|---:|",
+        *[f"| `{lr}` | {cell('reference', lr)} | {cell('realistic', lr)} |" for lr in r["learners"]],
         "",
-        f"Kendall's τ = {tau}{ci} (95 % bootstrap, {r['bootstrap_resamples']} resamples); best under "
+        f"Kendall's τ = {tau}{ci} (of greedy success; 95 % bootstrap, {r['bootstrap_resamples']} resamples); best under "
         f"`{r['reference_teacher']}`: `{r['best_under_reference']}`, under realistic teachers "
         f"({', '.join(r['realistic_teachers'])}): `{r['best_under_realistic']}`.",
     ]
