@@ -212,6 +212,18 @@ def test_hirlbench_check_runs_the_matching_checker_and_exits_2_on_an_unknown_nam
     assert bad.returncode == 2 and "neither a plugin folder" in bad.stderr and "Traceback" not in bad.stderr
 
 
+def test_check_by_name_from_a_package_root_whose_subfolder_has_the_name(tmp_path):
+    """A scaffold's package folder is named after the plugin: `hirlbench check NAME` from the package
+    root means the plugin, not the subfolder (which has no pyproject.toml)."""
+    (tmp_path / "oracle").mkdir()
+    ok = _cli("check", "oracle", "--json", cwd=tmp_path)
+    assert ok.returncode == 0, ok.stderr
+    assert [r["name"] for r in json.loads(ok.stdout)] == ["oracle"]
+    (tmp_path / "not_a_plugin").mkdir()
+    bad = _cli("check", "not_a_plugin", cwd=tmp_path)
+    assert bad.returncode == 2 and "has no pyproject.toml" in bad.stderr
+
+
 def test_new_refuses_a_bad_name_and_a_folder_that_is_not_empty(tmp_path):
     (tmp_path / "full").mkdir()
     (tmp_path / "full" / "keep.txt").write_text("mine")
@@ -353,3 +365,14 @@ def test_a_session_input_metric_sees_the_steps_and_passes_check_metric():
     rows = [{"state_key": "a", "label": "feedback", "feedback_value": v} for v in (1, 1, -1)]
     values = _values(fn, [{"metrics": {}, "steps": rows}, {"metrics": {}}])
     assert values[0] == pytest.approx(1 / 3) and np.isnan(values[1])
+
+
+def _line_check(name, moves, seed):
+    return [{"check": f"{name}: {moves} moves", "ok": True, "seed": seed}]
+
+
+def test_self_check_resolves_a_lazy_check_and_is_empty_without_one():
+    lazy = TaskSpec(name="line", factory=LineEnv, description="a corridor", backends=("kinematic",),
+                    check=f"{__name__}:_line_check")
+    assert lazy.self_check(moves=7, seed=3) == [{"check": "line: 7 moves", "ok": True, "seed": 3}]
+    assert TaskSpec(name="line", factory=LineEnv, description="a corridor", backends=("kinematic",)).self_check() == []

@@ -340,5 +340,9 @@ def test_example_metric_passes_its_tests_and_becomes_a_leaderboard_column(tmp_pa
     rows = json.loads((tmp_path / "run" / "leaderboard.json").read_text())
     huang = next(r for r in rows if r["teacher"] == "huang")
     assert 0.0 <= huang["positive_share"] <= 1.0
-    assert huang["feedback_agreement"] is None  # simulated records carry no step rows yet: NaN, shown empty
+    # the step metric reads every session's step rows (steps/), simulated and people's alike
+    assert 0.0 <= huang["feedback_agreement"] <= 1.0
+    assert huang["feedback_agreement_ci_low"] <= huang["feedback_agreement"] <= huang["feedback_agreement_ci_high"]
+    people = next(r for r in rows if r.get("family") == "human" and r["task"] == "reach")
+    assert 0.0 <= people["feedback_agreement"] <= 1.0
     assert "positive share" in (tmp_path / "run" / "leaderboard.md").read_text()

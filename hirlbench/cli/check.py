@@ -43,7 +43,11 @@ def plugins_of_folder(folder: Path) -> list[str]:
 def targets(reg: Registry, what: str, kind: str | None = None) -> list[tuple[str, object]]:
     """The (kind, spec) pairs ``what`` (a folder, a plugin name or an item name) stands for."""
     path = Path(what)
-    if path.is_dir():
+    named = what in reg.plugins or any(what in reg.names(k) for k in KINDS)
+    # a folder is the plugin folder it names, unless it is not one and the name is a plugin's or an
+    # item's (a scaffold's package subfolder has the plugin's name: `hirlbench check NAME` from the
+    # package root means the plugin)
+    if path.is_dir() and ((path / "pyproject.toml").is_file() or not named):
         plugins = plugins_of_folder(path)
         missing = [p for p in plugins if p not in reg.plugins]
         failed = [f for f in reg.failures if f.plugin in plugins]
@@ -73,7 +77,7 @@ def targets(reg: Registry, what: str, kind: str | None = None) -> list[tuple[str
 def check(
     path_or_name: str = typer.Argument(..., help="A plugin folder, a plugin name or an item name."),
     kind: Optional[Kind] = typer.Option(None, "--kind", help="Check only items of this kind."),
-    as_json: bool = typer.Option(False, "--json", help="Print one JSON object per item."),
+    as_json: bool = typer.Option(False, "--json", help="Print the rows as one JSON array (an object per item)."),
 ) -> None:
     """Run the contract checker of its kind on every item of an installed plugin (or on one item).
 

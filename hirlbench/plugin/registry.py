@@ -180,6 +180,14 @@ class TaskSpec:
         """The backend short checks and previews use: the first batched one, else the default."""
         return (self.batch_backends or self.backends)[0]
 
+    def self_check(self, moves: int = 500, seed: int = 0) -> list[dict[str, Any]]:
+        """Run the task's declared ``check`` (a callable or a lazy ``"module:attr"``) on itself: one
+        dict per self-check of its backends (``check``, ``ok``, what was measured); ``[]`` when it
+        declares none. What ``hirlbench tasks check`` runs; a task's own tests may call it too."""
+        if self.check is None:
+            return []
+        return list(resolve(self.check)(self.name, moves=moves, seed=seed))
+
     def make(self, backend: str | None = None, **overrides: Any) -> Any:
         """Build the task's environment on ``backend`` (default: the first listed)."""
         backend = self.check_backend(backend)

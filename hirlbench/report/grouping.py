@@ -101,7 +101,9 @@ def gather_records(records: Iterable[dict], steps: str | Path | None = None) -> 
 
     ``steps``: the run folder whose ``steps/`` files give every session its intervention ``events``
     (:func:`hirlbench.run.steps.attach_events`), which the conditional realism reads; without them
-    that score is undefined (the marginal one is not)."""
+    that score is undefined (the marginal one is not). When a registered metric is declared
+    ``inputs="session"``, the sessions also get their ``steps`` rows
+    (:func:`hirlbench.run.steps.attach_steps`)."""
     if isinstance(records, abc.Sequence):
         records = _by_key(records)
     groups: dict[tuple, Group] = {}
@@ -132,9 +134,20 @@ def gather_records(records: Iterable[dict], steps: str | Path | None = None) -> 
         from hirlbench.run.steps import MAX_EVENT_SESSIONS, attach_events
 
         attach_events(steps, (s for g in groups.values() for s in g.sessions), humans, max_sessions=MAX_EVENT_SESSIONS)
+        if _metrics_read_steps():
+            from hirlbench.run.steps import attach_steps
+
+            attach_steps(steps, (s for g in groups.values() for s in g.sessions), humans, max_sessions=MAX_EVENT_SESSIONS)
     gathered = _attach(list(groups.values()), humans, predictive)
     _attach_likelihood(gathered, likelihood)
     return RunRecords(gathered, list(failed.values()), predictive, n, seed)
+
+
+def _metrics_read_steps() -> bool:
+    """Whether a registered metric is declared ``inputs="session"`` (reads the sessions' step rows)."""
+    from hirlbench.plugin.manager import get_registry
+
+    return any(getattr(m, "inputs", "metrics") == "session" for m in get_registry().items("metrics"))
 
 
 def _attach_likelihood(groups: list[Group], likelihood: list[dict]) -> None:

@@ -138,3 +138,44 @@ def attach_events(folder: str | Path, sessions: Iterable[dict[str, Any]], humans
                 s["events"] = ev
                 n += 1
     return n
+
+
+def attach_steps(folder: str | Path, sessions: Iterable[dict[str, Any]], humans: Iterable[dict[str, Any]],
+                 max_sessions: int | None = None) -> int:
+    """Give each session dict (``key`` set) and each human record's sessions their ``steps``: their
+    rows of the folder's step files as a DataFrame in the dataset row form (``record_key`` dropped),
+    which a metric declared ``MetricSpec(inputs="session")`` reads. Returns how many sessions got
+    them. As for :func:`attach_events`, sessions whose index is ``max_sessions`` or more are left
+    without (their metric value is NaN and left out of the row's mean and interval)."""
+    steps = Path(folder) / STEPS_DIR
+    if not steps.is_dir():
+        return 0
+    by_key: dict[str, dict] = {}
+    for s in sessions:
+        key = str(s.get("key", ""))
+        tail = key.rsplit("|", 1)[-1]
+        if max_sessions is not None and tail.isdigit() and int(tail) >= max_sessions:
+            continue
+        by_key[key] = s
+    n = 0
+    for path in sorted(steps.glob("*.parquet")):
+        if path.name.startswith("human-"):
+            continue
+        frame = pd.read_parquet(path)
+        for key, rows in frame.groupby(KEY, sort=False):
+            if key in by_key:
+                by_key[key]["steps"] = rows.drop(columns=KEY).reset_index(drop=True)
+                n += 1
+    for rec in humans:
+        path = human_file(folder, str(rec.get("key", "")))
+        if not path.exists():
+            continue
+        found = {str(k): rows.drop(columns=KEY).reset_index(drop=True)
+                 for k, rows in pd.read_parquet(path).groupby(KEY, sort=False)}
+        for s in rec.get("sessions") or []:
+            rows = found.get(str(s.get("session_id")))
+            if rows is not None:
+                s["steps"] = rows
+                n += 1
+    return n
+

@@ -83,16 +83,16 @@ Decision = Feedback | Demonstration | PastFeedback | None
 class SessionContext:
     """What a teacher is told once, when a session starts."""
 
-    task_name: str
+    task_name: str  #: the registered task's name
     env: Any  #: the task environment (``expert_action()``, ``distance_to_goal()``, ...)
     learner: "LearnerView"  #: the one view of the learner teachers get (docs/engine.md)
-    demo_budget: int
-    feedback_budget: int
-    seconds_per_step: float
+    demo_budget: int  #: demonstrated moves the session allows in all
+    feedback_budget: int  #: feedback signals the session allows in all
+    seconds_per_step: float  #: simulated seconds one move takes (the session clock)
     rng: np.random.Generator  #: the teacher's own random stream, seeded per session
-    session_id: str = ""
-    participant_id: str = ""
-    extra: dict[str, Any] = field(default_factory=dict)
+    session_id: str = ""  #: the session's id (unique in the run)
+    participant_id: str = ""  #: the recorded person a session stands for, where there is one
+    extra: dict[str, Any] = field(default_factory=dict)  #: what the run gives teachers (``content_policy`` for learned ones)
 
 
 @dataclass
@@ -104,20 +104,20 @@ class StepContext:
     (see :data:`hirlbench.data.features.FEATURES`), computed by the one feature function.
     """
 
-    features: np.ndarray
-    feature_values: dict[str, float]
-    state_key: str
-    learner_action: int
+    features: np.ndarray  #: the six features (``FEATURES`` order), float64, shape (6,)
+    feature_values: dict[str, float]  #: the same features by name
+    state_key: str  #: the learner's state (``env.state_key``: ``"i,j,k"`` on the grid tasks, ``"|g"`` added for the target index)
+    learner_action: int  #: the move 0..5 the learner has chosen (feedback judges it)
     last_action: int  #: the action executed at the previous step of this episode, -1 at the start
-    episode: int
+    episode: int  #: episode within the session, from 1
     step: int  #: step within the episode, from 1
     session_step: int  #: step within the session, from 1
-    demo_budget_left: int
-    feedback_budget_left: int
-    learner: "LearnerView"
-    env: Any
-    distance_to_goal: float
-    cum_reward: float
+    demo_budget_left: int  #: demonstrated moves still allowed (a longer demonstration is cut)
+    feedback_budget_left: int  #: feedback signals still allowed (more are ignored and counted)
+    learner: "LearnerView"  #: the read-only view of the learner (the session's :class:`LearnerView`)
+    env: Any  #: the task environment, at the state the learner is in
+    distance_to_goal: float  #: metres from the end effector to the current target
+    cum_reward: float  #: reward summed over the episode so far
 
 
 @dataclass
