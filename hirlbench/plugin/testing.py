@@ -266,10 +266,13 @@ def check_task(spec: TaskSpec | str, seed: int = 0) -> None:
                 if a not in env.optimal_actions() or not 0 <= int(a) < N_ACTIONS:
                     _fail(where, f"expert_action() {a!r} is not among optimal_actions() {env.optimal_actions()}")
                 _check_outcomes(env, where)
-                _, reward, terminated, truncated, _ = env.step(int(a))
+                _, reward, terminated, truncated, info = env.step(int(a))
                 if reward != -1:
+                    blocked = isinstance(info, dict) and info.get("physically_blocked")
                     _fail(where, f"an expert move (action {int(a)}, step {n}) gave reward {reward!r}; "
-                                 "the contract is -1 per move")
+                                 "the contract is -1 per move" + (
+                                     "; the backend blocked it physically (the arm touched something or missed "
+                                     "the cell): `hirlbench tasks check` names the cells it cannot reach" if blocked else ""))
                 if terminated:
                     break
             if not terminated or n != steps:

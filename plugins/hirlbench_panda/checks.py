@@ -30,6 +30,7 @@ def check_task(name: str, *, moves: int = 2000, seed: int = 0) -> list[dict[str,
         "physically_blocked": f["physically_blocked"], "cells_ok": f"{f['cells_ok']}/{f['cells']}",
         "halfway_ok": f"{f['edges_ok']}/{f['edges']}", "max_landing_error_mm": round(f["max_move_error_mm"], 3),
         "pybullet_moves_per_s": round(f["moves_per_s"]), "kinematic_moves_per_s": round(f["kinematic_moves_per_s"]),
+        "failing": "; ".join(f["failing"]) or "none",
     }]
     for backend in BACKENDS:
         r = compare_with_single_env(name, backend, 4, moves, seed)

@@ -36,6 +36,9 @@ def random_moves(env: GridEnv, actions: np.ndarray, seed: int) -> tuple[list[tup
     return records, time.perf_counter() - t0
 
 
+MAX_FAILING = 8  #: failing cells and halfway points a report names
+
+
 def measure(task: str, moves: int, seed: int) -> dict[str, Any]:
     """All the numbers for one task."""
     actions = np.random.default_rng(seed).integers(0, 6, size=moves)
@@ -61,7 +64,19 @@ def measure(task: str, moves: int, seed: int) -> dict[str, Any]:
     # halfway along every move the grid allows (each edge once: the +x, +y, +z moves)
     edges = [(c, mdp.next_cell[c, a]) for c in free for a in (0, 2, 4) if mdp.move_kind[c, a] == MOVED]
     midway = [env.probe((mdp.centres[c] + mdp.centres[n]) / 2) for c, n in edges]
+    tol = env.landing_tolerance
     env.close()
+
+    def why(p: dict) -> str:
+        return f"touches the {p['contact']}" if p["contact"] is not None else f"lands {1e3 * p['error']:.1f} mm off"
+
+    def cell(c: int) -> str:
+        return "(" + ",".join(str(int(x)) for x in mdp.coords[c]) + ")"
+
+    # where the arm cannot follow the grid: the first few failing cells and moves, with the reason
+    failing = [f"cell {cell(c)} {why(p)}" for c, p in zip(free, probes) if p["contact"] is not None or p["error"] > tol]
+    failing += [f"halfway {cell(c)}->{cell(n)} {why(p)}" for (c, n), p in zip(edges, midway)
+                if p["contact"] is not None or p["error"] > tol]
     return {
         "task": task,
         "build_s": build_s,
@@ -80,4 +95,5 @@ def measure(task: str, moves: int, seed: int) -> dict[str, Any]:
         "edges": len(midway),
         "edges_ok": sum(p["contact"] is None and p["error"] <= env.landing_tolerance for p in midway),
         "tolerance_mm": 1e3 * env.landing_tolerance,
+        "failing": failing[:MAX_FAILING] + ([f"... {len(failing) - MAX_FAILING} more"] if len(failing) > MAX_FAILING else []),
     }
