@@ -199,6 +199,8 @@ def test_sigterm_ends_sessions_like_ctrl_c_and_info_counts_them_apart_from_time(
     info = json.loads(subprocess.run([*HIRLBENCH, "dataset", "info", str(out), "--json"], capture_output=True,
                                      text=True, check=True).stdout)
     assert info["sessions_stopped"] == 1 and info["outcomes"] == {"Done": 0, "Time": 0, "Stopped": 1}
+    (task,) = info["per_task"]
+    assert info["per_task"][task]["time"] == 0 and info["per_task"][task]["stopped"] == 1
 
 
 def test_the_live_session_cap_asks_the_next_participant_to_wait(tmp_path):

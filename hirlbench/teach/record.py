@@ -159,8 +159,9 @@ def stopped_sessions(data_path: str | os.PathLike[str]) -> dict[str, str] | None
 def count_stopped(stats: dict[str, Any], frame: pd.DataFrame, data_path: str | os.PathLike[str]) -> dict[str, Any]:
     """``dataset info``'s summary with a teach folder's stopped sessions counted apart from Time.
 
-    Adds ``sessions_stopped`` (and ``outcomes["Stopped"]``); a stopped session's rows end at the
-    stop, so its derived outcome (Time) is taken off ``outcomes["Time"]``. Unchanged elsewhere.
+    Adds ``sessions_stopped`` (and ``outcomes["Stopped"]``, ``per_task[task]["stopped"]``); a
+    stopped session's rows end at the stop, so its derived outcome (Time) is taken off
+    ``outcomes["Time"]`` and off its task's ``time``. Unchanged elsewhere.
     """
     stopped = stopped_sessions(data_path)
     if stopped is None:
@@ -176,5 +177,11 @@ def count_stopped(stats: dict[str, Any], frame: pd.DataFrame, data_path: str | o
     outcomes["Stopped"] = len(ids)
     stats["outcomes"] = outcomes
     stats["sessions_stopped"] = len(ids)
+    if table is not None and "per_task" in stats:  # each task's Time count without its stopped sessions
+        per_task = {}
+        for task, entry in stats["per_task"].items():
+            n = sum(1 for sid, t in zip(table["session_id"], table["task"]) if sid in ids and str(t) == task)
+            per_task[task] = {**entry, "time": entry["time"] - n, "stopped": n}
+        stats["per_task"] = per_task
     stats["stopped_sessions"] = {sid: stopped[sid] for sid in sorted(ids)}
     return stats
