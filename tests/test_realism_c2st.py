@@ -163,3 +163,30 @@ def test_a_session_with_feedback_and_no_demonstration_has_one_event_per_feedback
     assert n_fb > 0
     table = event_table(rows, None)
     assert len(table) == n_fb and set(table["label"]) == {2.0} and (table["demo_length"] == 0).all()
+
+
+def test_the_classifier_test_gives_the_same_scores_on_two_workers_as_in_process():
+    """The leaderboard fits the folds on the run's workers (joblib.parallel_config): same numbers."""
+    from joblib import parallel_config
+
+    from hirlbench.data.events import EVENT_FEATURES
+    from hirlbench_metrics import c2st
+
+    rng = np.random.default_rng(4)
+
+    def sessions(n, shift):
+        return [{"fold": i % 5, "events": rng.normal(shift, 1.0, size=(int(rng.integers(3, 9)), len(EVENT_FEATURES)))}
+                for i in range(n)]
+
+    people, sim = sessions(30, 0.0), sessions(30, 0.4)
+    alone = c2st.c2st_scores(sim, people)
+    c2st._CACHE.clear()
+    ceiling = c2st.human_ceiling(people, 30)
+    with parallel_config(n_jobs=2):
+        pooled = c2st._fit(sim, people, 0)
+        pooled_ceiling = c2st.human_ceiling(people, 30)
+    for side in ("human", "sim"):
+        for a, b in zip(alone[side], pooled[side]):
+            np.testing.assert_array_equal(a, b)
+    assert ceiling == pooled_ceiling and ceiling["n_splits"] > 0
+    assert c2st.c2st_auc(sim, people) > 0.5

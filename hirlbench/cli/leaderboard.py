@@ -16,6 +16,8 @@ def leaderboard(
     out: Optional[Path] = typer.Option(None, "--out", help="Where to write the leaderboard (default: the run folder)."),
     seed: Optional[int] = typer.Option(None, "--seed", min=0, help="Bootstrap seed (default: the run's --seed, read from its records)."),
     as_json: bool = typer.Option(False, "--json", help="Print the files written and the leaderboard rows as one JSON object."),
+    jobs: Optional[int] = typer.Option(None, "--jobs", "-j", min=1,
+                                       help="Worker processes for the realism test's fits (default: every core, at most 8; the same bytes for any number)."),
 ) -> None:
     """Rebuild leaderboard.md/csv/json/html and the figures from the records alone."""
     from hirlbench.cli.run import leaderboard_report
@@ -32,7 +34,10 @@ def leaderboard(
     target = check_output_folder(out or records_dir, what="--out" if out else "run folder")
     with FolderLock(target):
         claim(target)
-        result = build_leaderboard(gathered, target, seed=gathered.seed or 0 if seed is None else seed)
+        from hirlbench.run.config import default_jobs
+
+        result = build_leaderboard(gathered, target, seed=gathered.seed or 0 if seed is None else seed,
+                                   n_jobs=default_jobs() if jobs is None else jobs)
     if as_json:
         print(json.dumps(leaderboard_report(result), indent=2))
         return

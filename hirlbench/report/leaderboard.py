@@ -49,19 +49,26 @@ def build_leaderboard(
     realism_resamples: int = 200,
     figure_teachers: Sequence[str] | None = None,
     registry: Any = None,
+    n_jobs: int = 1,
 ) -> dict[str, Any]:
     """Write leaderboard.md/.csv/.json/.html, fig4.png and fig5.png to ``out_dir`` from ``records``
     (any iterable, read once: :func:`gather_records`; or what it gathered).
 
     Returns the path of each file under ``md``, ``csv``, ``json``, ``html``, ``fig4``, ``fig5``,
     the rows under ``rows`` (for :func:`print_tables`) and, as leaderboard.json holds them, under
-    ``json_rows``. Same records and seed, same bytes.
+    ``json_rows``. Same records and seed, same bytes, whatever ``n_jobs``: the worker processes
+    metric plugins may use through joblib (``joblib.Parallel()`` without ``n_jobs`` picks them up;
+    the conditional realism test fits its folds there).
     """
     out = Path(out_dir)
     registry = default_registry(registry)
     gathered = records if isinstance(records, RunRecords) else gather_records(records)
     groups = gathered.groups
-    rows = score_groups(groups, seed=seed, n_resamples=n_resamples, realism_resamples=realism_resamples, registry=registry)
+    from joblib import parallel_config
+
+    with parallel_config(n_jobs=max(1, int(n_jobs))):
+        rows = score_groups(groups, seed=seed, n_resamples=n_resamples, realism_resamples=realism_resamples,
+                            registry=registry)
     paths: dict[str, Any] = {
         "md": out / "leaderboard.md",
         "csv": out / "leaderboard.csv",

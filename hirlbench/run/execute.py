@@ -335,7 +335,7 @@ def run_benchmark(config: RunConfig, progress: Progress | None = None, *, leader
             read: list[Any] = []
             path = store.consolidate(lambda recs: read.append(gather_records(recs, steps=store.folder)))
             gathered = read[0]
-            board = build_leaderboard(gathered, store.folder, seed=config.seed)  # beside the records it is built from
+            board = build_leaderboard(gathered, store.folder, seed=config.seed, n_jobs=jobs)  # beside its records
         else:
             path = store.consolidate()
         if store.folder == staging.folder:

@@ -87,15 +87,23 @@ def _side(sessions, label: float):
     return X, sess, np.asarray(pos, dtype=np.int64), folds[np.asarray(pos, dtype=np.int64)], label
 
 
-def _fit(sim, human, seed: int) -> dict[str, Any]:
+def _fold_logit(X: np.ndarray, y: np.ndarray, w: np.ndarray, X_test: np.ndarray, seed: int) -> np.ndarray:
+    """One fold of the test: the classifier fitted on the other folds, the held-out events' log-odds."""
     from sklearn.ensemble import HistGradientBoostingClassifier
     from threadpoolctl import threadpool_limits
 
+    with threadpool_limits(1):  # one core per process: a worker pool shares the machine
+        clf = HistGradientBoostingClassifier(random_state=seed, **_PARAMS)
+        clf.fit(X, y, sample_weight=w / w.mean())
+        p = np.clip(clf.predict_proba(X_test)[:, 1], 1e-6, 1 - 1e-6)
+    return np.log(p / (1 - p))
+
+
+def _design(sim, human) -> dict[str, Any] | None:
+    """The test's events of both sides, their weights and the held-out folds to fit (None: a side has none)."""
     h, s = _side(human, 0.0), _side(sim, 1.0)
-    empty = {"human": (np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64)),
-             "sim": (np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64))}
     if h is None or s is None:
-        return empty
+        return None
     Xh, sh, ph, fh, _ = h
     Xs, ss, ps, fs, _ = s
     X = np.concatenate([Xh, Xs])
@@ -105,24 +113,53 @@ def _fit(sim, human, seed: int) -> dict[str, Any]:
     counts = np.bincount(sess)
     side_sessions = np.r_[np.full(len(ph), len(ph)), np.full(len(ps), len(ps))]
     w = 1.0 / (counts[sess] * side_sessions[sess])  # every session weighs 1, both sides the same in total
-    logit = np.full(len(y), np.nan)
-    with threadpool_limits(1):  # one core per process: a worker pool of runs shares the machine
-        for k in np.unique(fold):
-            test = fold == k
-            train = ~test
-            if len(np.unique(y[test])) < 2 or len(np.unique(y[train])) < 2:
-                continue
-            clf = HistGradientBoostingClassifier(random_state=seed, **_PARAMS)
-            clf.fit(X[train], y[train], sample_weight=w[train] / w[train].mean())
-            p = np.clip(clf.predict_proba(X[test])[:, 1], 1e-6, 1 - 1e-6)
-            logit[test] = np.log(p / (1 - p))
+    tests = [fold == k for k in np.unique(fold)]
+    tests = [t for t in tests if len(np.unique(y[t])) >= 2 and len(np.unique(y[~t])) >= 2]
+    return {"X": X, "y": y, "w": w, "sess": sess, "counts": counts, "tests": tests,
+            "ph": ph, "fh": fh, "ps": ps, "fs": fs}
+
+
+def _fold_calls(d: dict[str, Any], seed: int) -> list[Any]:
+    from joblib import delayed
+
+    X, y, w = d["X"], d["y"], d["w"]
+    return [delayed(_fold_logit)(X[~t], y[~t], w[~t], X[t], seed) for t in d["tests"]]
+
+
+def _assemble(d: dict[str, Any] | None, fits: Sequence[np.ndarray]) -> dict[str, Any]:
+    """Session scores (mean log-odds of their events) from the folds' fits."""
+    if d is None:
+        return {"human": (np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64)),
+                "sim": (np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64))}
+    sess, counts = d["sess"], d["counts"]
+    logit = np.full(len(d["y"]), np.nan)
+    for t, lg in zip(d["tests"], fits):
+        logit[t] = lg
     total = np.bincount(sess, weights=np.nan_to_num(logit), minlength=len(counts))
     scored = np.bincount(sess, weights=~np.isnan(logit), minlength=len(counts))
     score = np.where(scored > 0, total / np.maximum(scored, 1), np.nan)
+    ph, fh, ps, fs = d["ph"], d["fh"], d["ps"], d["fs"]
     nh = len(ph)
     keep_h, keep_s = ~np.isnan(score[:nh]), ~np.isnan(score[nh:])
     return {"human": (score[:nh][keep_h], fh[keep_h], ph[keep_h]),
             "sim": (score[nh:][keep_s], fs[keep_s], ps[keep_s])}
+
+
+def _fit_many(pairs: Sequence[tuple[Any, Any, int]]) -> list[dict[str, Any]]:
+    """:func:`_fit` of many ``(sim, human, seed)`` tests with all their fold fits in one joblib call:
+    on the workers of an active ``joblib.parallel_config`` (the run's ``--jobs`` while its
+    leaderboard is built), else in this process. Each fit is seeded alike, so the scores are the
+    same whatever the number of workers."""
+    from joblib import Parallel
+
+    designs = [_design(sim, human) for sim, human, _ in pairs]
+    calls = [c for d, (_, _, seed) in zip(designs, pairs) if d is not None for c in _fold_calls(d, seed)]
+    fits = iter(Parallel()(calls) if calls else [])
+    return [_assemble(d, [next(fits) for _ in d["tests"]] if d is not None else []) for d in designs]
+
+
+def _fit(sim, human, seed: int) -> dict[str, Any]:
+    return _fit_many([(sim, human, seed)])[0]
 
 
 def fold_auc(score_h: np.ndarray, fold_h: np.ndarray, score_s: np.ndarray, fold_s: np.ndarray) -> float:
@@ -226,7 +263,7 @@ def human_ceiling(human: Sequence[Mapping[str, Any]], n_sim: int, *, n_splits: i
         return {"estimate": NAN, "low": NAN, "high": NAN, "n_splits": 0}
     folds = _folds(people)
     rng = np.random.default_rng(seed)
-    devs = []
+    splits = []
     for _ in range(min(n_splits, CEILING_SPLITS)):
         side = np.zeros(n, dtype=bool)
         for k in np.unique(folds):
@@ -236,7 +273,9 @@ def human_ceiling(human: Sequence[Mapping[str, Any]], n_sim: int, *, n_splits: i
             side = ~side
         a = [people[i] for i in np.flatnonzero(~side)]
         b = [people[i] for i in np.flatnonzero(side)]
-        sc = _fit(b, a, int(rng.integers(2**31)))
+        splits.append((b, a, int(rng.integers(2**31))))
+    devs = []
+    for (b, a, _), sc in zip(splits, _fit_many(splits)):  # every split's fold fits in one parallel call
         auc = fold_auc(sc["human"][0], sc["human"][1], sc["sim"][0], sc["sim"][1])
         if auc != auc:
             continue
