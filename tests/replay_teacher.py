@@ -9,7 +9,8 @@ not teach. The marginal realism score rated it at 0.90–1.06 of the human ceili
 headline must put it far below (docs/metrics-and-leaderboard.md, "Why the headline is what it is").
 
 Run it through the command line as an outside plugin would be:
-``python tests/replay_teacher.py run --teacher replay_schedule ...`` (any ``hirlbench`` arguments).
+``python tests/replay_teacher.py run --teacher replay_schedule ...`` (any ``hirlbench`` arguments; ``run`` gets
+``--jobs 1`` unless told otherwise, since the teacher is registered in this process only).
 """
 
 from __future__ import annotations
@@ -105,5 +106,9 @@ if __name__ == "__main__":  # `python tests/replay_teacher.py run --teacher repl
     manager.get_registry = lambda: registry  # type: ignore[assignment]
     from hirlbench.cli import main
 
-    sys.argv = ["hirlbench", *sys.argv[1:]]
+    args = sys.argv[1:]
+    if args[:1] == ["run"] and not any(a in ("--jobs", "-j") or a.startswith("--jobs=") for a in args):
+        # the replay teacher is registered in this process only: worker processes would not know it
+        args += ["--jobs", "1"]
+    sys.argv = ["hirlbench", *args]
     main()
