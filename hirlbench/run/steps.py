@@ -102,40 +102,53 @@ def _events_of(path: Path, wanted: set[str] | None, cache: dict[str, Any]) -> di
     return out
 
 
+def _by_key(sessions: Iterable[dict[str, Any]], max_sessions: int | None) -> dict[str, dict]:
+    """``{key: session}`` of the sessions whose index (the key's last field) is below ``max_sessions``."""
+    out: dict[str, dict] = {}
+    for s in sessions:
+        key = str(s.get("key", ""))
+        tail = key.rsplit("|", 1)[-1]
+        if max_sessions is not None and tail.isdigit() and int(tail) >= max_sessions:
+            continue
+        out[key] = s
+    return out
+
+
 def attach_events(folder: str | Path, sessions: Iterable[dict[str, Any]], humans: Iterable[dict[str, Any]],
                   max_sessions: int | None = None) -> int:
     """Give each session dict (``key`` set) and each human record's sessions their ``events`` from
     the folder's step files; returns how many sessions got events. Sessions whose index (the
     key's last field) is ``max_sessions`` or more are left without (the test's documented cap)."""
+    cache: dict[str, Any] = {}
+    return _attach(folder, sessions, humans, max_sessions, "events",
+                   lambda path, wanted: _events_of(path, wanted, cache))
+
+
+def _attach(folder: str | Path, sessions: Iterable[dict[str, Any]], humans: Iterable[dict[str, Any]],
+            max_sessions: int | None, field: str, read: Any) -> int:
+    """Set ``field`` of every session (and every human record's session) to what ``read(path,
+    wanted keys or None)`` gives for it from the folder's step files; how many got one."""
     steps = Path(folder) / STEPS_DIR
     if not steps.is_dir():
         return 0
-    by_key: dict[str, dict] = {}
-    for s in sessions:
-        key = str(s.get("key", ""))
-        if max_sessions is not None:
-            tail = key.rsplit("|", 1)[-1]
-            if tail.isdigit() and int(tail) >= max_sessions:
-                continue
-        by_key[key] = s
-    cache: dict[str, Any] = {}
+    by_key = _by_key(sessions, max_sessions)
     n = 0
     for path in sorted(steps.glob("*.parquet")):
         if path.name.startswith("human-"):
             continue
-        for key, ev in _events_of(path, set(by_key), cache).items():
+        for key, value in read(path, set(by_key)).items():
             if key in by_key:
-                by_key[key]["events"] = ev
+                by_key[key][field] = value
                 n += 1
     for rec in humans:
         path = human_file(folder, str(rec.get("key", "")))
         if not path.exists():
             continue
-        found = _events_of(path, None, cache)
+        found = read(path, None)
         for s in rec.get("sessions") or []:
-            ev = found.get(str(s.get("session_id")))
-            if ev is not None:
-                s["events"] = ev
+            value = found.get(str(s.get("session_id")))
+            if value is not None:
+                s[field] = value
                 n += 1
     return n
 
@@ -147,35 +160,12 @@ def attach_steps(folder: str | Path, sessions: Iterable[dict[str, Any]], humans:
     which a metric declared ``MetricSpec(inputs="session")`` reads. Returns how many sessions got
     them. As for :func:`attach_events`, sessions whose index is ``max_sessions`` or more are left
     without (their metric value is NaN and left out of the row's mean and interval)."""
-    steps = Path(folder) / STEPS_DIR
-    if not steps.is_dir():
-        return 0
-    by_key: dict[str, dict] = {}
-    for s in sessions:
-        key = str(s.get("key", ""))
-        tail = key.rsplit("|", 1)[-1]
-        if max_sessions is not None and tail.isdigit() and int(tail) >= max_sessions:
-            continue
-        by_key[key] = s
-    n = 0
-    for path in sorted(steps.glob("*.parquet")):
-        if path.name.startswith("human-"):
-            continue
-        frame = pd.read_parquet(path)
-        for key, rows in frame.groupby(KEY, sort=False):
-            if key in by_key:
-                by_key[key]["steps"] = rows.drop(columns=KEY).reset_index(drop=True)
-                n += 1
-    for rec in humans:
-        path = human_file(folder, str(rec.get("key", "")))
-        if not path.exists():
-            continue
-        found = {str(k): rows.drop(columns=KEY).reset_index(drop=True)
-                 for k, rows in pd.read_parquet(path).groupby(KEY, sort=False)}
-        for s in rec.get("sessions") or []:
-            rows = found.get(str(s.get("session_id")))
-            if rows is not None:
-                s["steps"] = rows
-                n += 1
-    return n
+    return _attach(folder, sessions, humans, max_sessions, "steps", _rows_of)
 
+
+def _rows_of(path: Path, wanted: set[str] | None) -> dict[str, pd.DataFrame]:
+    """``{record_key: its rows}`` of one steps file (only ``wanted`` keys, if given)."""
+    frame = pd.read_parquet(path)
+    if wanted is not None:
+        frame = frame[frame[KEY].isin(wanted)]
+    return {str(k): rows.drop(columns=KEY).reset_index(drop=True) for k, rows in frame.groupby(KEY, sort=False)}
