@@ -57,6 +57,11 @@ def main() -> None:
     (a value outside an option's choices, a missing argument) becomes one sentence and exit code 2."""
     # typer's click (vendored since typer 0.2x, the click package before): its UsageError and Abort
     usage_error = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "UsageError")
+    import warnings
+
+    # joblib's loky restarts a worker whose memory grew (a fold's forests) and warns that "a worker
+    # stopped while some jobs were given to the executor"; the jobs are resubmitted, nothing is lost
+    warnings.filterwarnings("ignore", message="A worker stopped while some jobs were given to the executor")
     try:
         code = app(standalone_mode=False)
     except HirlbenchError as exc:
