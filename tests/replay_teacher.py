@@ -10,7 +10,7 @@ headline must put it far below (docs/metrics-and-leaderboard.md, "Why the headli
 
 Run it through the command line as an outside plugin would be:
 ``python tests/replay_teacher.py run --teacher replay_schedule ...`` (any ``hirlbench`` arguments; ``run`` gets
-``--jobs 1`` unless told otherwise, since the teacher is registered in this process only).
+``--jobs 1 --plugin-isolation none`` unless told otherwise, since the teacher is registered in this process only).
 """
 
 from __future__ import annotations
@@ -107,8 +107,12 @@ if __name__ == "__main__":  # `python tests/replay_teacher.py run --teacher repl
     from hirlbench.cli import main
 
     args = sys.argv[1:]
-    if args[:1] == ["run"] and not any(a in ("--jobs", "-j") or a.startswith("--jobs=") for a in args):
-        # the replay teacher is registered in this process only: worker processes would not know it
-        args += ["--jobs", "1"]
+    if args[:1] == ["run"]:
+        # the replay teacher is registered in this process only: worker processes and the isolated
+        # child of a plugin teacher would not know it (its module is this script, run as __main__)
+        if not any(a in ("--jobs", "-j") or a.startswith("--jobs=") for a in args):
+            args += ["--jobs", "1"]
+        if not any(a.startswith("--plugin-isolation") for a in args):
+            args += ["--plugin-isolation", "none"]
     sys.argv = ["hirlbench", *args]
     main()
