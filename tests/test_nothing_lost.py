@@ -732,7 +732,7 @@ def test_property_evaluate_with_bad_options_and_files(tmp_path_factory):
     def check(option, data, value):
         if option in ("--params", "--dataset"):
             value = _file(files, data, ".json" if option == "--params" else ".parquet")
-        args = {"--teacher": "flat_rf", option: value}
+        args = {"--teacher": "logistic", option: value}
         code, _out, err = _call_main(["evaluate", *[x for k, v in args.items() for x in (k, v)]])
         assert code in (0, 2), (code, err[-2000:])
         assert "Traceback" not in err, err[-3000:]
