@@ -190,3 +190,30 @@ def test_the_classifier_test_gives_the_same_scores_on_two_workers_as_in_process(
             np.testing.assert_array_equal(a, b)
     assert ceiling == pooled_ceiling and ceiling["n_splits"] > 0
     assert c2st.c2st_auc(sim, people) > 0.5
+
+
+def test_the_ceiling_is_kept_between_leaderboards_and_read_back_to_the_same_numbers(tmp_path, monkeypatch):
+    """The people-vs-people splits are the same for every leaderboard of the same people and seed:
+    computed once, kept under HIRLBENCH_CACHE, read back exactly; HIRLBENCH_CACHE=off keeps none."""
+    from hirlbench.data.events import EVENT_FEATURES
+    from hirlbench_metrics import c2st
+
+    rng = np.random.default_rng(5)
+    people = [{"fold": i % 5, "events": rng.normal(0.0, 1.0, size=(int(rng.integers(3, 9)), len(EVENT_FEATURES)))}
+              for i in range(30)]
+    monkeypatch.setenv("HIRLBENCH_CACHE", str(tmp_path / "cache"))
+    first = c2st.human_ceiling(people, 30)
+    assert len(list((tmp_path / "cache" / "c2st-ceiling").glob("*.json"))) == 1
+
+    def no_fits(pairs):
+        raise AssertionError("the cached ceiling was computed again")
+
+    monkeypatch.setattr(c2st, "_fit_many", no_fits)
+    assert c2st.human_ceiling(people, 30) == first
+    assert c2st.human_ceiling(people, 60)["sigma_auc"] < first["sigma_auc"]  # rescaled to the sizes, not recomputed
+    with pytest.raises(AssertionError, match="computed again"):
+        c2st.human_ceiling(people, 30, seed=1)  # another seed: other splits
+    monkeypatch.undo()
+    monkeypatch.setenv("HIRLBENCH_CACHE", "off")
+    assert c2st.human_ceiling(people, 30) == first
+    assert len(list((tmp_path / "cache" / "c2st-ceiling").glob("*.json"))) == 1

@@ -274,9 +274,13 @@ def human_ceiling(human: Sequence[Mapping[str, Any]], n_sim: int, *, n_splits: i
         a = [people[i] for i in np.flatnonzero(~side)]
         b = [people[i] for i in np.flatnonzero(side)]
         splits.append((b, a, int(rng.integers(2**31))))
+    key = _ceiling_key(people, folds, seed, len(splits))
+    aucs = _read_ceiling(key)
+    if aucs is None:  # every split's fold fits in one parallel call
+        aucs = [fold_auc(sc["human"][0], sc["human"][1], sc["sim"][0], sc["sim"][1]) for sc in _fit_many(splits)]
+        _write_ceiling(key, aucs)
     devs = []
-    for (b, a, _), sc in zip(splits, _fit_many(splits)):  # every split's fold fits in one parallel call
-        auc = fold_auc(sc["human"][0], sc["human"][1], sc["sim"][0], sc["sim"][1])
+    for (b, a, _), auc in zip(splits, aucs):
         if auc != auc:
             continue
         scale = math.sqrt((1.0 / n_sim + 1.0 / n) / (1.0 / len(a) + 1.0 / len(b)))
@@ -289,6 +293,83 @@ def human_ceiling(human: Sequence[Mapping[str, Any]], n_sim: int, *, n_splits: i
     z = float(norm.ppf(1 - (1 - confidence) / 2))
     return {"estimate": 1.0 - 2.0 * sigma / math.sqrt(2.0 * math.pi), "low": max(0.0, 1.0 - 2.0 * z * sigma),
             "high": 1.0, "sigma_auc": sigma, "n_splits": len(devs)}
+
+
+#: bump when the test's procedure changes: cached ceilings of another version are not read
+CEILING_CACHE_VERSION = 1
+
+
+def _ceiling_key(people: Sequence[Mapping[str, Any]], folds: np.ndarray, seed: int, n_splits: int) -> str:
+    """A digest of everything the people-vs-people splits depend on: the people's events and folds,
+    the seed, the number of splits, the classifier's settings and scikit-learn's version."""
+    import hashlib
+
+    import sklearn
+
+    h = hashlib.sha256(repr((CEILING_CACHE_VERSION, seed, n_splits, sorted(_PARAMS.items()),
+                             sklearn.__version__)).encode())
+    for s, f in zip(people, folds.tolist()):
+        ev = np.ascontiguousarray(_events(s), dtype=np.float64)
+        h.update(repr((f, ev.shape)).encode())
+        h.update(ev.tobytes())
+    return h.hexdigest()
+
+
+def _ceiling_dir() -> Any:
+    """Where computed ceilings are kept (``$HIRLBENCH_CACHE``, else ``$XDG_CACHE_HOME/hirlbench``,
+    else ``~/.cache/hirlbench``), or None when ``HIRLBENCH_CACHE`` is ``off``."""
+    import os
+    from pathlib import Path
+
+    root = os.environ.get("HIRLBENCH_CACHE")
+    if root == "off":
+        return None
+    if not root:
+        root = str(Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "hirlbench")
+    return Path(root) / "c2st-ceiling"
+
+
+def _read_ceiling(key: str) -> list[float] | None:
+    """The split AUCs computed before for ``key`` (None when not cached or unreadable)."""
+    import json
+
+    folder = _ceiling_dir()
+    if folder is None:
+        return None
+    try:
+        data = json.loads((folder / f"{key}.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    aucs = data.get("aucs") if isinstance(data, dict) else None
+    if not isinstance(aucs, list) or not all(isinstance(a, (int, float)) for a in aucs):
+        return None
+    return [float(a) for a in aucs]
+
+
+def _write_ceiling(key: str, aucs: Sequence[float]) -> None:
+    """Keep the split AUCs for the next leaderboard of the same people (atomic; a folder that cannot
+    be written only means the next one computes them again: the numbers are the same)."""
+    import json
+    import os
+    import tempfile
+
+    folder = _ceiling_dir()
+    if folder is None:
+        return
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".json")
+    except OSError:
+        return
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            json.dump({"aucs": [float(a) for a in aucs]}, fh)
+        os.replace(tmp, folder / f"{key}.json")
+    except OSError:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
 
 
 def rank_confidence(sim_sets: Sequence[Sequence[Mapping[str, Any]]], human: Sequence[Mapping[str, Any]],
