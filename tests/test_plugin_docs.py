@@ -38,7 +38,7 @@ def test_built_in_tasks_and_teachers_satisfy_the_protocols():
 
 def test_the_contracts_page_is_the_code_rendered():
     """docs/contracts.md lists every Protocol and teaching-contract member; regenerate it with
-    `python -m hirlbench.tools.contracts_doc` when the contracts change."""
+    `python -c "from hirlbench.tools.contracts_doc import write; write()"` when the contracts change."""
     from hirlbench.tools.contracts_doc import PAGE, render
 
-    assert PAGE.read_text(encoding="utf-8") == render(), "docs/contracts.md is stale: python -m hirlbench.tools.contracts_doc"
+    assert PAGE.read_text(encoding="utf-8") == render(), "docs/contracts.md is stale: python -c 'from hirlbench.tools.contracts_doc import write; write()'"

@@ -21,6 +21,8 @@ def check(
     Exit code 0: every check passed; 1: some check failed (its row says what differed);
     2: an unknown task name.
     """
+    from hirlbench.plugin.registry import run_self_check
+
     reg = registry()
     specs = [reg.task(name) for name in task] if task else reg.items("tasks")
     rows: list[dict] = []
@@ -31,7 +33,7 @@ def check(
             if spec.check is None:
                 rows.append({"task": spec.name, "plugin": spec.plugin, "check": "declares no self-check", "ok": None})
             else:
-                for row in spec.self_check(moves=moves, seed=seed):
+                for row in run_self_check(spec, moves=moves, seed=seed):
                     rows.append({"task": spec.name, "plugin": spec.plugin, **row})
             bar.advance(job)
     failed = [r for r in rows if r["ok"] is False]

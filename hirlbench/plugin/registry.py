@@ -184,9 +184,7 @@ class TaskSpec:
         """Run the task's declared ``check`` (a callable or a lazy ``"module:attr"``) on itself: one
         dict per self-check of its backends (``check``, ``ok``, what was measured); ``[]`` when it
         declares none. What ``hirlbench tasks check`` runs; a task's own tests may call it too."""
-        if self.check is None:
-            return []
-        return list(resolve(self.check)(self.name, moves=moves, seed=seed))
+        return run_self_check(self, moves=moves, seed=seed)
 
     def make(self, backend: str | None = None, **overrides: Any) -> Any:
         """Build the task's environment on ``backend`` (default: the first listed)."""
@@ -198,6 +196,13 @@ class TaskSpec:
         if self.batch_factory is None:
             raise UnknownNameError(f"task {self.name!r} has no batched backend (no batch_factory)")
         return resolve(self.batch_factory)(n=n, **dict(self.params))
+
+
+def run_self_check(spec: Any, moves: int = 500, seed: int = 0) -> list[dict[str, Any]]:
+    """``spec.check`` (callable or lazy ``"module:attr"``) run on ``spec.name``; ``[]`` without one."""
+    if getattr(spec, "check", None) is None:
+        return []
+    return list(resolve(spec.check)(spec.name, moves=moves, seed=seed))
 
 
 @dataclass(frozen=True)

@@ -264,15 +264,19 @@ class LearnerView:
         return fn
 
     def q_values(self, state: str) -> np.ndarray:
+        """The learner's six Q-values in ``state`` (learners that have them)."""
         return self._need("q_values")(state)
 
     def feedback_delta(self, state: str) -> np.ndarray:
+        """The learner's net feedback per action in ``state`` (policy-shaping learners)."""
         return self._need("feedback_delta")(state)
 
     def action_probabilities(self, state: str) -> np.ndarray:
+        """The learner's acting distribution over the six moves in ``state``."""
         return self._src.action_probabilities(state)
 
     def greedy_action(self, state: str) -> int:
+        """The most likely move of the acting distribution, ties broken from the view's own stream."""
         p = np.asarray(self.action_probabilities(state), dtype=float)
         best = np.flatnonzero(p >= p.max() - GREEDY_TIE)
         return int(best[0] if len(best) == 1 else self._rng.choice(best))

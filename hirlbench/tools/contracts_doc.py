@@ -2,7 +2,7 @@
 :mod:`hirlbench.plugin.contracts` and the teaching contract's data (:mod:`hirlbench.sim.teaching`),
 each member with its signature and the first paragraph of its docstring (or its ``#:`` comment).
 
-``python -m hirlbench.tools.contracts_doc`` rewrites the page; ``tests/test_plugin_docs.py`` fails
+``python -c "from hirlbench.tools.contracts_doc import write; write()"`` rewrites the page; ``tests/test_plugin_docs.py`` fails
 when the page and the code differ, so a contributor reads the contracts without opening source.
 """
 
@@ -22,7 +22,7 @@ TEACHING = ("StepContext", "SessionContext", "LearnerView", "Feedback", "Demonst
 
 HEAD = """# The contracts, member by member
 
-Generated from the code by `python -m hirlbench.tools.contracts_doc` (a test fails when the two
+Generated from the code by `hirlbench.tools.contracts_doc.write()` (a test fails when the two
 differ); the prose is in docs/plugin-hooks.md, docs/learners.md and docs/engine.md. A plugin's
 objects need the members listed here; `hirlbench.testing`'s checkers (`check_teacher`,
 `check_task`, `check_learner`, `check_metric`) test them.
@@ -107,10 +107,7 @@ def render() -> str:
     return "\n".join(lines).rstrip("\n") + "\n"
 
 
-def main() -> None:
+def write() -> None:
+    """Rewrite docs/contracts.md from the code."""
     PAGE.write_text(render(), encoding="utf-8")
     print(f"wrote {PAGE}", file=sys.stderr)
-
-
-if __name__ == "__main__":
-    main()
