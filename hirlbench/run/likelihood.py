@@ -95,22 +95,22 @@ def likelihood_records(plans: Sequence[Any], dataset: Any, folds: list[list[str]
                     else:
                         teacher = reg.teacher(name).build(**plan.params)
                     state = getattr(teacher, "decision_distribution", None)
-                    if state is None:
-                        raise NotImplementedError
+                    if state is None:  # the teacher states no distribution: its row shows —
+                        break
                     recorded = RecordedSession(task, optimal.get(task), *budgets[pid], extra={"content_policy": policy})
                     proba = np.asarray(state(rows, recorded), dtype=float)
                     if proba.shape != (len(rows), 3):
                         raise ValueError(f"decision_distribution returned shape {proba.shape} for {len(rows)} rows")
                     probas.append(proba[mask])
-            except NotImplementedError:
-                continue
-            except (ValueError, LookupError) as exc:
+            except (ValueError, LookupError, NotImplementedError) as exc:
                 if notes is not None:
-                    notes.append(f"decision_nll of {name!r} on {task!r} not defined: {exc}")
+                    notes.append(f"decision_nll of {name!r} on {task!r} not defined: {exc or type(exc).__name__}")
                 continue
             except PluginError as exc:  # a plugin's model that fails here fails its sessions too, in the run
                 if notes is not None:
                     notes.append(f"decision_nll of {name!r} on {task!r} not defined: {exc.reason}")
+                continue
+            if len(probas) < len(sessions):  # stopped at a teacher without decision_distribution
                 continue
             y = np.concatenate(labels)
             out.append({
