@@ -348,7 +348,11 @@ def _read_ceiling(key: str) -> list[float] | None:
 
 def _write_ceiling(key: str, aucs: Sequence[float]) -> None:
     """Keep the split AUCs for the next leaderboard of the same people (atomic; a folder that cannot
-    be written only means the next one computes them again: the numbers are the same)."""
+    be written only means the next one computes them again: the numbers are the same).
+
+    Not :func:`hirlbench.run.records.atomic_write_text`: that is the writer of a run's results, whose
+    faults end the run with exit 1 (and which the fault-injection tests count); a cache write that
+    fails must not."""
     import json
     import os
     import tempfile
