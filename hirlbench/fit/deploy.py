@@ -35,6 +35,8 @@ from hirlbench.sim.teaching import (
     DECISION_MODES, DEMONSTRATION, FEEDBACK, Demonstration, Feedback, SessionContext, StepContext,
 )
 MAX_DEMO_LENGTH = 12
+#: a deterministic feedback sign stated on a recorded session gets 1 − ε/2 (``valence_distribution``)
+VALENCE_EPSILON = 0.05
 #: what a learned teacher says when it gives feedback: the valence model, or the recorded lookup first
 CONTENT_MODES = ("model", "lookup")
 
@@ -78,6 +80,16 @@ class ValenceModel:
         scale = np.where(scale > 0, scale, 1.0)
         model = LogisticRegression(C=1.0, max_iter=1000).fit((Z - mean) / scale, values > 0)
         return cls(mean, scale, model.coef_[0].astype(float), float(model.intercept_[0]), good is not None)
+
+    def probability(self, good: np.ndarray | None, features: np.ndarray) -> np.ndarray:
+        """P(+1) of rows under the fitted regression (``positive`` is its sign at 0.5); a one-sign
+        model states that sign with probability 1."""
+        features = np.atleast_2d(features)
+        if self.constant is not None:
+            return np.full(len(features), 1.0 if self.constant > 0 else 0.0)
+        Z = _valence_inputs(np.asarray(good) if self.uses_good else None, features)
+        z = ((Z - self.mean) / self.scale) @ self.coef + self.intercept
+        return 0.5 * (1.0 + np.tanh(0.5 * z))
 
     def positive(self, good: np.ndarray | None, features: np.ndarray) -> np.ndarray:
         """The predicted signs (+1 iff P(+1) >= 0.5) of rows (``good`` ignored unless ``uses_good``)."""
@@ -438,6 +450,26 @@ class DeployedTeacher:
 
         proba = np.asarray(self.predictor.predict_proba(compute_features(rows)), dtype=float)
         return proba / proba.sum(axis=1, keepdims=True)
+
+    def valence_distribution(self, rows: Any, recorded: Any) -> np.ndarray:
+        """P(+1 | feedback) at each recorded row: the content policy's valence model
+        (:meth:`ValenceModel.probability` of the judged move's goodness and the features); with
+        content ``"lookup"``, the recorded majority for the (state, move) where there is one,
+        stated with probability 1 − ε/2 (ε = 0.05, the scripted teachers' convention)."""
+        from hirlbench.data.features import compute_features
+
+        valence = self.policy.valence
+        if valence is None:
+            raise ValueError("this content policy was built without a valence model")
+        optimal = recorded.optimal or {}
+        good = move_good(rows, optimal)
+        p = valence.probability(good, compute_features(rows))
+        if self.content == "lookup":
+            keys, acts = rows["state_key"].astype(str).tolist(), rows["action"].astype(int).tolist()
+            said = [self.policy.feedback_by_state_action.get((k, a)) for k, a in zip(keys, acts)]
+            p = np.array([q if v is None else (1.0 - VALENCE_EPSILON / 2 if v > 0 else VALENCE_EPSILON / 2)
+                          for q, v in zip(p.tolist(), said)])
+        return p
 
     @staticmethod
     def decide_batch(teachers: "list[DeployedTeacher]", batch: Any) -> dict[int, Any]:

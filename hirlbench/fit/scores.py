@@ -52,3 +52,21 @@ def label_shares(y: Any) -> np.ndarray:
     if len(y) == 0:
         raise ValueError("label shares of no rows are undefined")
     return np.bincount(y, minlength=N_LABELS)[:N_LABELS] / len(y)
+
+
+def valence_nll(p_positive: Any, values: Any) -> float:
+    """Mean negative log-likelihood (nats) per feedback signal of the observed signs:
+    ``-mean(log P(v_i))`` with ``P(+1) = p_positive[i]``, ``P(-1) = 1 - p_positive[i]``.
+
+    ``values``: the observed +1 / -1. Probabilities are clipped at 1e-12. NaN for no signals.
+    """
+    p = np.asarray(p_positive, dtype=float).ravel()
+    v = np.asarray(values, dtype=np.int64).ravel()
+    if len(p) != len(v):
+        raise ValueError(f"valence_nll needs one probability per signal, got {p.shape} and {v.shape}")
+    if len(v) == 0:
+        return float("nan")
+    if not np.isin(v, (-1, 1)).all():
+        raise ValueError(f"valence_nll signs must be +1 or -1, got {sorted(set(v.tolist()))}")
+    q = np.clip(np.where(v > 0, p, 1.0 - p), NLL_FLOOR, 1.0)
+    return float(-np.mean(np.log(q)))

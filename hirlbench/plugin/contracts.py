@@ -147,7 +147,9 @@ class Teacher(Protocol):
         none / demonstration / feedback the teacher gives at each row of a recorded session
         (schema v1, in order; each row the moment before its step, given the recorded history).
         ``decision_nll`` reads it at people's decision points; raise ``ValueError`` where it is not
-        defined (docs/plugin-hooks.md).
+        defined (docs/plugin-hooks.md). Optional too: ``valence_distribution(rows, recorded) ->
+        np.ndarray`` of shape (len(rows),), P(+1 | the teacher gives feedback at that row);
+        ``valence_nll`` reads it at the people's feedback rows.
         """
 
 

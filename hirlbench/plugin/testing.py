@@ -17,7 +17,7 @@ a kind, which is how hirlbench's own suite checks its built-ins.
 from __future__ import annotations
 
 import math
-from typing import Any, Callable, Iterable
+from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
@@ -129,16 +129,19 @@ def check_teacher(spec: TeacherSpec | str, task: str | None = None, seed: int = 
     rows = [_teacher_session(spec, task, seed, time_limit_s) for _ in range(2)]
     if not rows[0].equals(rows[1]):
         _fail(what, f"two sessions with seed {seed} on {task!r} differ: draw randomness from session_context.rng")
-    if callable(getattr(built, "decision_distribution", None)):
-        _check_distribution(built, what, task)
+    stated = [m for m in ("decision_distribution", "valence_distribution") if callable(getattr(built, m, None))]
+    if stated:
+        _check_distribution(built, what, task, stated)
 
 
-def _check_distribution(teacher: Any, what: str, task: str) -> None:
-    """The optional ``decision_distribution(rows, recorded)`` on a recorded session of the default
-    dataset: an (n, 3) array of probabilities in [0, 1] whose rows sum to 1."""
+def _check_distribution(teacher: Any, what: str, task: str, methods: Sequence[str]) -> None:
+    """The optional ``decision_distribution(rows, recorded)`` / ``valence_distribution(rows, recorded)``
+    on a recorded session of the default dataset: an (n, 3) array of probabilities in [0, 1] whose
+    rows sum to 1 / an (n,) array of probabilities in [0, 1]. A ``ValueError`` (not defined on
+    these rows) is allowed."""
     import numpy as np
 
-    from hirlbench.data.judge import optimal_moves
+    from hirlbench.data.judge import expert_outcomes, optimal_moves
     from hirlbench.fit.deploy import content_policies
     from hirlbench.sim.teaching import RecordedSession
 
@@ -146,19 +149,28 @@ def _check_distribution(teacher: Any, what: str, task: str) -> None:
     rows = frame[frame["task"] == task]
     if rows.empty:
         return
+    reg = manager.get_registry()
     first = rows[rows["session_id"] == rows["session_id"].iloc[0]].sort_values(["episode", "step"])
-    recorded = RecordedSession(task, optimal_moves(manager.get_registry(), [task]).get(task), int(first["demo_budget"].iloc[0]),
-                               int(first["feedback_budget"].iloc[0]), extra={"content_policy": content_policies(frame)[task]})
-    try:
-        proba = np.asarray(teacher.decision_distribution(first, recorded), dtype=float)
-    except Exception as exc:  # noqa: BLE001 - the point is to report it
-        _fail(what, f"decision_distribution raised {type(exc).__name__}: {exc}")
-    if proba.shape != (len(first), 3):
-        _fail(what, f"decision_distribution returned shape {proba.shape} for {len(first)} rows; expected ({len(first)}, 3)")
-    if not np.all(np.isfinite(proba)) or proba.min() < 0 or proba.max() > 1:
-        _fail(what, "decision_distribution returned values outside [0, 1] (or NaN)")
-    if not np.allclose(proba.sum(axis=1), 1.0, atol=1e-6):
-        _fail(what, "decision_distribution's rows do not sum to 1")
+    from hirlbench.sim.session import SessionConfig
+
+    gamma = SessionConfig(learner=reg.learner(reg.default_learner())).resolved_learner_params().get("gamma")
+    recorded = RecordedSession(task, optimal_moves(reg, [task]).get(task), int(first["demo_budget"].iloc[0]),
+                               int(first["feedback_budget"].iloc[0]), extra={"content_policy": content_policies(frame)[task]},
+                               expert=expert_outcomes(reg, [task]).get(task), gamma=None if gamma is None else float(gamma))
+    for method in methods:
+        try:
+            proba = np.asarray(getattr(teacher, method)(first, recorded), dtype=float)
+        except ValueError:
+            continue  # "not defined on these rows": the run notes it and shows —
+        except Exception as exc:  # noqa: BLE001 - the point is to report it
+            _fail(what, f"{method} raised {type(exc).__name__}: {exc}")
+        want = (len(first), 3) if method == "decision_distribution" else (len(first),)
+        if proba.shape != want:
+            _fail(what, f"{method} returned shape {proba.shape} for {len(first)} rows; expected {want}")
+        if not np.all(np.isfinite(proba)) or proba.min() < 0 or proba.max() > 1:
+            _fail(what, f"{method} returned values outside [0, 1] (or NaN)")
+        if method == "decision_distribution" and not np.allclose(proba.sum(axis=1), 1.0, atol=1e-6):
+            _fail(what, "decision_distribution's rows do not sum to 1")
 
 
 def _teacher_session(spec: TeacherSpec, task: str, seed: int, time_limit_s: float):

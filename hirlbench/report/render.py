@@ -24,7 +24,8 @@ RANK_COLUMNS: tuple[tuple[str, str, str, int], ...] = (
     ("p rank", "p_rank", "num", 2),
 )
 #: the held-out likelihood of people's decisions (hirlbench.run.likelihood), after the realism columns
-LIKELIHOOD_COLUMNS: tuple[tuple[str, str, str, int], ...] = (("decision NLL", "decision_nll", "num", 3),)
+LIKELIHOOD_COLUMNS: tuple[tuple[str, str, str, int], ...] = (("decision NLL", "decision_nll", "num", 3),
+                                                              ("valence NLL", "valence_nll", "num", 3))
 DASH = "—"
 LEARNER_COLUMN = ("learner", "learner", "text", 0)
 #: the identifying columns the terminal table keeps

@@ -143,6 +143,8 @@ def score_groups(
         likely = g.likelihood or {}
         row["decision_nll"] = _num(likely.get("decision_nll"))
         row["decision_nll_constant_rate"] = _num(likely.get("constant_rate_nll"))
+        row["valence_nll"] = _num(likely.get("valence_nll"))
+        row["valence_nll_constant"] = _num(likely.get("constant_valence_nll"))
         values = {name: _num(real_fns[name](g.sessions, g.human)) if g.human else None for name in components}
         row.update(values)
         row["realism_components"] = values
@@ -159,7 +161,7 @@ def score_groups(
         row.update(_downstream(ref.human, down_fns, columns, seed, n_resamples))
         row.update({column: None for _, column in predictive_columns})
         row.update({name: None for name in (*(t[0] for t in tests), *components)})
-        row.update(decision_nll=None, decision_nll_constant_rate=None)
+        row.update(decision_nll=None, decision_nll_constant_rate=None, valence_nll=None, valence_nll_constant=None)
         return {**row, **recorded}
 
     sections: dict[tuple, list[Group]] = defaultdict(list)

@@ -303,8 +303,9 @@ def run_benchmark(config: RunConfig, progress: Progress | None = None, *, leader
         if config.steps:
             for rec in (r for r in first if r["task"]["name"] in covered):
                 write_human_steps(store.folder, rec["key"], dataset.frame[dataset.frame["task"] == rec["task"]["name"]])
+        gamma = learners[0].resolved.get("gamma") if learners else None  # the first learner's (the importance oracles read it)
         likely = likelihood_records(plans, dataset, data.folds, ctx.content, covered, task_versions, config.seed, done,
-                                    notes)
+                                    notes, gamma=None if gamma is None else float(gamma))
         store.add_chunk(first + [rec for rec in predictive if rec["key"] not in done] + likely)  # one part
         size = KINEMATIC_CHUNK if all(reg.task(t).batched(config.backend) for t in tasks) else CHUNK
         total = _sessions_to_run(ctx, plans, learners, tasks, config.sessions, done)

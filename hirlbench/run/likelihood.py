@@ -10,6 +10,12 @@ that is not the continuation of a demonstration). ``decision_nll`` is
 folds. Beside it every record carries ``constant_rate_nll``: the same for the training folds'
 label shares at decision points (the baseline a model of *when* must beat).
 
+The same for the sign of feedback: a teacher that also states ``valence_distribution(rows,
+recorded)`` (P(+1 | it gives feedback at that row)) gets ``valence_nll``, the mean negative
+log-likelihood of the people's +1 / −1 at their feedback rows
+(:func:`hirlbench.fit.scores.valence_nll`), beside ``constant_valence_nll``, the training folds'
+share of +1.
+
 One ``likelihood`` record per (teacher, params, task); docs/records.md.
 """
 
@@ -42,20 +48,22 @@ def _sessions(frame: pd.DataFrame, task: str) -> list[tuple[str, pd.DataFrame]]:
 
 def likelihood_records(plans: Sequence[Any], dataset: Any, folds: list[list[str]], policies: list[dict],
                        tasks: Sequence[str], task_versions: dict[str, int], seed: int, done: set[str],
-                       notes: list[str] | None = None) -> list[dict]:
-    """The ``likelihood`` records of a run's teachers (those not in ``done``); see the module doc."""
-    from hirlbench.data.judge import optimal_moves
-    from hirlbench.fit.deploy import DeployedTeacher
-    from hirlbench.fit.scores import decision_nll
+                       notes: list[str] | None = None, gamma: float | None = None) -> list[dict]:
+    """The ``likelihood`` records of a run's teachers (those not in ``done``); see the module doc.
+
+    ``gamma``: the run's learner's discount, which the importance oracles and B-Pref's skip read
+    (``RecordedSession.gamma``)."""
+    from hirlbench.data.judge import expert_outcomes, optimal_moves
+    from hirlbench.fit.scores import decision_nll, valence_nll
     from hirlbench.plugin.manager import get_registry
     from hirlbench.run.keys import params_digest
     from hirlbench.run.records import provenance
-    from hirlbench.sim.teaching import RecordedSession
 
     reg = get_registry()
     fold_of = {p: k for k, held in enumerate(folds) for p in held}
     frame = dataset.frame
     optimal = optimal_moves(reg, tasks)
+    expert = expert_outcomes(reg, tasks)
     by_teacher: dict[tuple, dict[int, Any]] = {}
     for plan in plans:
         if plan.failure is not None:
@@ -71,60 +79,109 @@ def likelihood_records(plans: Sequence[Any], dataset: Any, folds: list[list[str]
     for task in tasks:
         sessions = _sessions(frame, task)
         budgets = {}
-        labels, points = [], []
+        labels, points, signs, fb_rows = [], [], [], []
         for pid, rows in sessions:
             mask = decision_points(rows)
             points.append(mask)
             labels.append(rows["label"].astype(str).map(LABEL_CODE).to_numpy()[mask])
+            fb = (rows["label"].astype(str) == "feedback").to_numpy()
+            fb_rows.append(fb)
+            signs.append(np.sign(rows["feedback_value"].to_numpy(dtype=float)[fb]).astype(int))
             budgets[pid] = (int(rows["demo_budget"].iloc[0]), int(rows["feedback_budget"].iloc[0]))
         base = _constant_rate(sessions, labels, fold_of, len(folds))
+        base_valence = _constant_valence(sessions, signs, fold_of, len(folds))
         for (name, version, family, digest), per_fold in by_teacher.items():
             key = f"likelihood|{name}@{version}#{digest}|{task}@{task_versions[task]}|seed{seed}|data{dataset.sha256[:12]}"
             if key in done:
                 continue
-            probas = []
-            try:
-                for (pid, rows), mask in zip(sessions, points):
-                    k = fold_of.get(pid)
-                    plan = per_fold.get(k)
-                    if plan is None:
-                        raise LookupError(f"no model of fold {k}")
-                    policy = policies[k][task]
-                    if family == "learned":
-                        teacher = DeployedTeacher(plan.predictor, policy, plan.decision)
-                    else:
-                        teacher = reg.teacher(name).build(**plan.params)
-                    state = getattr(teacher, "decision_distribution", None)
-                    if state is None:  # the teacher states no distribution: its row shows —
-                        break
-                    recorded = RecordedSession(task, optimal.get(task), *budgets[pid], extra={"content_policy": policy})
-                    proba = np.asarray(state(rows, recorded), dtype=float)
-                    if proba.shape != (len(rows), 3):
-                        raise ValueError(f"decision_distribution returned shape {proba.shape} for {len(rows)} rows")
-                    probas.append(proba[mask])
-            except (ValueError, LookupError, NotImplementedError) as exc:
-                if notes is not None:
-                    notes.append(f"decision_nll of {name!r} on {task!r} not defined: {exc or type(exc).__name__}")
-                continue
-            except PluginError as exc:  # a plugin's model that fails here fails its sessions too, in the run
-                if notes is not None:
-                    notes.append(f"decision_nll of {name!r} on {task!r} not defined: {exc.reason}")
-                continue
-            if len(probas) < len(sessions):  # stopped at a teacher without decision_distribution
+            stated = {}
+            for what, method, shape in (("decision", "decision_distribution", 3), ("valence", "valence_distribution", None)):
+                got = _stated(reg, name, family, per_fold, sessions, fold_of, policies, task, optimal, expert, gamma,
+                              budgets, method, shape, notes)
+                if got is not None:
+                    stated[what] = got
+            if not stated:  # states neither: its row shows —
                 continue
             y = np.concatenate(labels)
+            v = np.concatenate(signs)
+            decision = stated.get("decision")
+            valence = stated.get("valence")
             out.append({
                 **provenance(), "kind": "likelihood", "key": key,
                 "run": {"seed": seed, "dataset": dataset.provenance()},
                 "teacher": {"name": name, "version": version, "family": family, "params_digest": digest},
                 "task": {"name": task, "version": task_versions[task]},
                 "dataset": dataset.provenance(),
-                "decision_nll": round(decision_nll(np.concatenate(probas), y), 6),
+                "decision_nll": None if decision is None else round(
+                    decision_nll(np.concatenate([p[m] for p, m in zip(decision, points)]), y), 6),
                 "constant_rate_nll": round(base, 6),
+                "valence_nll": None if valence is None or not len(v) else round(
+                    valence_nll(np.concatenate([p[m] for p, m in zip(valence, fb_rows)]), v), 6),
+                "constant_valence_nll": None if base_valence != base_valence else round(base_valence, 6),
                 "n_decisions": int(len(y)),
+                "n_feedback": int(len(v)),
                 "n_people": len(sessions),
             })
     return out
+
+
+def _stated(reg, name, family, per_fold, sessions, fold_of, policies, task, optimal, expert, gamma, budgets,
+            method: str, columns: int | None, notes) -> list[np.ndarray] | None:
+    """Per person's session, the teacher's ``method`` (``decision_distribution`` or ``valence_distribution``)
+    on it, by the teacher of that person's fold; None when the teacher has no such method or it is not defined."""
+    from hirlbench.fit.deploy import DeployedTeacher
+    from hirlbench.sim.teaching import RecordedSession
+
+    what = {"decision_distribution": "decision_nll", "valence_distribution": "valence_nll"}[method]
+    out = []
+    try:
+        for pid, rows in sessions:
+            k = fold_of.get(pid)
+            plan = per_fold.get(k)
+            if plan is None:
+                raise LookupError(f"no model of fold {k}")
+            policy = policies[k][task]
+            if family == "learned":
+                teacher = DeployedTeacher(plan.predictor, policy, plan.decision)
+            else:
+                teacher = reg.teacher(name).build(**plan.params)
+            state = getattr(teacher, method, None)
+            if state is None:  # the teacher states no such distribution: its column shows —
+                return None
+            recorded = RecordedSession(task, optimal.get(task), *budgets[pid], extra={"content_policy": policy},
+                                       expert=expert.get(task), gamma=gamma)
+            proba = np.asarray(state(rows, recorded), dtype=float)
+            want = (len(rows), columns) if columns else (len(rows),)
+            if proba.shape != want:
+                raise ValueError(f"{method} returned shape {proba.shape} for {len(rows)} rows")
+            out.append(proba)
+    except (ValueError, LookupError, NotImplementedError) as exc:
+        if notes is not None:
+            notes.append(f"{what} of {name!r} on {task!r} not defined: {exc or type(exc).__name__}")
+        return None
+    except PluginError as exc:  # a plugin's model that fails here fails its sessions too, in the run
+        if notes is not None:
+            notes.append(f"{what} of {name!r} on {task!r} not defined: {exc.reason}")
+        return None
+    return out
+
+
+def _constant_valence(sessions, signs, fold_of: dict, n_folds: int) -> float:
+    """``valence_nll`` of the training folds' share of +1 among feedback signals, pooled over folds."""
+    from hirlbench.fit.scores import valence_nll
+
+    folds = np.array([fold_of.get(pid, -1) for pid, _ in sessions])
+    P, V = [], []
+    for k in range(n_folds):
+        train = [v for v, f in zip(signs, folds) if f != k]
+        test = [v for v, f in zip(signs, folds) if f == k]
+        vt = np.concatenate(test) if test else np.zeros(0, int)
+        pooled = np.concatenate(train) if train else np.zeros(0, int)
+        if not len(pooled) or not len(vt):
+            continue
+        P.append(np.full(len(vt), float(np.mean(pooled > 0))))
+        V.append(vt)
+    return valence_nll(np.concatenate(P), np.concatenate(V)) if P else float("nan")
 
 
 def _constant_rate(sessions, labels, fold_of: dict, n_folds: int) -> float:

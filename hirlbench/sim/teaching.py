@@ -123,11 +123,15 @@ class StepContext:
 @dataclass
 class RecordedSession:
     """What a teacher is told when asked to state its decision distribution on a recorded session
-    (the optional ``decision_distribution(rows, recorded)``; docs/plugin-hooks.md).
+    (the optional ``decision_distribution(rows, recorded)`` and ``valence_distribution(rows,
+    recorded)``; docs/plugin-hooks.md).
 
     ``rows`` are the session's schema-v1 rows in order (docs/dataset-schema.md); ``optimal`` maps
     each state key of the task to its shortest-path actions (``optimal_actions_by_state()``);
-    ``extra`` holds what a run gives teachers (``content_policy``: the training folds' policy).
+    ``expert`` each state key to the expert's one-step model there, ``(rewards, moves left after
+    each move, moves left here)`` (:func:`hirlbench.data.judge.expert_outcomes`; None when the task
+    cannot say); ``gamma`` the discount of the run's learner (None: it has none); ``extra`` holds
+    what a run gives teachers (``content_policy``: the training folds' policy).
     """
 
     task_name: str
@@ -135,6 +139,8 @@ class RecordedSession:
     demo_budget: int
     feedback_budget: int
     extra: dict[str, Any] = field(default_factory=dict)
+    expert: Any = None  #: {state_key: (rewards, moves left after each move, moves left here)}, or None
+    gamma: float | None = None  #: the run's learner's discount (``params.gamma``), or None
 
 
 class Teacher(Protocol):
@@ -144,7 +150,9 @@ class Teacher(Protocol):
     probabilities of none / demonstration / feedback the teacher gives at each of the recorded
     session's ``rows`` (each row: the moment before its step, with the recorded history before
     it). Only decision points are scored (rows that are not the continuation of a
-    demonstration); it is what ``decision_nll`` reads.
+    demonstration); it is what ``decision_nll`` reads. Optional too: ``valence_distribution(rows,
+    recorded) -> (n,) array``, P(+1 | the teacher gives feedback at that row), read at the rows
+    whose label is feedback (``valence_nll``).
     """
 
     def reset(self, session_context: SessionContext) -> None: ...

@@ -13,6 +13,15 @@ from hirlbench import Feedback, SessionContext, StepContext
 
 from hirlbench.sim.teaching import FEEDBACK, BatchAnswers
 
+from hirlbench_teachers.recorded import (
+    importance as recorded_importance,
+    learner_gamma,
+    mixed,
+    mixed_valence,
+    myopic_margins,
+    recorded_rows,
+    sigmoid,
+)
 from hirlbench_teachers.expert import (
     A_REF,
     ExpertTables,
@@ -109,6 +118,35 @@ class BPrefTeacher:
         if u_m < self.eps_mistake:
             value = -value
         return Feedback(value)
+
+    def _recorded(self, rows: Any, recorded: Any) -> tuple[Any, np.ndarray]:
+        """(the rows' view, P(feedback) at each row by the rule)."""
+        view = recorded_rows(rows, recorded)
+        p_fb = self.frequency * (view.fb_left & view.decision)
+        if self.eps_skip > 0:
+            discount = learner_gamma(recorded, "bpref's skip") if self.discount is None else self.discount
+            stake = recorded_importance(view, discount, "bpref's skip")
+            p_fb = np.where(stake <= self.eps_skip / (1.0 - discount), 0.0, p_fb)
+        return view, p_fb
+
+    def decision_distribution(self, rows: Any, recorded: Any) -> np.ndarray:
+        """The critic's true probabilities at each recorded row, mixed with ε
+        (:data:`hirlbench_teachers.recorded.DISTRIBUTION_EPSILON`): feedback with probability
+        ``frequency`` while the feedback budget lasts, none where *skip* leaves the state out
+        (its expert Q-range with the learner's gamma, ``recorded.gamma``, or ``discount``); never a
+        demonstration."""
+        _, p_fb = self._recorded(rows, recorded)
+        return mixed(np.column_stack([1.0 - p_fb, np.zeros_like(p_fb), p_fb]))
+
+    def valence_distribution(self, rows: Any, recorded: Any) -> np.ndarray:
+        """P(+1 | feedback) at each row: the rational label (``m >= 0``) or ``sigmoid(beta m)`` of the
+        myopic margin over the episode's recorded decision points (a demonstration's first row
+        counts as a wasted move, A = −1), flipped with ``eps_mistake``, mixed with ε/2 on each sign."""
+        view = recorded_rows(rows, recorded)
+        m = np.nan_to_num(myopic_margins(view, self.gamma, self.segment))
+        p = (m >= 0).astype(float) if self.beta is None else sigmoid(self.beta * m)
+        p = p * (1.0 - self.eps_mistake) + (1.0 - p) * self.eps_mistake
+        return mixed_valence(p)
 
     @staticmethod
     def decide_batch(teachers: "list[BPrefTeacher]", batch: Any) -> Any:

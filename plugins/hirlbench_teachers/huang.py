@@ -12,6 +12,7 @@ from hirlbench import Feedback, SessionContext, StepContext
 
 from hirlbench.sim.teaching import FEEDBACK, BatchAnswers
 
+from hirlbench_teachers.recorded import delayed_feedback, mixed, mixed_valence, recorded_rows
 from hirlbench_teachers.expert import (
     ExpertTables,
     BatchRows,
@@ -79,6 +80,33 @@ class HuangTeacher:
             if ctx.feedback_budget_left > 0:
                 return Feedback(value)
         return None
+
+    def _recorded(self, rows: Any, recorded: Any) -> tuple[np.ndarray, np.ndarray]:
+        view = recorded_rows(rows, recorded)
+        push = self.frequency * view.fb_left
+        intended = view.improvement >= self.strictness
+        acc, bias = self.accuracy, self.bias
+        positive = np.where(intended, acc + (1.0 - acc) * bias, (1.0 - acc) + acc * bias)
+        return delayed_feedback(view, push, positive, self.delay)
+
+    def decision_distribution(self, rows: Any, recorded: Any) -> np.ndarray:
+        """This teacher's true probabilities at each recorded row, mixed with ε
+        (:data:`hirlbench_teachers.recorded.DISTRIBUTION_EPSILON`): feedback where a label queued
+        ``delay`` decision points earlier falls due (one was queued there with probability
+        ``frequency`` while feedback budget lasted), followed exactly over the queue's possible
+        contents (:func:`~hirlbench_teachers.recorded.delayed_feedback`); never a demonstration.
+        On a demonstration's first row the judged move was not recorded and is taken as a wasted
+        move (improvement 0)."""
+        p_fb, _ = self._recorded(rows, recorded)
+        return mixed(np.column_stack([1.0 - p_fb, np.zeros_like(p_fb), p_fb]))
+
+    def valence_distribution(self, rows: Any, recorded: Any) -> np.ndarray:
+        """P(+1 | feedback) at each row: of the label falling due there, whose move was judged
+        ``delay`` decision points earlier — intended "good" (improvement >= ``strictness``) gives
+        ``accuracy + (1 - accuracy) bias``, intended "bad" ``(1 - accuracy) + accuracy bias`` —
+        mixed with ε/2 on each sign."""
+        _, valence = self._recorded(rows, recorded)
+        return mixed_valence(valence)
 
     @staticmethod
     def decide_batch(teachers: "list[HuangTeacher]", batch: Any) -> Any:

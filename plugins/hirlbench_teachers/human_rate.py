@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from hirlbench.fit.deploy import answer
+from hirlbench.fit.deploy import VALENCE_EPSILON, answer
 from hirlbench.sim.teaching import SessionContext, StepContext
 
 
@@ -42,6 +42,24 @@ class HumanRateTeacher:
         share = policy.label_share
         p = np.array([share["none"], share["demonstration"], share["feedback"]], dtype=float)
         return np.tile(p / p.sum(), (len(rows), 1))
+
+    def valence_distribution(self, rows: Any, recorded: Any) -> np.ndarray:
+        """The content policy's feedback sign (:meth:`~hirlbench.fit.deploy.ContentPolicy.feedback`: the
+        recorded majority for the (state, move), else for the state, else +1 iff the move is on a
+        shortest path) at each row, stated with probability 1 − ε/2 (ε = ``VALENCE_EPSILON``)."""
+        policy = recorded.extra.get("content_policy")
+        if policy is None:
+            raise ValueError("teacher 'human_rate' needs a dataset's content policy to state its valence")
+        optimal = recorded.optimal or {}
+        values = []
+        for key, action in zip(rows["state_key"].astype(str).tolist(), rows["action"].astype(int).tolist()):
+            value = policy.feedback_by_state_action.get((key, action))
+            if value is None:
+                value = policy.feedback_by_state.get(key)
+            if value is None:
+                value = 1 if action in optimal.get(key, ()) else -1
+            values.append(value)
+        return np.where(np.asarray(values) > 0, 1.0 - VALENCE_EPSILON / 2, VALENCE_EPSILON / 2)
 
     @staticmethod
     def decide_batch(teachers: "list[HumanRateTeacher]", batch: Any) -> dict[int, Any]:

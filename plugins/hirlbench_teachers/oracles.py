@@ -10,6 +10,15 @@ import numpy as np
 from hirlbench import Demonstration, Feedback, SessionContext, StepContext
 
 
+from hirlbench_teachers.recorded import (
+    DISTRIBUTION_EPSILON,
+    advise_labels,
+    certain,
+    importance as recorded_importance,
+    learner_gamma,
+    mixed_valence,
+    recorded_rows,
+)
 from hirlbench_teachers.expert import (
     check_demo_length,
     advise_answers,
@@ -55,7 +64,7 @@ def advise(ctx: StepContext, demo_length: int):
 
 
 #: the oracles' stated decision distribution puts 1 − ε on their decision and ε/3 on each label
-ORACLE_EPSILON = 0.05
+ORACLE_EPSILON = DISTRIBUTION_EPSILON
 
 
 def advise_distribution(rows: Any, recorded: Any, epsilon: float = ORACLE_EPSILON) -> np.ndarray:
@@ -64,20 +73,16 @@ def advise_distribution(rows: Any, recorded: Any, epsilon: float = ORACLE_EPSILO
     The learner's move of a row is its ``action`` on ``none`` and ``feedback`` rows; on a
     demonstration's row the learner's own choice was not recorded (the demonstration replaced it)
     and is taken as off the shortest path (what makes the oracle demonstrate). Budgets left are the
-    session's budgets minus the row's ``cum_demo_steps`` / ``cum_feedback``.
+    session's budgets minus the row's ``cum_demo_steps`` / ``cum_feedback``
+    (:mod:`hirlbench_teachers.recorded`).
     """
-    n = len(rows)
-    optimal = recorded.optimal or {}
-    keys = rows["state_key"].astype(str).tolist()
-    acts = rows["action"].astype(int).tolist()
-    demo_row = (rows["label"].astype(str) == "demonstration").to_numpy()
-    good = np.array([a in optimal.get(k, ()) for k, a in zip(keys, acts)], dtype=bool) & ~demo_row
-    fb_left = (recorded.feedback_budget - rows["cum_feedback"].to_numpy()) > 0
-    demo_left = (recorded.demo_budget - rows["cum_demo_steps"].to_numpy()) > 0
-    label = np.where(good, np.where(fb_left, 2, 0), np.where(demo_left, 1, np.where(fb_left, 2, 0)))
-    out = np.full((n, 3), epsilon / 3.0)
-    out[np.arange(n), label] += 1.0 - epsilon
-    return out
+    return certain(advise_labels(recorded_rows(rows, recorded)), epsilon)
+
+
+def advise_valence(rows: Any, recorded: Any, epsilon: float = ORACLE_EPSILON) -> np.ndarray:
+    """The oracles' feedback sign at each recorded row: +1 iff the judged move is on a shortest path,
+    stated with probability 1 − ε/2."""
+    return mixed_valence(recorded_rows(rows, recorded).good.astype(float), epsilon)
 
 
 class EarlyAdvisingOracle:
@@ -100,6 +105,9 @@ class EarlyAdvisingOracle:
         """:func:`advise_distribution`: its decision with probability 1 − ε (ε = ``ORACLE_EPSILON``)."""
         return advise_distribution(rows, recorded)
 
+    def valence_distribution(self, rows: Any, recorded: Any) -> np.ndarray:
+        """:func:`advise_valence`: +1 iff the judged move is on a shortest path, with probability 1 − ε/2."""
+        return advise_valence(rows, recorded)
 
     @staticmethod
     def decide_batch(teachers: "list[EarlyAdvisingOracle]", batch: Any) -> dict:
@@ -133,6 +141,36 @@ class _ImportanceOracle:
         if self.q_source == "learner":
             return learner_importance(ctx)
         return expert_importance(ctx.env, self.gamma)
+
+    def recorded_labels(self, rows: Any, recorded: Any) -> np.ndarray:
+        """The label this oracle gives at each recorded row (see :meth:`decision_distribution`)."""
+        if self.q_source == "learner":
+            raise ValueError("q_source='learner' reads the learner's Q-values, which a recorded session does not carry")
+        view = recorded_rows(rows, recorded)
+        who = type(self).__name__
+        advise = advise_labels(view)
+        important = recorded_importance(view, learner_gamma(recorded, who), who) > self.threshold
+        if self.only_mistakes:
+            important &= ~view.good
+        return np.where(important, advise, 0)
+
+    def decision_distribution(self, rows: Any, recorded: Any) -> np.ndarray:
+        """The oracle's decision at each recorded row with probability 1 − ε, ε/3 on each label
+        (ε = ``ORACLE_EPSILON``): :func:`advise` where ``I*(s) > threshold`` (and, mistake
+        correcting, the judged move is off the shortest paths), else nothing.
+
+        ``I*(s)`` from the expert's Q (``q_source="expert"``) with the run's learner's gamma
+        (``recorded.gamma``, as :meth:`reset` reads it). ``q_source="learner"`` is not stated (a
+        ``ValueError``, shown as —): it reads the learner's Q-values at each step, which the
+        recorded rows do not carry, and rebuilding them would mean replaying the people's session
+        through a learner whose parameters the recording does not fix.
+        """
+        return certain(self.recorded_labels(rows, recorded))
+
+    def valence_distribution(self, rows: Any, recorded: Any) -> np.ndarray:
+        """:func:`advise_valence`: when it gives feedback, +1 iff the move is on a shortest path
+        (whatever ``q_source``: importance decides *whether*, not the sign)."""
+        return advise_valence(rows, recorded)
 
     def _batch_key(self) -> tuple:
         return (type(self), self.threshold, self.demo_length, self.q_source, self.gamma)

@@ -270,6 +270,10 @@ class PersonaTeacher(PersonaBase):
             raise ValueError(f"persona states its decision distribution only on rows it generated: the rows have no {missing[0]!r} column")
         return rows[list(cols)].to_numpy(dtype=float)
 
+    # No valence_distribution: the generator's P(+1 | feedback) depends on the recorded person's
+    # persona (accuracy, positive share, drift), which the rows do not carry (only its label
+    # probabilities are written, as p_none / p_demonstration / p_feedback), so valence_nll is —.
+
     @staticmethod
     def decide_batch(teachers: "list[PersonaTeacher]", batch: Any) -> Any:
         """:meth:`decide` for many sessions in array operations (per session on a non-grid env).
