@@ -42,6 +42,8 @@ def run(
     force: bool = typer.Option(False, "--force", help="Write into --out even if it holds files hirlbench did not write."),
     decision_time_limit: float = typer.Option(DEFAULT_DECISION_TIME_LIMIT_S, "--decision-time-limit", min=0.001,
                                               help="Seconds one teacher decision may take before that teacher's session fails."),
+    reference: str = typer.Option("recorded", "--reference", metavar="recorded|fresh:N",
+                                  help="The people realism compares with: the dataset's recorded people, each judged held-out (default), or, on a synthetic dataset only, N fresh people of its generator (a power study; docs/metrics-and-leaderboard.md)."),
     as_json: bool = typer.Option(False, "--json", help="Print the run's summary and leaderboard rows as one JSON object (tables are not printed)."),
     plugin_isolation: PluginIsolation = typer.Option(PluginIsolation.auto, "--plugin-isolation",
                                                      help="Run plugin teachers in a child process that is killed past the time limit and cannot end the run: auto (plugins not built in), process (every plugin), none."),
@@ -77,6 +79,7 @@ def run(
         backend=backend.value, jobs=jobs, executor=executor.value, scheduler=scheduler, out=out, resume=resume,
         compiled=not no_compile, folds=folds, fit_rows=fit_rows.value, force=force,
         decision_time_limit_s=decision_time_limit, learners=learners, plugin_isolation=plugin_isolation.value,
+        reference=reference,
         learner_params=parse_assignments(learner_param, {n: reg.learner(n) for n in learners}, "--learner-param", "learner"),
     )
     with progress() as bar:

@@ -77,6 +77,34 @@ def run_job(job: SessionJob, teacher: str, backend: str) -> tuple[pd.DataFrame, 
     return rows, {"participant_id": pid, **persona}
 
 
+#: mixed into the run seed to seed the fresh people of ``--reference fresh:N`` (ASCII "FRSH")
+FRESH_SEED_TAG = 0x46525348
+
+
+def fresh_seed(run_seed: int) -> int:
+    """The generator seed of a run's fresh people: ``SeedSequence([run_seed, FRESH_SEED_TAG])``'s
+    first 32-bit word (documented in docs/metrics-and-leaderboard.md, "--reference fresh:N")."""
+    return int(np.random.SeedSequence([int(run_seed), FRESH_SEED_TAG]).generate_state(1, dtype=np.uint32)[0])
+
+
+def fresh_people(teacher: str, participants: int, seed: int, tasks: Sequence[str], backend: str,
+                 jobs: int = 1) -> pd.DataFrame:
+    """``participants`` new people of the generator ``teacher``, as :func:`generate` makes them (the
+    same :func:`plan_jobs` and :func:`run_job`, one row per move), held in memory: the rows of
+    every (person, task) session in file order. Their ids are ``F01``, ``F02``, ... (sessions
+    ``F01-reach``, ...), so they are never taken for the recorded people ``P01``, ...
+    """
+    from joblib import Parallel, delayed
+
+    planned = plan_jobs(participants, seed, tasks)
+    runner = Parallel(n_jobs=jobs, return_as="generator")  # ordered: the rows never depend on jobs
+    frames = [rows for rows, _ in runner(delayed(run_job)(job, teacher, backend) for job in planned)]
+    frame = pd.concat(frames, ignore_index=True)
+    for col in ("participant_id", "session_id"):
+        frame[col] = "F" + frame[col].astype(str).str[1:]
+    return frame
+
+
 def with_generator_columns(rows: pd.DataFrame, trace: dict) -> pd.DataFrame:
     """``rows`` of one session with the teacher's per-step probabilities as extra columns."""
     n = len(rows)

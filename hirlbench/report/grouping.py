@@ -46,6 +46,7 @@ class Group:
     params: dict = field(default_factory=dict)  #: the teacher's recorded parameters (rows are grouped by them)
     row: dict | None = None  # filled by the row builder: this group's leaderboard row
     human_row: dict | None = None  # and its section's human reference row
+    people: dict | None = None  #: the ``reference`` of its human record (None: recorded people, or none)
 
     @property
     def section(self) -> str:
@@ -196,6 +197,7 @@ def _attach(groups: list[Group], humans: list[dict], predictive: list[dict]) -> 
         if len(shas_of_name[g.dataset]) > 1:  # same name, different data: keep the sections apart
             g.dataset = f"{g.dataset}@{g.dataset_sha256[:8]}"
         g.human = _human_sessions(humans, g.task, g.dataset_sha256)
+        g.people = (_human_record(humans, g.task, g.dataset_sha256) or {}).get("reference")
         if g.family == "learned":
             g.predictive = _predictive_record(predictive, g.teacher, g.teacher_version, g.dataset_sha256)
     return groups
@@ -206,13 +208,19 @@ def group_sessions(records: Iterable[dict]) -> list[Group]:
     return gather_records(records).groups
 
 
-def _human_sessions(humans: list[dict], task: str, sha: str) -> list[dict]:
-    """The human sessions of ``task`` from the same dataset (any dataset if unrecorded)."""
+def _human_record(humans: list[dict], task: str, sha: str) -> dict | None:
+    """The ``human`` record of ``task`` from the same dataset (any dataset if unrecorded)."""
     same_task = [h for h in humans if (h.get("task") or {}).get("name") == task]
     matching = [h for h in same_task if _dataset_of(h).get("sha256") == sha] if sha else same_task
-    if not matching:
+    return matching[0] if matching else None
+
+
+def _human_sessions(humans: list[dict], task: str, sha: str) -> list[dict]:
+    """The human sessions of ``task`` from the same dataset (any dataset if unrecorded)."""
+    record = _human_record(humans, task, sha)
+    if record is None:
         return []
-    sessions = list(matching[0].get("sessions") or [])
+    sessions = list(record.get("sessions") or [])
     return sorted(sessions, key=lambda s: (str(s.get("participant_id", "")), str(s.get("session_id", ""))))
 
 

@@ -10,6 +10,7 @@ import numpy as np
 
 from hirlbench.plugin.registry import resolve
 from hirlbench.run.records import json_number
+from hirlbench.run.reference import reference_label
 from hirlbench.report.stats import bootstrap_ci, bootstrap_ci_two_sample, fisher_success, mann_whitney
 from hirlbench.report.grouping import HUMAN, Group, default_registry, group_sessions
 from hirlbench.report.steps import SessionInput, session_view
@@ -95,6 +96,7 @@ def _identity(ref: Group, teacher: Group | None, n_sessions: int) -> dict:
         "dataset": ref.dataset,
         "n_sessions": n_sessions,
         "n_human": len(ref.human),
+        "people": reference_label(ref.people) if ref.human else None,
     }
 
 

@@ -7,6 +7,7 @@ Every option is checked here, before a dataset is read or a folder touched (docs
 from __future__ import annotations
 
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -78,6 +79,8 @@ class RunConfig:
     decision_time_limit_s: float | None = DEFAULT_DECISION_TIME_LIMIT_S  #: per ``decide`` call; None: none
     steps: bool = True  #: write every session's rows to ``steps/`` (hirlbench.run.steps): the conditional realism reads them
     plugin_isolation: str = "auto"  #: plugin teachers in a child process: auto (not built in), process, none
+    #: the people realism compares with: "recorded" (the dataset's, held-out) or "fresh:N" (hirlbench.run.reference)
+    reference: str = "recorded"
 
     @property
     def decisions(self) -> tuple[str, ...]:
@@ -87,6 +90,39 @@ class RunConfig:
 
 class RunConfigError(HirlbenchError, ValueError):
     """A run option that cannot work (no tasks, a bad seed, a backend a task lacks, ...)."""
+
+
+RECORDED = "recorded"
+#: most fresh people a run may draw (each is one session per task)
+MAX_FRESH_PEOPLE = 100_000
+_FRESH = re.compile(r"fresh:(\d+)")
+
+
+@dataclass(frozen=True)
+class PeopleReference:
+    """The people of a run's ``human`` records: the recorded ones, or ``people`` fresh ones."""
+
+    kind: str = RECORDED
+    people: int | None = None
+
+    @property
+    def key_suffix(self) -> str:
+        """What a ``human`` record's key adds for this reference (nothing for the recorded people)."""
+        return "" if self.kind == RECORDED else f"|fresh{self.people}"
+
+
+def parse_reference(text: str, folds: int) -> PeopleReference:
+    """``recorded`` or ``fresh:N`` (N at least the number of folds); one sentence otherwise."""
+    value = str(text).strip()
+    if value == RECORDED:
+        return PeopleReference()
+    match = _FRESH.fullmatch(value)
+    if match is None:
+        raise RunConfigError(f"--reference must be 'recorded' or 'fresh:N' (N new people of the dataset's generator), got {text!r}")
+    n = int(match.group(1))
+    if not folds <= n <= MAX_FRESH_PEOPLE:
+        raise RunConfigError(f"--reference fresh:N needs N between --folds ({folds}) and {MAX_FRESH_PEOPLE:,}, got {n:,}")
+    return PeopleReference("fresh", n)
 
 
 def check_config(config: RunConfig, reg: Any) -> None:
@@ -131,6 +167,7 @@ def check_config(config: RunConfig, reg: Any) -> None:
 
     if config.plugin_isolation not in ISOLATION_MODES:
         raise RunConfigError(f"--plugin-isolation must be one of {', '.join(ISOLATION_MODES)}, got {config.plugin_isolation!r}")
+    parse_reference(config.reference, config.folds)
     limit = config.decision_time_limit_s
     if limit is not None and (not isinstance(limit, (int, float)) or not limit > 0 or limit != limit):
         raise RunConfigError(f"--decision-time-limit must be a positive number of seconds, got {limit!r}")

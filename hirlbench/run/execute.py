@@ -29,6 +29,7 @@ from hirlbench.run.coverage import check_coverage
 from hirlbench.run.resume import check_resume_params
 from hirlbench.run.config import RunConfig, RunConfigError, check_config, check_scheduler, default_jobs, machine_cores
 from hirlbench.run.keys import SessionKey, human_key, session_seed
+from hirlbench.run.reference import RECORDED, ReferencePeople, parse_reference, reference_label, reference_people
 from hirlbench.run.outdir import FolderLock, check_output_folder, claim
 from hirlbench.run.plan import (
     LearnerPlan, RunContext, TeacherPlan, fit_data, plan_learners, plan_teachers, run_context,
@@ -237,6 +238,15 @@ def check_resume(store: RecordStore, seed: int, sha256: str) -> None:
             )
 
 
+def check_resume_reference(store: RecordStore, info: dict) -> None:
+    """Refuse ``--resume`` into a folder whose ``human`` records hold other people than ``--reference`` asks for."""
+    for rec in store.iter_records():
+        if rec.get("kind") == "human" and (rec.get("reference") or {"kind": RECORDED}) != info:
+            raise RunConfigError(
+                f"--resume: the records in {str(store.folder)!r} compare with {reference_label(rec.get('reference'))}, "
+                f"not {reference_label(info)}; resume with the same --reference, or write to another --out")
+
+
 class Progress(Protocol):
     """What :func:`run_benchmark` reports its progress to (the command line's progress bar)."""
 
@@ -284,6 +294,10 @@ def run_benchmark(config: RunConfig, progress: Progress | None = None, *, leader
     if len(data.folds) < config.folds:  # a small study: one fold per participant, said in the notes
         notes.append(f"--folds {config.folds} reduced to {len(data.folds)}: the dataset has {len(data.folds)} participants")
         config = dataclasses.replace(config, folds=len(data.folds))
+    people = reference_people(parse_reference(config.reference, config.folds), dataset, data.folds, covered,
+                              config.seed, config.backend, reg, jobs=jobs)
+    if config.resume:
+        check_resume_reference(store, people.info)
     plans, predictive = plan_teachers(config, dataset, data, n_jobs=jobs, notes=notes)
     ctx = run_context(config, dataset, data, task_versions)
     learners = plan_learners(config)
@@ -299,10 +313,10 @@ def run_benchmark(config: RunConfig, progress: Progress | None = None, *, leader
         if ctx.steps_dir is not None:  # the session rows go beside the records they belong to (staged too)
             ctx = dataclasses.replace(ctx, steps_dir=str(store.folder.resolve()))
         done = store.keys()
-        first = _human_records(dataset, tasks, task_versions, data.folds, config.seed, done)
+        first = _human_records(dataset, people, tasks, task_versions, config.seed, done)
         if config.steps:
             for rec in (r for r in first if r["task"]["name"] in covered):
-                write_human_steps(store.folder, rec["key"], dataset.frame[dataset.frame["task"] == rec["task"]["name"]])
+                write_human_steps(store.folder, rec["key"], people.frame[people.frame["task"] == rec["task"]["name"]])
         gamma = learners[0].resolved.get("gamma") if learners else None  # the first learner's (the importance oracles read it)
         likely = likelihood_records(plans, dataset, data.folds, ctx.content, covered, task_versions, config.seed, done,
                                     notes, gamma=None if gamma is None else float(gamma))
@@ -360,14 +374,15 @@ def _jobs(config: RunConfig, notes: list[str]) -> int:
     return jobs
 
 
-def _human_records(dataset: Any, tasks: Sequence[str], task_versions: dict[str, int], folds: list, seed: int,
-                   done: set[str]) -> list[dict]:
-    """The ``human`` record of every task not yet in ``done``: the dataset's sessions of the task,
-    each with the fold of its participant."""
-    frame = dataset.frame
+def _human_records(dataset: Any, people: ReferencePeople, tasks: Sequence[str], task_versions: dict[str, int],
+                   seed: int, done: set[str]) -> list[dict]:
+    """The ``human`` record of every task not yet in ``done``: the reference people's sessions of the
+    task (the dataset's, or fresh ones: :mod:`hirlbench.run.reference`), each with the fold of its
+    participant, and which people they are (``reference``)."""
+    frame, folds = people.frame, people.folds
     out = []
     for task in tasks:
-        key = human_key(dataset.sha256, task, task_versions[task], seed)
+        key = human_key(dataset.sha256, task, task_versions[task], seed) + people.reference.key_suffix
         if key in done:
             continue
         rows = frame[frame["task"] == task]
@@ -382,6 +397,7 @@ def _human_records(dataset: Any, tasks: Sequence[str], task_versions: dict[str, 
             "dataset": dataset.provenance(),
             "participants": sorted(map(str, rows["participant_id"].unique())),
             "folds": folds,
+            "reference": people.info,
             "sessions": sessions,
         })
     return out
