@@ -195,7 +195,7 @@ def test_markdown_has_one_table_per_task_with_intervals(built):
     assert "## reach v1 · kinematic · hirl-synth-v1" in md
     assert "**human** (ceiling)" in md
     row = next(line for line in md.splitlines() if "`human_like` v1" in line)
-    assert row.count("[") >= 5 and row.count("|") == 25
+    assert row.count("[") >= 5 and row.count("|") == 26  # 25 columns, valence NLL the last added
 
 
 def test_html_is_self_contained_and_sortable(built):

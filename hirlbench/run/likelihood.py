@@ -166,21 +166,26 @@ def _stated(reg, name, family, per_fold, sessions, fold_of, policies, task, opti
     return out
 
 
+def _folds_held_out(sessions, values: list[np.ndarray], fold_of: dict, n_folds: int):
+    """(training folds' values, fold k's values) of every fold k with both, the values of each
+    person's session pooled."""
+    folds = np.array([fold_of.get(pid, -1) for pid, _ in sessions])
+    for k in range(n_folds):
+        train = [v for v, f in zip(values, folds) if f != k]
+        test = [v for v, f in zip(values, folds) if f == k]
+        pooled, held = (np.concatenate(part) if part else np.zeros(0, int) for part in (train, test))
+        if len(pooled) and len(held):
+            yield pooled, held
+
+
 def _constant_valence(sessions, signs, fold_of: dict, n_folds: int) -> float:
     """``valence_nll`` of the training folds' share of +1 among feedback signals, pooled over folds."""
     from hirlbench.fit.scores import valence_nll
 
-    folds = np.array([fold_of.get(pid, -1) for pid, _ in sessions])
     P, V = [], []
-    for k in range(n_folds):
-        train = [v for v, f in zip(signs, folds) if f != k]
-        test = [v for v, f in zip(signs, folds) if f == k]
-        vt = np.concatenate(test) if test else np.zeros(0, int)
-        pooled = np.concatenate(train) if train else np.zeros(0, int)
-        if not len(pooled) or not len(vt):
-            continue
-        P.append(np.full(len(vt), float(np.mean(pooled > 0))))
-        V.append(vt)
+    for pooled, held in _folds_held_out(sessions, signs, fold_of, n_folds):
+        P.append(np.full(len(held), float(np.mean(pooled > 0))))
+        V.append(held)
     return valence_nll(np.concatenate(P), np.concatenate(V)) if P else float("nan")
 
 
@@ -188,16 +193,10 @@ def _constant_rate(sessions, labels, fold_of: dict, n_folds: int) -> float:
     """``decision_nll`` of the training folds' label shares at decision points, pooled over folds."""
     from hirlbench.fit.scores import decision_nll
 
-    folds = np.array([fold_of.get(pid, -1) for pid, _ in sessions])
     P, Y = [], []
-    for k in range(n_folds):
-        train = [y for y, f in zip(labels, folds) if f != k]
-        test = [y for y, f in zip(labels, folds) if f == k]
-        if not train or not test:
-            continue
-        share = np.bincount(np.concatenate(train), minlength=3).astype(float)
+    for pooled, yt in _folds_held_out(sessions, labels, fold_of, n_folds):
+        share = np.bincount(pooled, minlength=3).astype(float)
         share /= share.sum()
-        yt = np.concatenate(test)
         P.append(np.tile(share, (len(yt), 1)))
         Y.append(yt)
     return decision_nll(np.concatenate(P), np.concatenate(Y)) if P else float("nan")
