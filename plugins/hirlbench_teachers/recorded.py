@@ -26,8 +26,6 @@ from typing import Any
 
 import numpy as np
 
-from hirlbench.data.structure import decision_points
-
 from hirlbench_teachers.expert import A_REF, _expert_q
 
 #: the stated distributions put 1 − ε on the rule's probabilities and ε/3 on each label (ε/2 on each sign)
@@ -54,6 +52,8 @@ class RecordedRows:
 
 def recorded_rows(rows: Any, recorded: Any) -> RecordedRows:
     """The rows of one recorded session (in order) under the scripted teachers' view."""
+    from hirlbench.data.structure import decision_points  # pandas: not imported with the teachers
+
     n = len(rows)
     optimal = recorded.optimal
     if optimal is None:
