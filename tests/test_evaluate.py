@@ -142,7 +142,8 @@ def test_nll_and_brier_score_the_out_of_fold_probabilities(frame):
     assert base["teacher"] == "constant_rate" and base["n_test"] == rec["n_test"]
 
 
-def test_same_seed_same_record(frame):
+def test_same_seed_same_record(frame, monkeypatch):
+    monkeypatch.setenv("HIRLBENCH_CACHE", "off")  # the second fit really fits (hirlbench.fit.cache)
     spec = get_registry().teacher("flat_rf")
     a = evaluate_teacher(spec, frame, "paper", seed=4, params=FAST)
     b = evaluate_teacher(spec, frame, "paper", seed=4, params=FAST)

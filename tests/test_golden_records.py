@@ -36,7 +36,9 @@ def test_a_learned_teacher_writes_the_records_of_before_the_refactor():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("backend", golden.BACKENDS)
-def test_every_learned_teacher_writes_the_records_of_before_the_refactor(backend):
+def test_every_learned_teacher_writes_the_records_of_before_the_refactor():
+    # both backends in one test, one after the other: the second loads the first one's fold fits
+    # from the fit cache (hirlbench.fit.cache) instead of fitting 15 teachers x 2 folds again
     names = golden.learned_teachers()
-    _check(golden.run(backend, names, golden.LEARNED_TASKS), backend, names)
+    for backend in golden.BACKENDS:
+        _check(golden.run(backend, names, golden.LEARNED_TASKS), backend, names)

@@ -330,6 +330,28 @@ def _fit_one(model: Any, X: np.ndarray, y: np.ndarray, groups: np.ndarray, spec:
     return model, time.perf_counter() - start
 
 
+def _fit_folds(jobs: list[tuple], spec: TeacherSpec, params: Mapping[str, Any], resolved: Mapping[str, Any],
+               n_jobs: int) -> list[tuple[Any, float]]:
+    """``(model, fit seconds)`` of every fold: from the fit cache (:mod:`hirlbench.fit.cache`) where
+    the same fit was made before, the others fitted (in ``n_jobs`` processes when > 1) and kept."""
+    from hirlbench.fit import cache
+
+    keys = [cache.fit_key(spec, m, resolved, Xt, yt, gt) for m, Xt, yt, gt in jobs]
+    fitted: list[Any] = [cache.load(k) for k in keys]
+    todo = [i for i, hit in enumerate(fitted) if hit is None]
+    if n_jobs > 1 and len(todo) > 1:
+        from joblib import Parallel, delayed
+
+        made = Parallel(n_jobs=min(n_jobs, len(todo)), backend="loky")(
+            delayed(_fit_one)(*jobs[i], spec, params) for i in todo)
+    else:
+        made = [_fit_one(*jobs[i], spec, params) for i in todo]
+    for i, (model, seconds) in zip(todo, made):
+        fitted[i] = (model, seconds)
+        cache.store(keys[i], model, seconds)
+    return fitted
+
+
 def fit_and_score(
     spec: TeacherSpec,
     dataset: Dataset | pd.DataFrame,
@@ -371,13 +393,7 @@ def fit_and_score(
         check_built(spec, model, params or {})
         built.append(model)
     jobs = [(model, X[train], y[train], groups[train]) for model, (train, _) in zip(built, splits)]
-    if n_jobs > 1 and len(jobs) > 1:
-        from joblib import Parallel, delayed
-
-        fitted = Parallel(n_jobs=min(n_jobs, len(jobs)), backend="loky")(
-            delayed(_fit_one)(m, Xt, yt, gt, spec, params or {}) for m, Xt, yt, gt in jobs)
-    else:
-        fitted = [_fit_one(m, Xt, yt, gt, spec, params or {}) for m, Xt, yt, gt in jobs]
+    fitted = _fit_folds(jobs, spec, params or {}, resolved, n_jobs)
     models, tests, preds, probas, fold_f1 = [], [], [], [], []
     fit_seconds = sum(seconds for _, seconds in fitted)
     for (model, _), (_, test) in zip(fitted, splits):

@@ -32,7 +32,7 @@ NAN = float("nan")
 #: people-vs-people splits of the ceiling (each is one classifier fit per fold)
 CEILING_SPLITS = 10
 _PARAMS = dict(max_iter=100, learning_rate=0.1, max_leaf_nodes=15, min_samples_leaf=10, l2_regularization=1.0)
-_CACHE: dict[tuple, tuple] = {}
+_CACHE: dict[str, dict] = {}
 
 
 def _events(s: Mapping[str, Any]) -> np.ndarray | None:
@@ -56,18 +56,38 @@ def c2st_scores(sim: Sequence[Mapping[str, Any]], human: Sequence[Mapping[str, A
     """Out-of-fold scores of every session with events: ``{"human": (scores, folds, positions),
     "sim": (...)}`` as arrays; a session's score is the mean log-odds "simulated" of its events.
 
-    Cached per (sim, human) pair of lists for the life of the lists' ids (a leaderboard asks for
-    the point estimate, the interval, the AUC column and the rank confidence of one row).
+    Cached by content (:func:`_content_key`: the two sides' events and folds, and the seed) for the
+    life of the process: a leaderboard asks for the point estimate, the interval, the AUC column
+    and the rank confidence of one row, each with its own copy of the session lists, and the
+    scores depend only on what the key digests.
     """
-    key = (id(sim), len(sim), id(human), len(human), seed)
+    key = _content_key(sim, human, seed)
     hit = _CACHE.get(key)
-    if hit is not None and hit[0] is sim and hit[1] is human:
-        return hit[2]
+    if hit is not None:
+        return hit
     out = _fit(sim, human, seed)
     if len(_CACHE) > 256:
         _CACHE.clear()
-    _CACHE[key] = (sim, human, out)
+    _CACHE[key] = out
     return out
+
+
+def _content_key(sim: Sequence[Mapping[str, Any]], human: Sequence[Mapping[str, Any]], seed: int) -> str:
+    """A digest of what :func:`_fit` reads: each side's sessions in order (events and fold), and the seed."""
+    import hashlib
+
+    h = hashlib.sha256(repr((seed, len(sim), len(human))).encode())
+    for side in (sim, human):
+        h.update(b"|side|")
+        for s, f in zip(side, _folds(side).tolist()):
+            ev = _events(s)
+            if ev is None:
+                h.update(repr((f, None)).encode())
+                continue
+            ev = np.ascontiguousarray(ev, dtype=np.float64)
+            h.update(repr((f, ev.shape)).encode())
+            h.update(ev.tobytes())
+    return h.hexdigest()
 
 
 def _side(sessions, label: float):
@@ -316,17 +336,12 @@ def _ceiling_key(people: Sequence[Mapping[str, Any]], folds: np.ndarray, seed: i
 
 
 def _ceiling_dir() -> Any:
-    """Where computed ceilings are kept (``$HIRLBENCH_CACHE``, else ``$XDG_CACHE_HOME/hirlbench``,
-    else ``~/.cache/hirlbench``), or None when ``HIRLBENCH_CACHE`` is ``off``."""
-    import os
-    from pathlib import Path
+    """Where computed ceilings are kept: ``c2st-ceiling`` under :func:`hirlbench.fit.cache.cache_root`
+    (``$HIRLBENCH_CACHE``, else ``~/.cache/hirlbench``), or None when ``HIRLBENCH_CACHE`` is ``off``."""
+    from hirlbench.fit.cache import cache_root
 
-    root = os.environ.get("HIRLBENCH_CACHE")
-    if root == "off":
-        return None
-    if not root:
-        root = str(Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "hirlbench")
-    return Path(root) / "c2st-ceiling"
+    root = cache_root()
+    return None if root is None else root / "c2st-ceiling"
 
 
 def _read_ceiling(key: str) -> list[float] | None:

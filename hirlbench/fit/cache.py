@@ -1,0 +1,185 @@
+"""Fitted teacher models kept between runs, keyed by everything a fit depends on.
+
+A fold's model is a pure function of its training rows, its labels and participants, the
+teacher's factory and resolved parameters (the seed among them), the code that fits it and the
+versions of the libraries it uses. :func:`fit_key` digests all of those; a run, ``hirlbench
+evaluate`` or a test that fits the same teacher on the same rows again loads the model instead
+of refitting it (docs/benchmark.md, "Caches"). The numbers are the same either way: a fit
+loaded from the cache is the object the fit made, pickled.
+
+Where: ``$HIRLBENCH_CACHE/fits`` (default ``~/.cache/hirlbench/fits``, or under
+``$XDG_CACHE_HOME``); ``HIRLBENCH_CACHE=off`` turns every hirlbench cache off. The code digest
+covers every ``.py`` file of ``hirlbench`` and of the package that defines the teacher's model,
+so editing either invalidates the entries. A model is loaded with pickle, as numba and pip
+load their caches: the folder is the user's own and should stay writable by them only.
+
+A cache entry that cannot be read is refitted (same numbers) and rewritten; a folder that
+cannot be written only means the next run fits again. Entries above :data:`MAX_ENTRY_BYTES`
+are not kept (the paper's unpruned forests), and the oldest entries go once the folder holds
+more than :data:`MAX_TOTAL_BYTES`.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import os
+import pickle
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+#: bump when what an entry holds changes: entries of another version are not read
+FIT_CACHE_VERSION = 1
+MAX_ENTRY_BYTES = 64 * 2**20
+MAX_TOTAL_BYTES = 2 * 2**30
+_LIBRARIES = ("numpy", "scikit-learn", "imbalanced-learn", "xgboost", "xgboost-cpu", "scipy")
+
+
+def cache_root() -> Path | None:
+    """The root of hirlbench's caches: ``$HIRLBENCH_CACHE``, else ``$XDG_CACHE_HOME/hirlbench``,
+    else ``~/.cache/hirlbench``; None when ``HIRLBENCH_CACHE`` is ``off``."""
+    root = os.environ.get("HIRLBENCH_CACHE")
+    if root == "off":
+        return None
+    if root:
+        return Path(root)
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "hirlbench"
+
+
+def _fits_dir() -> Path | None:
+    root = cache_root()
+    return None if root is None else root / "fits"
+
+
+@functools.lru_cache(maxsize=None)
+def _package_digest(package: str) -> str:
+    """sha256 of every ``.py`` file of an imported top-level package (path and bytes), or of a plain
+    module's own file; '' when there is no source to read."""
+    module = sys.modules.get(package)
+    if module is None:
+        try:
+            module = __import__(package)
+        except Exception:
+            return ""
+    h = hashlib.sha256()
+    if not getattr(module, "__path__", None):  # a plain module (a test's, a script's): its own file
+        try:
+            h.update(Path(module.__file__).read_bytes())
+        except (OSError, TypeError, AttributeError):
+            return ""
+        return h.hexdigest()
+    for base in map(Path, module.__path__):
+        for file in sorted(base.rglob("*.py")):
+            h.update(str(file.relative_to(base)).encode())
+            try:
+                h.update(file.read_bytes())
+            except OSError:
+                h.update(b"?")
+    return h.hexdigest()
+
+
+@functools.lru_cache(maxsize=None)
+def _library_versions() -> tuple:
+    from importlib import metadata
+
+    out = []
+    for name in _LIBRARIES:
+        try:
+            out.append((name, metadata.version(name)))
+        except metadata.PackageNotFoundError:
+            continue
+    return tuple(out)
+
+
+def fit_key(spec: Any, model: Any, resolved: Mapping[str, Any], X: np.ndarray, y: np.ndarray,
+            groups: np.ndarray) -> str:
+    """The digest of one fold's fit (see the module doc)."""
+    from hirlbench.run.records import json_ready
+
+    owner = type(model).__module__.split(".")[0]
+    h = hashlib.sha256(repr((
+        FIT_CACHE_VERSION, spec.name, spec.version, spec.plugin, str(spec.factory),
+        type(model).__module__, type(model).__qualname__,
+        json.dumps(json_ready(dict(resolved)), sort_keys=True, default=repr),
+        _package_digest("hirlbench"), owner, _package_digest(owner), _library_versions(),
+    )).encode())
+    for part in (np.ascontiguousarray(X, dtype=np.float64), np.ascontiguousarray(y, dtype=np.int64)):
+        h.update(repr(part.shape).encode())
+        h.update(part.tobytes())
+    h.update("\x1f".join(map(str, groups)).encode())
+    return h.hexdigest()
+
+
+def load(key: str) -> tuple[Any, float] | None:
+    """``(model, fit_seconds)`` stored under ``key``, or None (not cached, caches off, unreadable)."""
+    folder = _fits_dir()
+    if folder is None:
+        return None
+    path = folder / f"{key}.pkl"
+    try:
+        with open(path, "rb") as fh:
+            entry = pickle.load(fh)
+    except FileNotFoundError:
+        return None
+    except Exception:  # a damaged or foreign entry: refit (the same numbers) and overwrite it
+        return None
+    if not (isinstance(entry, dict) and entry.get("version") == FIT_CACHE_VERSION and "model" in entry):
+        return None
+    try:
+        os.utime(path)  # most recently used: pruned last
+    except OSError:
+        pass
+    return entry["model"], float(entry.get("fit_seconds", 0.0))
+
+
+def store(key: str, model: Any, fit_seconds: float) -> None:
+    """Keep ``model`` under ``key`` (atomic; silently not kept when the folder cannot be written or
+    the entry is larger than :data:`MAX_ENTRY_BYTES`: the next run fits again, same numbers)."""
+    folder = _fits_dir()
+    if folder is None:
+        return
+    try:
+        data = pickle.dumps({"version": FIT_CACHE_VERSION, "model": model, "fit_seconds": float(fit_seconds)},
+                            protocol=pickle.HIGHEST_PROTOCOL)
+    except Exception:  # a plugin's model that does not pickle is simply not cached
+        return
+    if len(data) > MAX_ENTRY_BYTES:
+        return
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".pkl")
+    except OSError:
+        return
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, folder / f"{key}.pkl")
+    except OSError:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        return
+    _prune(folder)
+
+
+def _prune(folder: Path) -> None:
+    """Delete the least recently used entries while the folder holds more than :data:`MAX_TOTAL_BYTES`."""
+    try:
+        entries = [(p.stat().st_mtime, p.stat().st_size, p) for p in folder.glob("*.pkl")]
+    except OSError:
+        return
+    total = sum(size for _, size, _ in entries)
+    for _, size, path in sorted(entries):
+        if total <= MAX_TOTAL_BYTES:
+            break
+        try:
+            path.unlink()
+            total -= size
+        except OSError:
+            continue

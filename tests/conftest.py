@@ -1,0 +1,14 @@
+"""Suite-wide collection order: the heavy tests first.
+
+With ``pytest -n 2`` (the README's command) pytest-xdist hands tests to the two workers in
+collection order; a several-minute test collected last would run alone at the end while the other
+worker idles. Tests marked ``slow`` or ``browser`` are moved to the front (stable otherwise), so
+the long ones overlap with each other and the many short ones fill the gaps at the end.
+"""
+
+from __future__ import annotations
+
+
+def pytest_collection_modifyitems(session, config, items):
+    heavy = {"slow", "browser"}
+    items.sort(key=lambda item: 0 if any(m.name in heavy for m in item.iter_markers()) else 1)

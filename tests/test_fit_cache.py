@@ -1,0 +1,96 @@
+"""The fit cache (hirlbench.fit.cache): the same fit is loaded, not refitted; anything it depends on changes the key."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from predictive_data import make_frame
+
+import hirlbench.fit.evaluate as evaluate
+from hirlbench.fit import cache
+from hirlbench.fit.evaluate import fit_and_score
+from hirlbench.plugin.manager import get_registry
+
+FAST = {"n_estimators": 10}
+
+
+@pytest.fixture(scope="module")
+def frame():
+    return make_frame(n_participants=6, sessions_per_participant=1, episodes_per_session=3, seed=0)
+
+
+@pytest.fixture
+def counted(monkeypatch, tmp_path):
+    """Fits counted; the cache in a fresh folder."""
+    monkeypatch.setenv("HIRLBENCH_CACHE", str(tmp_path / "cache"))
+    calls = []
+    real = evaluate._fit_one
+
+    def fit_one(*args):
+        calls.append(1)
+        return real(*args)
+
+    monkeypatch.setattr(evaluate, "_fit_one", fit_one)
+    return calls
+
+
+def _same(a, b):
+    return a[0] == b[0] and all(
+        np.array_equal(x.predict_proba(np.eye(6)), y.predict_proba(np.eye(6))) for x, y in zip(a[1], b[1]))
+
+
+def test_a_second_identical_fit_is_loaded_and_gives_the_same_record_and_models(frame, counted, tmp_path):
+    spec = get_registry().teacher("flat_rf")
+    first = fit_and_score(spec, frame, "decision", 0, params=FAST, folds=3)
+    assert len(counted) == 3 and len(list((tmp_path / "cache" / "fits").glob("*.pkl"))) == 3
+    second = fit_and_score(spec, frame, "decision", 0, params=FAST, folds=3)
+    assert len(counted) == 3  # nothing refitted
+    assert _same(first, second)  # fit_seconds too: an entry keeps the seconds of the fit that made it
+
+
+@pytest.mark.parametrize("change", ["seed", "params", "rows", "teacher"])
+def test_whatever_the_fit_depends_on_changes_the_key(frame, counted, change):
+    spec = get_registry().teacher("flat_rf")
+    fit_and_score(spec, frame, "decision", 0, params=FAST, folds=3)
+    assert len(counted) == 3
+    if change == "seed":
+        fit_and_score(spec, frame, "decision", 1, params=FAST, folds=3)
+    elif change == "params":
+        fit_and_score(spec, frame, "decision", 0, params={"n_estimators": 11}, folds=3)
+    elif change == "rows":
+        other = frame.copy()
+        other["t_session"] += 1.0
+        fit_and_score(spec, other, "decision", 0, params=FAST, folds=3)
+    else:
+        fit_and_score(get_registry().teacher("smote_flat_rf"), frame, "decision", 0, params=FAST, folds=3)
+    assert len(counted) > 3
+
+
+def test_off_keeps_nothing_and_a_damaged_entry_is_refitted_to_the_same_numbers(frame, counted, monkeypatch, tmp_path):
+    spec = get_registry().teacher("flat_rf")
+    monkeypatch.setenv("HIRLBENCH_CACHE", "off")
+    off = fit_and_score(spec, frame, "decision", 0, params=FAST, folds=3)
+    assert not (tmp_path / "cache").exists() and len(counted) == 3
+    monkeypatch.setenv("HIRLBENCH_CACHE", str(tmp_path / "cache"))
+    fit_and_score(spec, frame, "decision", 0, params=FAST, folds=3)
+    for entry in (tmp_path / "cache" / "fits").glob("*.pkl"):
+        entry.write_bytes(b"not a pickle")
+    again = fit_and_score(spec, frame, "decision", 0, params=FAST, folds=3)
+    assert len(counted) == 9
+    assert off[0] | {"fit_seconds": 0} == again[0] | {"fit_seconds": 0}
+    assert _same((off[0] | {"fit_seconds": 0}, off[1]), (again[0] | {"fit_seconds": 0}, again[1]))
+
+
+def test_folds_fitted_in_parallel_equal_folds_fitted_one_after_another(frame, monkeypatch):
+    monkeypatch.setenv("HIRLBENCH_CACHE", "off")  # both really fit
+    spec = get_registry().teacher("flat_rf")
+    one = fit_and_score(spec, frame, "decision", 0, params=FAST, folds=3)
+    two = fit_and_score(spec, frame, "decision", 0, params=FAST, folds=3, n_jobs=2)
+    assert _same((one[0] | {"fit_seconds": 0}, one[1]), (two[0] | {"fit_seconds": 0}, two[1]))
+
+
+def test_an_entry_too_large_is_not_kept(frame, monkeypatch, tmp_path):
+    monkeypatch.setenv("HIRLBENCH_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(cache, "MAX_ENTRY_BYTES", 10)
+    fit_and_score(get_registry().teacher("flat_rf"), frame, "decision", 0, params=FAST, folds=3)
+    assert not list((tmp_path / "cache" / "fits").glob("*.pkl"))
