@@ -150,22 +150,33 @@ def store(key: str, model: Any, fit_seconds: float) -> None:
         return
     if len(data) > MAX_ENTRY_BYTES:
         return
+    if write_entry(folder, f"{key}.pkl", data):
+        _prune(folder)
+
+
+def write_entry(folder: Path, name: str, data: bytes) -> bool:
+    """Write a cache entry atomically (a temporary file, then ``os.replace``); False when the folder
+    cannot be written, which only means the work is done again next time (the numbers are the same).
+
+    Not :func:`hirlbench.run.records.atomic_write_text`: that is the writer of a run's results, whose
+    faults end the run with exit 1 (and which the fault-injection tests count); a cache write that
+    fails must not."""
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".pkl")
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=Path(name).suffix)
     except OSError:
-        return
+        return False
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
-        os.replace(tmp, folder / f"{key}.pkl")
+        os.replace(tmp, folder / name)
     except OSError:
         try:
             os.unlink(tmp)
         except OSError:
             pass
-        return
-    _prune(folder)
+        return False
+    return True
 
 
 def _prune(folder: Path) -> None:

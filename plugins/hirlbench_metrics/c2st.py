@@ -362,33 +362,15 @@ def _read_ceiling(key: str) -> list[float] | None:
 
 
 def _write_ceiling(key: str, aucs: Sequence[float]) -> None:
-    """Keep the split AUCs for the next leaderboard of the same people (atomic; a folder that cannot
-    be written only means the next one computes them again: the numbers are the same).
-
-    Not :func:`hirlbench.run.records.atomic_write_text`: that is the writer of a run's results, whose
-    faults end the run with exit 1 (and which the fault-injection tests count); a cache write that
-    fails must not."""
+    """Keep the split AUCs for the next leaderboard of the same people (:func:`hirlbench.fit.cache.write_entry`:
+    atomic; a folder that cannot be written only means the next one computes them again)."""
     import json
-    import os
-    import tempfile
+
+    from hirlbench.fit.cache import write_entry
 
     folder = _ceiling_dir()
-    if folder is None:
-        return
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".json")
-    except OSError:
-        return
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            json.dump({"aucs": [float(a) for a in aucs]}, fh)
-        os.replace(tmp, folder / f"{key}.json")
-    except OSError:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
+    if folder is not None:
+        write_entry(folder, f"{key}.json", json.dumps({"aucs": [float(a) for a in aucs]}).encode())
 
 
 def rank_confidence(sim_sets: Sequence[Sequence[Mapping[str, Any]]], human: Sequence[Mapping[str, Any]],
