@@ -46,6 +46,8 @@ def test_the_written_out_choices_agree_with_the_code_that_uses_them():
     from hirlbench.fit import evaluate
     from hirlbench.fit import tune
     assert cli_choices.PROTOCOLS == evaluate.PROTOCOLS
+    from hirlbench.data.features import FEATURE_SETS
+    assert cli_choices.FEATURE_SET_NAMES == tuple(FEATURE_SETS)
     assert cli_choices.objective_names() == list(tune.objectives())
 
 

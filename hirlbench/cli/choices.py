@@ -38,6 +38,11 @@ PluginIsolation = _enum("PluginIsolation", ISOLATION_MODES)
 #: import pandas (tests/test_cli.py checks they agree)
 PROTOCOLS: tuple[str, ...] = ("paper", "grouped", "decision")
 
+#: :data:`hirlbench.data.features.FEATURE_SETS`' names, written out for the same reason
+FEATURE_SET_NAMES: tuple[str, ...] = ("paper", "history")
+#: ``hirlbench evaluate --features``
+FeatureSet = _enum("FeatureSet", FEATURE_SET_NAMES)
+
 #: ``hirlbench evaluate --protocol`` (``all`` = every protocol) and ``hirlbench tune --protocol``
 Protocol = _enum("Protocol", PROTOCOLS + ("all",))
 TuneProtocol = _enum("TuneProtocol", PROTOCOLS)

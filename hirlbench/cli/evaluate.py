@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any, Optional
 
 import typer
-from hirlbench.cli.choices import Protocol
+from hirlbench.cli.choices import FeatureSet, Protocol
 from hirlbench.report.tables import table_one
 from hirlbench.ui import console, err_console, fail, progress, registry
 
@@ -53,13 +53,16 @@ def _learned_specs(names: list[str], all_learned: bool) -> list[Any]:
     return specs
 
 
-def _params_by_teacher(files: list[Path], specs: list[Any]) -> dict[str, dict]:
-    """Params per teacher (:func:`hirlbench.plugin.params.params_by_teacher`), checked before any fit."""
+def _params_by_teacher(files: list[Path], specs: list[Any], features: str | None = None) -> dict[str, dict]:
+    """Params per teacher (:func:`hirlbench.plugin.params.params_by_teacher`), checked before any fit;
+    ``features``: the ``features`` param of every teacher (``--features``; None: as the params say)."""
     from hirlbench.fit.evaluate import resolve_params
     from hirlbench.plugin.params import params_by_teacher
 
     out = params_by_teacher(files, [s.name for s in specs])
     for spec in specs:
+        if features is not None:
+            out[spec.name] = {**out[spec.name], "features": features}
         resolve_params(spec, out[spec.name])  # an unknown parameter fails before any fit
     return out
 
@@ -72,6 +75,7 @@ def evaluate(
     seed: int = typer.Option(0, "--seed", min=0, help="Seed of the split and of the models."),
     folds: int = typer.Option(5, "--folds", min=2, help="Cross-fitting folds over participants (grouped, decision)."),
     params: list[Path] = typer.Option([], "--params", help="JSON params file: `hirlbench tune` output or a plain mapping (repeatable)."),
+    features: Optional[FeatureSet] = typer.Option(None, "--features", help="Feature set of every --teacher (its `features` param): paper (the six, the default) or history (the six + the session's history; docs/teachers-learned.md)."),
     as_json: bool = typer.Option(False, "--json", help="Print the records as a JSON list."),
 ) -> None:
     """Fit learned teachers and score them: per-class precision/recall/F1 (the paper's Table I)."""
@@ -81,7 +85,7 @@ def evaluate(
 
         protocols = _protocols([p.value for p in protocol])
         specs = _learned_specs(teacher, all_learned)
-        overrides = _params_by_teacher(params, specs)
+        overrides = _params_by_teacher(params, specs, None if features is None else features.value)
         data = open_dataset(dataset)
         records = []
         valence: dict[str, dict] = {}  # by content option: the same cross-fitted content for every model

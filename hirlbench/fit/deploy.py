@@ -418,10 +418,19 @@ class DeployedTeacher:
         if self.content not in CONTENT_MODES:
             raise ValueError(f"content must be one of {CONTENT_MODES}, got {self.content!r}")
         self.sources: Counter[str] = Counter()
+        #: the feature set the fitted model reads ("paper" unless it says otherwise)
+        self.features = getattr(predictor, "features", "paper")
+        self.history: Any = None
 
     def reset(self, session_context: SessionContext) -> None:
         self.rng = session_context.rng
         self.sources = Counter()
+        self.seconds_per_step = float(session_context.seconds_per_step)
+        if self.features != "paper":
+            from hirlbench.data.features import SessionHistory
+
+            #: the session's history (the one running state of the history features, online and offline)
+            self.history = SessionHistory()
         #: a personalised model: this session's person, drawn from the fitted people (None otherwise)
         people = getattr(self.predictor, "person_effects", None)
         self.person = None if people is None else int(self.rng.integers(len(people)))
@@ -429,14 +438,48 @@ class DeployedTeacher:
 
     def decide(self, ctx: StepContext):
         effects = None if self.effect is None else self.effect.reshape(1, 2)
-        label = int(decide_labels(self.predictor, self.decision, ctx.features.reshape(1, -1), [self.rng], effects)[0])
-        return answer(label, ctx, self.policy, self.rng, self.sources, self.content)
+        good = None
+        X = ctx.features.reshape(1, -1)
+        if self.history is not None:
+            good = np.array([ctx.learner_action in ctx.env.optimal_actions()])
+            X = self._with_history([self], X, np.array([ctx.session_step]), np.array([ctx.episode]),
+                                   np.array([ctx.step]), good)
+        label = int(decide_labels(self.predictor, self.decision, X, [self.rng], effects)[0])
+        decision = answer(label, ctx, self.policy, self.rng, self.sources, self.content)
+        if good is not None:
+            self._remember([self], X, np.array([ctx.episode]), good, {0: decision})
+        return decision
+
+    def _with_history(self, teachers: "list[DeployedTeacher]", X: np.ndarray, session_step: np.ndarray,
+                      episode: np.ndarray, step: np.ndarray, good: np.ndarray) -> np.ndarray:
+        """The six features ``X`` of the sessions' rows followed by each session's history features
+        (:func:`hirlbench.data.features.compute_features`' ``history`` set)."""
+        from hirlbench.data.features import HISTORY_FEATURES, compute_features
+
+        sps = self.seconds_per_step
+        H = np.array([t.history.features(float(X[w, 3]), float((int(session_step[w]) - 2) * sps), int(episode[w]),
+                                         int(step[w]), bool(good[w])) for w, t in enumerate(teachers)])
+        return compute_features(_paper_columns(X) | dict(zip(HISTORY_FEATURES, H.T)), self.features)
+
+    @staticmethod
+    def _remember(teachers: "list[DeployedTeacher]", X: np.ndarray, episode: np.ndarray, good: np.ndarray,
+                  decisions: Mapping[int, Any]) -> None:
+        """Tell each session's history what its row was: demonstration, feedback or none."""
+        for w, t in enumerate(teachers):
+            d = decisions.get(w)
+            label = "demonstration" if isinstance(d, Demonstration) else "feedback" if isinstance(d, Feedback) else "none"
+            t.history.record(float(X[w, 3]), int(episode[w]), label, bool(good[w]))
 
     def decision_distribution(self, rows: Any, recorded: Any) -> np.ndarray:
-        """The fitted model's probabilities (``predict_proba``) at each recorded row's six features."""
+        """The fitted model's probabilities (``predict_proba``) at each recorded row's features (its
+        feature set; the history set judges moves with ``recorded.optimal``)."""
         from hirlbench.data.features import compute_features
 
-        proba = np.asarray(self.predictor.predict_proba(compute_features(rows)), dtype=float)
+        optimal = None
+        if self.features != "paper":
+            rows = rows if "task" in rows else rows.assign(task=recorded.task_name)
+            optimal = {str(t): recorded.optimal for t in rows["task"].unique()}
+        proba = np.asarray(self.predictor.predict_proba(compute_features(rows, self.features, optimal)), dtype=float)
         return proba / proba.sum(axis=1, keepdims=True)
 
     @staticmethod
@@ -445,14 +488,27 @@ class DeployedTeacher:
         first = teachers[0]
         rngs = [t.rng for t in teachers] if first.decision == "sample" else None
         effects = None if first.effect is None else np.stack([t.effect for t in teachers])
-        labels = decide_labels(first.predictor, first.decision, batch.features, rngs, effects)
+        X = batch.features
+        if first.history is not None:
+            good = batch.optimal_mask()[np.arange(len(batch)), batch.learner_action]
+            X = first._with_history(teachers, X, batch.session_step, batch.episode, batch.step, good)
+        labels = decide_labels(first.predictor, first.decision, X, rngs, effects)
         out = {}
         for w in np.flatnonzero(labels).tolist():  # the content policy only where the decision asks for it
             t = teachers[w]
             decision = answer(int(labels[w]), batch.context(w), t.policy, t.rng, t.sources, t.content)
             if decision is not None:
                 out[w] = decision
+        if first.history is not None:
+            first._remember(teachers, X, batch.episode, good, out)
         return out
+
+
+def _paper_columns(X: np.ndarray) -> dict[str, np.ndarray]:
+    """Dataset columns whose six features are ``X`` (budgets 1): the paper part of a deployed row."""
+    ones = np.ones(len(X))
+    return {"cum_demo_steps": X[:, 0], "demo_budget": ones, "cum_feedback": X[:, 1], "feedback_budget": ones,
+            "t_episode": X[:, 2], "t_session": X[:, 3], "distance_to_goal": X[:, 4], "cum_reward": X[:, 5]}
 
 
 def answer(label: int, ctx: StepContext, policy: ContentPolicy, rng: np.random.Generator, sources: Counter,

@@ -29,7 +29,7 @@ from hirlbench.data.catalog import Dataset
 from hirlbench.errors import HirlbenchError
 from hirlbench.plugin.params import blame_params, check_built, check_params
 from hirlbench.data.structure import decision_points  # noqa: F401  (re-exported)
-from hirlbench.data.features import FEATURES, compute_features
+from hirlbench.data.features import DEFAULT_FEATURE_SET, FEATURE_SETS, compute_features
 from hirlbench.plugin.registry import TeacherSpec, resolve
 from hirlbench.run.records import json_ready
 from hirlbench.sim.teaching import LABEL_CODES, LABELS
@@ -196,41 +196,63 @@ def fit_with_groups(model: Any, X: np.ndarray, y: np.ndarray, groups: np.ndarray
     return model.fit(X, y, groups=groups) if takes else model.fit(X, y)
 
 
+def feature_set_of(resolved: Mapping[str, Any]) -> str:
+    """The feature set a fit with these resolved params reads (its ``features`` param; ``paper``
+    when the teacher has none), or an :class:`EvaluationError` naming the sets."""
+    name = resolved.get("features", DEFAULT_FEATURE_SET)
+    if name not in FEATURE_SETS:
+        raise EvaluationError(f"features must be one of {', '.join(FEATURE_SETS)}, got {name!r}")
+    return name
+
+
+def feature_matrix(frame: pd.DataFrame, feature_set: str = DEFAULT_FEATURE_SET) -> np.ndarray:
+    """The one feature function on a dataset's rows; the ``history`` set judges moves with the
+    registered tasks' ``optimal_actions_by_state()`` (:func:`hirlbench.fit.deploy.optimal_tables`)."""
+    if feature_set == DEFAULT_FEATURE_SET:
+        return compute_features(frame)
+    from hirlbench.fit.deploy import optimal_tables
+
+    return compute_features(frame, feature_set, optimal_tables(frame["task"].unique()))
+
+
 def fit_teacher_model(
     spec: TeacherSpec, frame: pd.DataFrame, params: Mapping[str, Any] | None = None, seed: int = 0
 ) -> Any:
     """``spec``'s decision model fitted on every row of ``frame`` (features via ``compute_features``)."""
     model = build_model(spec, params, seed)
     check_built(spec, model, params or {})
+    X = feature_matrix(frame, feature_set_of(resolve_params(spec, params, seed)))
     with blame_params(spec, params or {}):
-        fit_with_groups(model, compute_features(frame), label_codes(frame), frame["participant_id"].astype(str).to_numpy())
+        fit_with_groups(model, X, label_codes(frame), frame["participant_id"].astype(str).to_numpy())
     return model
 
 
 # -- scores ------------------------------------------------------------------------------------
 
 
-def _importance_map(values: Any) -> dict[str, float] | None:
+def _importance_map(values: Any, names: tuple[str, ...]) -> dict[str, float] | None:
     if values is None:
         return None
     values = np.asarray(values, dtype=float).ravel()
-    if values.shape != (len(FEATURES),):
+    if values.shape != (len(names),):
         return None
-    return {name: float(v) for name, v in zip(FEATURES, values)}
+    return {name: float(v) for name, v in zip(names, values)}
 
 
 def feature_importances(model: Any) -> dict | None:
-    """``{feature: value}``, ``{"stage1": {...}, "stage2": {...}}`` for layered models, or None."""
+    """``{feature: value}``, ``{"stage1": {...}, "stage2": {...}}`` for layered models, or None
+    (the names of the model's feature set, ``features``)."""
+    names = FEATURE_SETS.get(getattr(model, "features", DEFAULT_FEATURE_SET), FEATURE_SETS[DEFAULT_FEATURE_SET])
     stages = {}
     for stage in ("stage1", "stage2"):
         try:
-            stages[stage] = _importance_map(getattr(model, f"{stage}_feature_importances_"))
+            stages[stage] = _importance_map(getattr(model, f"{stage}_feature_importances_"), names)
         except AttributeError:
             continue
     if stages:
         return stages
     try:
-        return _importance_map(model.feature_importances_)
+        return _importance_map(model.feature_importances_, names)
     except AttributeError:
         return None
 
@@ -345,15 +367,16 @@ def fit_and_score(
 
     Cross-fitted protocols pool the out-of-fold predictions; ``fold_participants`` lists each
     fold's held-out participants, so fold ``k``'s model is deployed only against them.
-    ``features``: the dataset's feature matrix if the caller has computed it already (the one
-    feature function's output); ``n_jobs`` > 1 fits the folds in that many processes (each fold's
+    ``features``: the dataset's feature matrix of the fit's feature set (the teacher's ``features``
+    param, :func:`feature_set_of`) if the caller has computed it already (the one feature
+    function's output); ``n_jobs`` > 1 fits the folds in that many processes (each fold's
     model is built with its own parameters and seed, so the models are the same either way).
     """
     data = _as_dataset(dataset)
     frame = data.frame
     resolved = resolve_params(spec, params, seed)
     splits = fold_splits(frame, protocol, seed, folds)
-    X = compute_features(frame) if features is None else features
+    X = feature_matrix(frame, feature_set_of(resolved)) if features is None else features
     y = label_codes(frame)
     present = sorted({LABELS[int(c)] for c in np.unique(y)})
     if len(present) < 2:  # every model scores the same trivial macro-F1: nothing is measured

@@ -23,8 +23,9 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from hirlbench.data.catalog import Dataset
-from hirlbench.data.features import compute_features
-from hirlbench.fit.evaluate import EvaluationError, check_protocol, fit_with_groups, label_codes, resolve_params, split
+from hirlbench.fit.evaluate import (
+    EvaluationError, check_protocol, feature_matrix, feature_set_of, fit_with_groups, label_codes, resolve_params, split,
+)
 from hirlbench.plugin.registry import MetricSpec, TeacherSpec, resolve, unknown_message
 from hirlbench.run.records import atomic_write_text
 from hirlbench.safejson import loads_limited
@@ -69,9 +70,10 @@ def predictive_objective(
     inner = frame.iloc[outer_train]
     # decision rows are already filtered: the inner splits hold out participants
     inner_protocol = "paper" if protocol == "paper" else "grouped"
-    X, y = compute_features(inner), label_codes(inner)
-    groups = inner["participant_id"].astype(str).to_numpy()
     resolved = resolve_params(spec, params, seed)
+    # features of the whole sessions (the history set reads every row before a decision point)
+    X, y = feature_matrix(frame, feature_set_of(resolved))[outer_train], label_codes(inner)
+    groups = inner["participant_id"].astype(str).to_numpy()
     values = []
     for fold in range(INNER_FOLDS):
         train, test = split(inner, inner_protocol, _inner_seed(seed, fold))

@@ -128,6 +128,18 @@ class FitData:
     X: np.ndarray
     folds: list[list[str]]
     protocol: str  #: "decision" (fitted on decision points) or "grouped" (every row)
+    frame: Any = None  #: the dataset's rows (for the feature sets other than ``paper``)
+    _other: dict = field(default_factory=dict)  #: feature set -> its matrix, computed once
+
+    def matrix(self, feature_set: str) -> np.ndarray:
+        """The feature matrix of ``feature_set`` (``X`` for ``paper``)."""
+        if feature_set == "paper" or self.frame is None:
+            return self.X
+        if feature_set not in self._other:
+            from hirlbench.fit.evaluate import feature_matrix
+
+            self._other[feature_set] = feature_matrix(self.frame, feature_set)
+        return self._other[feature_set]
 
 
 def fit_data(dataset: Any, config: RunConfig) -> FitData:
@@ -137,7 +149,7 @@ def fit_data(dataset: Any, config: RunConfig) -> FitData:
 
     frame = dataset.frame
     return FitData(compute_features(frame), participant_folds(frame, config.folds, config.seed),
-                   "decision" if config.fit_rows == "decision" else "grouped")
+                   "decision" if config.fit_rows == "decision" else "grouped", frame)
 
 
 def plan_teachers(config: RunConfig, dataset: Any, data: FitData, n_jobs: int = 1,
@@ -151,7 +163,7 @@ def plan_teachers(config: RunConfig, dataset: Any, data: FitData, n_jobs: int = 
     sessions become error records); a model that cannot be compiled is deployed as fitted.
     """
     from hirlbench.fit.compile import CompileError, FittedPredictor, compile_model
-    from hirlbench.fit.evaluate import fit_and_score
+    from hirlbench.fit.evaluate import feature_set_of, fit_and_score, resolve_params
     from hirlbench.plugin import manager
 
     reg = manager.get_registry()
@@ -168,8 +180,9 @@ def plan_teachers(config: RunConfig, dataset: Any, data: FitData, n_jobs: int = 
             plans.append(TeacherPlan(spec.name, spec.version, spec.family, spec.plugin, resolved, "scripted"))
             continue
         try:
+            X = data.matrix(feature_set_of(resolve_params(spec, params or None, seed)))
             record, models, splits = fit_and_score(spec, dataset, data.protocol, seed, params=params or None,
-                                                   folds=config.folds, features=data.X, n_jobs=n_jobs)
+                                                   folds=config.folds, features=X, n_jobs=n_jobs)
         except HirlbenchError:
             raise
         except Exception as exc:  # the plugin's model failed to fit: its sessions fail, the others run
@@ -192,7 +205,7 @@ def plan_teachers(config: RunConfig, dataset: Any, data: FitData, n_jobs: int = 
             predictor = None
             if config.compiled:
                 try:
-                    predictor = compile_model(model, X_check=data.X[train])
+                    predictor = compile_model(model, X_check=X[train])
                 except CompileError as exc:  # e.g. a plugin's own classifier: deploy it as fitted
                     if notes is not None and k == 0:
                         notes.append(f"teacher {spec.name!r} is deployed as fitted, not compiled: {exc}")
