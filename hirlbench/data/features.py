@@ -119,7 +119,9 @@ class SessionHistory:
         if good is None:
             good = bool(self.recent[-1]) if self.recent else False
         after_demo = self.label == _DEMONSTRATION  # every row since that one was demonstrated
-        last_demo = t_prev if after_demo else self.last_demo
+        if after_demo:  # the last demonstrated move was the previous row's (kept: reading again is the same)
+            self.last_demo = t_prev
+        last_demo = self.last_demo
         stuck = 0 if (after_demo or episode != self.episode) else self.stuck
         return (
             t_session - (self.last_feedback if self.last_feedback is not None else 0.0),
