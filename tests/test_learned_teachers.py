@@ -53,10 +53,10 @@ def test_the_paper_models_and_the_imbalance_variants_are_registered():
 def test_spec_params_are_the_factory_defaults(spec):
     signature = inspect.signature(resolve(spec.factory))
     defaults = {k: p.default for k, p in signature.parameters.items()}
-    # ``features`` (the feature set, default "paper") is a factory argument left out of the declared
-    # params, so that the records and session keys of the default teachers stay as they were
-    assert set(spec.params) == set(defaults) - {"random_state", "features"}
-    assert defaults["features"] == "paper"
+    # ``features`` (the feature set, default "paper") and ``demo_content`` (default "lookup") are factory
+    # arguments left out of the declared params, so the default teachers' records and keys stay as they were
+    assert set(spec.params) == set(defaults) - {"random_state", "features", "demo_content"}
+    assert defaults["features"] == "paper" and defaults["demo_content"] == "lookup"
     assert all(spec.params[k] == defaults[k] for k in spec.params)
     assert spec.version >= 1 and spec.description and callable(resolve(spec.search_space))
 

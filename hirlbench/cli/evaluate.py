@@ -81,7 +81,9 @@ def evaluate(
     """Fit learned teachers and score them: per-class precision/recall/F1 (the paper's Table I)."""
     try:
         from hirlbench.data.catalog import open_dataset
-        from hirlbench.fit.evaluate import constant_rate_record, content_valence_agreement, fit_and_score, generator_record
+        from hirlbench.fit.evaluate import (
+            constant_rate_record, content_demo_move_accuracy, content_valence_agreement, fit_and_score, generator_record,
+        )
 
         protocols = _protocols([p.value for p in protocol])
         specs = _learned_specs(teacher, all_learned)
@@ -89,6 +91,7 @@ def evaluate(
         data = open_dataset(dataset)
         records = []
         valence: dict[str, dict] = {}  # by content option: the same cross-fitted content for every model
+        demo_moves: dict | None = None  # the demonstration options, the same for every model
         with progress(transient=True) as bar:
             task = bar.add_task("evaluating", total=len(specs) * len(protocols))
             for proto in protocols:
@@ -101,6 +104,11 @@ def evaluate(
                         valence[mode] = content_valence_agreement(models[0], data, seed, folds)
                     record["content_valence_agreement"] = valence[mode]["agreement"]
                     record["content_valence"] = valence[mode]
+                    if demo_moves is None:
+                        demo_moves = content_demo_move_accuracy(data, seed, folds)
+                    demo_mode = getattr(models[0], "demo_content", "lookup")
+                    record["content_demo_move_accuracy"] = demo_moves[demo_mode]
+                    record["content_demo_moves"] = {"demo_content": demo_mode, **demo_moves}
                     records.append(record)
                     bar.advance(task)
                 ceiling = generator_record(data, proto, seed, folds)

@@ -198,6 +198,7 @@ class CompiledModel:
         self.person_effects = getattr(model, "person_effects_", None)
         self.content = getattr(model, "content", "model")
         self.features = getattr(model, "features", "paper")  #: the feature set the model reads
+        self.demo_content = getattr(model, "demo_content", "lookup")  #: what its demonstrations are
         self._post = self.calibrator is not None or self.rule is not None or self.person_effects is not None
         #: every stage bit-identical to scikit-learn (a constant stage is exact too)
         self.exact = all(s is None or s.exact for s in stages)
@@ -340,6 +341,7 @@ class FittedPredictor:
     def __init__(self, model: Any):
         self.reference = model
         self.features = getattr(model, "features", "paper")  #: the feature set the model reads
+        self.demo_content = getattr(model, "demo_content", "lookup")  #: what its demonstrations are
 
     def predict_proba(self, X: np.ndarray) -> np.ndarray:
         return self.reference.predict_proba(X)

@@ -96,6 +96,109 @@ def _valence_inputs(good: np.ndarray | None, features: np.ndarray) -> np.ndarray
     return np.column_stack([np.asarray(good, dtype=float).reshape(-1), features])
 
 
+#: what a learned teacher demonstrates: the recorded-state lookup (replay), or the learned move model
+DEMO_CONTENT_MODES = ("lookup", "model")
+
+
+def demo_move_inputs(good: np.ndarray, previous: np.ndarray, position: np.ndarray) -> np.ndarray:
+    """The demonstration move model's inputs per move: which of the six moves are on a shortest path
+    from the move's state (``good``, (n, 6)), the demonstration's previous move one-hot (``previous``:
+    -1 at its first move) and whether this is the first move."""
+    good = np.asarray(good, dtype=float).reshape(-1, 6)
+    previous = np.asarray(previous, dtype=int).reshape(-1)
+    one_hot = np.zeros((len(previous), 6))
+    has = previous >= 0
+    one_hot[np.flatnonzero(has), previous[has]] = 1.0
+    return np.column_stack([good, one_hot, (np.asarray(position).reshape(-1) == 0).astype(float)])
+
+
+@dataclass
+class DemoMoveModel:
+    """P(demonstrated move | state, the demonstration so far): a multinomial logistic regression
+    (scikit-learn, ``C=1``) of the move on :func:`demo_move_inputs`, fitted on demonstration rows,
+    kept as plain arrays. ``moves`` are the move codes seen in training (a single one: ``constant``).
+    """
+
+    coef: np.ndarray  #: (len(moves), inputs)
+    intercept: np.ndarray
+    moves: np.ndarray
+
+    @classmethod
+    def fit(cls, inputs: np.ndarray, moves: np.ndarray) -> "DemoMoveModel | None":
+        """Fit on demonstrated moves (None without any)."""
+        moves = np.asarray(moves, dtype=int)
+        if len(moves) == 0:
+            return None
+        seen = np.unique(moves)
+        if len(seen) == 1:
+            return cls(np.zeros((1, inputs.shape[1])), np.zeros(1), seen)
+        from sklearn.linear_model import LogisticRegression
+
+        model = LogisticRegression(C=1.0, max_iter=2000).fit(inputs, moves)
+        coef, intercept = model.coef_.astype(float), model.intercept_.astype(float)
+        if len(seen) == 2:  # binary: one row of coefficients for the second class
+            coef, intercept = np.vstack([-coef / 2, coef / 2]), np.array([-intercept[0] / 2, intercept[0] / 2])
+        return cls(coef, intercept, np.asarray(model.classes_, dtype=int))
+
+    def predict(self, inputs: np.ndarray) -> np.ndarray:
+        """The most likely move of each input row (ties to the lowest move code)."""
+        z = np.atleast_2d(inputs) @ self.coef.T + self.intercept
+        return self.moves[np.argmax(z, axis=1)]
+
+
+def demo_rows(frame: pd.DataFrame) -> pd.DataFrame:
+    """The demonstration rows of ``frame`` in time order with ``position`` (the move's index in its
+    demonstration) and ``previous`` (the demonstration's previous move, -1 at its first)."""
+    rows = frame.loc[frame["label"] == "demonstration", ["session_id", "episode", "step", "demo_id", "state_key", "action",
+                                                          *(["task"] if "task" in frame.columns else [])]]
+    rows = rows.sort_values(["session_id", "episode", "step"], kind="stable")
+    group = rows.groupby(["session_id", "demo_id"], sort=False)
+    position = group.cumcount().to_numpy()
+    previous = group["action"].shift(1).fillna(-1).astype(int).to_numpy()
+    return rows.assign(position=position, previous=previous)
+
+
+def _good_masks(keys: Any, table: Mapping[str, Any] | None) -> np.ndarray:
+    mask = np.zeros((len(keys), 6))
+    for i, key in enumerate(keys):
+        for a in (table or {}).get(str(key), ()):
+            mask[i, int(a)] = 1.0
+    return mask
+
+
+def fit_demo_moves(frame: pd.DataFrame, optimal: Mapping[str, Any] | None) -> DemoMoveModel | None:
+    """The :class:`DemoMoveModel` of ``frame``'s demonstrations, pooled over its tasks (``optimal``:
+    ``{task: {state_key: good moves}}``; which moves are good is task-specific, how people
+    demonstrate given that is not)."""
+    rows = demo_rows(frame)
+    if rows.empty:
+        return None
+    masks = np.zeros((len(rows), 6))
+    tasks = rows["task"].astype(str).to_numpy() if "task" in rows.columns else np.full(len(rows), "")
+    for task in np.unique(tasks):
+        at = tasks == task
+        masks[at] = _good_masks(rows["state_key"].to_numpy()[at], (optimal or {}).get(task))
+    inputs = demo_move_inputs(masks, rows["previous"].to_numpy(), rows["position"].to_numpy())
+    return DemoMoveModel.fit(inputs, rows["action"].to_numpy())
+
+
+def transitions_of(frame: pd.DataFrame) -> dict[tuple[str, int], str]:
+    """``(state_key, move) -> next state_key`` seen in ``frame``'s sessions (consecutive steps of an
+    episode; the most frequent next state where moves were seen to lead to several)."""
+    rows = frame[["session_id", "episode", "step", "state_key", "action"]].sort_values(
+        ["session_id", "episode", "step"], kind="stable")
+    same = (rows["session_id"].to_numpy()[1:] == rows["session_id"].to_numpy()[:-1]) & \
+        (rows["episode"].to_numpy()[1:] == rows["episode"].to_numpy()[:-1])
+    keys, moves = rows["state_key"].astype(str).to_numpy(), rows["action"].astype(int).to_numpy()
+    seen = pd.DataFrame({"s": keys[:-1][same], "a": moves[:-1][same], "t": keys[1:][same]})
+    if seen.empty:
+        return {}
+    counts = seen.groupby(["s", "a", "t"]).size().reset_index(name="n")
+    counts = counts.sort_values(["s", "a", "n", "t"], ascending=[True, True, False, True], kind="stable")
+    first = counts.drop_duplicates(["s", "a"])
+    return {(str(s), int(a)): str(t) for s, a, t in zip(first["s"], first["a"], first["t"])}
+
+
 @dataclass
 class ContentPolicy:
     """What a learned teacher says when it intervenes, built from recorded sessions."""
@@ -108,17 +211,22 @@ class ContentPolicy:
     label_share: dict[str, float] = field(default_factory=dict)  #: at decision points
     demo_action_share: tuple[float, ...] = (1 / 6,) * 6  #: frequencies of demonstrated moves
     valence: ValenceModel | None = None  #: the learned feedback-sign model (None: built without one)
+    demo_model: DemoMoveModel | None = None  #: the learned demonstration-move model (None: built without one)
+    transitions: dict[tuple[str, int], str] = field(default_factory=dict)  #: (state, move) -> next state seen
+    optimal: Mapping[str, Any] | None = None  #: this task's {state_key: good moves}, or None
 
     @classmethod
     def from_frame(cls, frame: pd.DataFrame, optimal: Mapping[str, Any] | None = None,
-                   valence: "ValenceModel | None" = None) -> "ContentPolicy":
-        """Majority feedback labels, demonstrations by start state, the demo-length Gaussian and the
-        valence model: ``valence`` when given (:func:`content_policies` fits one over all tasks),
-        else fitted on this frame's feedback (``optimal``: ``{state_key: good moves}`` of this
-        task, or None)."""
+                   valence: "ValenceModel | None" = None, demo_model: "DemoMoveModel | None" = None) -> "ContentPolicy":
+        """Majority feedback labels, demonstrations by start state, the demo-length Gaussian, the
+        valence model and the demonstration-move model: ``valence`` / ``demo_model`` when given
+        (:func:`content_policies` fits them over all tasks), else fitted on this frame
+        (``optimal``: ``{state_key: good moves}`` of this task, or None)."""
         fb_rows = frame[frame["label"] == "feedback"]
         if valence is None:
             valence = fit_valence(frame, {None: optimal} if optimal is not None else None)
+        if demo_model is None:
+            demo_model = fit_demo_moves(frame.assign(task=""), {"": optimal} if optimal is not None else None)
         fb = fb_rows[["state_key", "action", "feedback_value"]]
         values = fb["feedback_value"].astype(int)
         by_sa = _majority(values.groupby([fb["state_key"], fb["action"].astype(int)]).sum())
@@ -144,6 +252,9 @@ class ContentPolicy:
             label_share={k: float(share.get(k, 0.0)) for k in ("none", "demonstration", "feedback")},
             demo_action_share=tuple((moves / moves.sum()).tolist()) if moves.sum() else (1 / 6,) * 6,
             valence=valence,
+            demo_model=demo_model,
+            transitions=transitions_of(frame),
+            optimal=optimal,
         )
 
     def feedback(self, env: Any, state: str, action: int) -> tuple[int, str]:
@@ -181,6 +292,36 @@ class ContentPolicy:
             source = list(recorded[int(rng.integers(len(recorded)))])
             return [source[k % len(source)] for k in range(n)], "similar_state"
         return [int(a) for a in rng.choice(6, size=n, p=np.asarray(self.demo_action_share))], "random"
+
+    def learned_demonstration(self, mode: str, env: Any, state: str, rng: np.random.Generator,
+                              budget_left: int) -> tuple[list[int], str]:
+        """(actions, source) of a learned teacher's demonstration: the recorded-state lookup
+        (``mode="lookup"``, :meth:`demonstration`), or the demonstration-move model (``"model"``):
+        a length drawn from the human demonstration lengths' Gaussian, then :meth:`model_moves`."""
+        if mode == "lookup":
+            return self.demonstration(env, state, rng, budget_left)
+        n = int(round(rng.normal(self.demo_length_mean, self.demo_length_sd)))
+        n = max(1, min(n, MAX_DEMO_LENGTH, budget_left))
+        moves, complete = self.model_moves(state, n)
+        return moves, "model" if complete else "model_cut"
+
+    def model_moves(self, state: str, n: int) -> tuple[list[int], bool]:
+        """The demonstration-move model's ``n`` moves from ``state`` (the most likely move each time;
+        the next state from the recorded transitions) and whether all ``n`` were made: the
+        demonstration ends early at a move whose next state no recorded session shows."""
+        if self.demo_model is None:
+            raise ValueError("this content policy was built without a demonstration-move model")
+        moves: list[int] = []
+        previous = -1
+        for k in range(n):
+            x = demo_move_inputs(_good_masks([state], self.optimal), np.array([previous]), np.array([k]))
+            move = int(self.demo_model.predict(x)[0])
+            moves.append(move)
+            state = self.transitions.get((state, move))
+            if state is None:
+                return moves, len(moves) == n
+            previous = move
+        return moves, True
 
     def _similar_state(self, state: str) -> str | None:
         """The recorded demonstration start state nearest to ``state`` (same target), if keys are cells.
@@ -270,8 +411,9 @@ def content_policies(frame: pd.DataFrame, optimal: Mapping[str, Any] | None = No
     if optimal is None:
         optimal = optimal_tables(frame["task"].unique())
     valence = fit_valence(frame, optimal) if optimal else fit_valence(frame, None)
+    demo_model = fit_demo_moves(frame, optimal)
     return {
-        str(task): ContentPolicy.from_frame(rows, optimal.get(str(task)), valence)
+        str(task): ContentPolicy.from_frame(rows, optimal.get(str(task)), valence, demo_model)
         for task, rows in frame.groupby("task", sort=True)
     }
 
@@ -420,6 +562,10 @@ class DeployedTeacher:
         self.sources: Counter[str] = Counter()
         #: the feature set the fitted model reads ("paper" unless it says otherwise)
         self.features = getattr(predictor, "features", "paper")
+        #: what its demonstrations are: "lookup" (recorded-state replay) or "model" (the learned move model)
+        self.demo_content = getattr(predictor, "demo_content", "lookup")
+        if self.demo_content not in DEMO_CONTENT_MODES:
+            raise ValueError(f"demo_content must be one of {DEMO_CONTENT_MODES}, got {self.demo_content!r}")
         self.history: Any = None
 
     def reset(self, session_context: SessionContext) -> None:
@@ -445,7 +591,7 @@ class DeployedTeacher:
             X = self._with_history([self], X, np.array([ctx.session_step]), np.array([ctx.episode]),
                                    np.array([ctx.step]), good)
         label = int(decide_labels(self.predictor, self.decision, X, [self.rng], effects)[0])
-        decision = answer(label, ctx, self.policy, self.rng, self.sources, self.content)
+        decision = answer(label, ctx, self.policy, self.rng, self.sources, self.content, self.demo_content)
         if good is not None:
             self._remember([self], X, np.array([ctx.episode]), good, {0: decision})
         return decision
@@ -496,7 +642,7 @@ class DeployedTeacher:
         out = {}
         for w in np.flatnonzero(labels).tolist():  # the content policy only where the decision asks for it
             t = teachers[w]
-            decision = answer(int(labels[w]), batch.context(w), t.policy, t.rng, t.sources, t.content)
+            decision = answer(int(labels[w]), batch.context(w), t.policy, t.rng, t.sources, t.content, t.demo_content)
             if decision is not None:
                 out[w] = decision
         if first.history is not None:
@@ -512,14 +658,16 @@ def _paper_columns(X: np.ndarray) -> dict[str, np.ndarray]:
 
 
 def answer(label: int, ctx: StepContext, policy: ContentPolicy, rng: np.random.Generator, sources: Counter,
-           content: str | None = None) -> Any:
+           content: str | None = None, demo_content: str = "lookup") -> Any:
     """Turn a decided label into an answer with the content policy, within the budgets.
 
     ``content``: None, the paper's feedback policy (:meth:`ContentPolicy.feedback`, ``human_rate``'s);
     ``"model"`` or ``"lookup"``, a learned teacher's (:meth:`ContentPolicy.learned_feedback`).
+    ``demo_content``: ``"lookup"`` (:meth:`ContentPolicy.demonstration`, the recorded-state replay) or
+    ``"model"`` (:meth:`ContentPolicy.learned_demonstration`).
     """
     if label == DEMONSTRATION and ctx.demo_budget_left > 0:
-        actions, source = policy.demonstration(ctx.env, ctx.state_key, rng, ctx.demo_budget_left)
+        actions, source = policy.learned_demonstration(demo_content, ctx.env, ctx.state_key, rng, ctx.demo_budget_left)
         sources["demo_" + source] += 1
         return Demonstration(actions)
     if label == FEEDBACK and ctx.feedback_budget_left > 0:
@@ -531,3 +679,61 @@ def answer(label: int, ctx: StepContext, policy: ContentPolicy, rng: np.random.G
         sources["feedback_" + source] += 1
         return Feedback(value)
     return None
+
+
+def demo_move_accuracy(frame: pd.DataFrame, folds: list[list[str]]) -> dict[str, Any]:
+    """Cross-fitted accuracy of demonstrated moves against held-out people's demonstrations.
+
+    For each fold of participants, the content policies are built from the other folds (as a run
+    deploys them); for every demonstration of the fold's people (its start state and its ``L``
+    moves) each option says its ``L`` moves from the start state, compared move by move:
+
+    - ``model``: the demonstration-move model as deployed (:meth:`ContentPolicy.model_moves`, open
+      loop: its own moves and the recorded transitions; moves after an early end count as wrong);
+    - ``lookup``: the recorded-state lookup as deployed (:meth:`ContentPolicy.demonstration`), as its
+      expected accuracy over the recorded demonstrations it draws from (replay of one starting in
+      the state; else the most similar state's, repeated; else moves with the recorded frequencies);
+    - ``optimal``: the baseline "the lowest-numbered shortest-path move", at the person's own state
+      of every move (given the true states, which the deployed options are not).
+
+    Returns ``{option: accuracy}``, ``n`` (demonstrated moves scored), ``demonstrations`` and
+    ``model_ended_early`` (demonstrations the model's moves ended before ``L``).
+    """
+    optimal = optimal_tables(frame["task"].unique())
+    who = frame["participant_id"].astype(str)
+    hits = {"model": 0.0, "lookup": 0.0, "optimal": 0.0}
+    n, demos, early = 0, 0, 0
+    for held in folds:
+        policies = content_policies(frame[~who.isin(held)], optimal)
+        test = demo_rows(frame[who.isin(held).to_numpy()])
+        for (task, _, _), rows in test.groupby(["task", "session_id", "demo_id"], sort=True):
+            policy = policies.get(str(task))
+            if policy is None:
+                continue
+            moves = rows["action"].astype(int).to_numpy()
+            start, L = str(rows["state_key"].iloc[0]), len(moves)
+            said, complete = policy.model_moves(start, L)
+            demos, early = demos + 1, early + int(not complete)
+            hits["model"] += sum(int(a == b) for a, b in zip(said, moves))
+            hits["lookup"] += _expected_lookup_hits(policy, start, moves)
+            table = optimal.get(str(task)) or {}
+            for key, move in zip(rows["state_key"], moves):
+                good = sorted(table.get(str(key), ()))
+                hits["optimal"] += int(bool(good) and good[0] == move)
+            n += L
+    return {**{k: (round(v / n, 4) if n else None) for k, v in hits.items()}, "n": n, "demonstrations": demos,
+            "model_ended_early": early}
+
+
+def _expected_lookup_hits(policy: ContentPolicy, start: str, moves: np.ndarray) -> float:
+    """Expected matches of :meth:`ContentPolicy.demonstration`'s moves from ``start`` with ``moves``
+    (over its draw of a recorded demonstration; a shorter replay misses the moves after its end)."""
+    recorded = policy.demos_by_state.get(start)
+    if recorded:
+        return float(np.mean([sum(int(a == b) for a, b in zip(r, moves)) for r in recorded]))
+    near = policy._similar_state(start)
+    if near is not None:
+        demos = policy.demos_by_state[near]
+        return float(np.mean([sum(int(r[k % len(r)] == m) for k, m in enumerate(moves)) for r in demos]))
+    share = np.asarray(policy.demo_action_share)
+    return float(share[moves].sum())

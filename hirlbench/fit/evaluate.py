@@ -563,3 +563,13 @@ def content_valence_agreement(model: Any, dataset: Dataset | pd.DataFrame, seed:
     frame = _as_dataset(dataset).frame
     mode = getattr(model, "content", "model")
     return {"content": mode, **valence_agreement(frame, participant_folds(frame, folds, seed), mode)}
+
+
+def content_demo_move_accuracy(dataset: Dataset | pd.DataFrame, seed: int, folds: int = DEFAULT_FOLDS) -> dict:
+    """Cross-fitted accuracy of demonstrated moves (:func:`hirlbench.fit.deploy.demo_move_accuracy`:
+    the learned move model, the recorded-state lookup, the optimal-move baseline) over the
+    participant folds a run deploys with."""
+    from hirlbench.fit.deploy import demo_move_accuracy
+
+    frame = _as_dataset(dataset).frame
+    return demo_move_accuracy(frame, participant_folds(frame, folds, seed))

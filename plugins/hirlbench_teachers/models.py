@@ -147,6 +147,7 @@ def _check_labels(y: np.ndarray) -> np.ndarray:
 
 CALIBRATIONS = (None, "multinomial")
 CONTENT = ("model", "lookup")
+DEMO_CONTENT = ("lookup", "model")
 
 
 class _TeachingClassifier(ClassifierMixin, BaseEstimator):
@@ -164,6 +165,8 @@ class _TeachingClassifier(ClassifierMixin, BaseEstimator):
         if self.content not in CONTENT:
             raise ValueError(f"content must be 'model' or 'lookup', got {self.content!r}")
         check_feature_set(getattr(self, "features", "paper"))
+        if getattr(self, "demo_content", "lookup") not in DEMO_CONTENT:
+            raise ValueError(f"demo_content must be 'lookup' or 'model', got {self.demo_content!r}")
         if isinstance(self.inner_folds, bool) or not isinstance(self.inner_folds, int) or self.inner_folds < 2:
             raise ValueError(f"inner_folds must be a whole number >= 2, got {self.inner_folds!r}")
 
@@ -262,7 +265,7 @@ class FlatClassifier(_TeachingClassifier):
 
     def __init__(self, estimator: Any, class_weight: Any = None, calibration: str | None = None,
                  tune_decision: bool = False, inner_folds: int = 3, content: str = "model", random_state: Any = None,
-                 features: str = "paper"):
+                 features: str = "paper", demo_content: str = "lookup"):
         self.estimator = estimator
         self.class_weight = class_weight
         self.calibration = calibration
@@ -271,6 +274,7 @@ class FlatClassifier(_TeachingClassifier):
         self.content = content
         self.random_state = random_state
         self.features = features
+        self.demo_content = demo_content
 
     def _fit_raw(self, X: np.ndarray, y: np.ndarray) -> tuple[Any, np.ndarray]:
         return _fit_stage(self.estimator, X, y, len(CLASSES), self.class_weight, self.random_state)
@@ -346,7 +350,7 @@ class LayeredClassifier(_TeachingClassifier):
         inner_folds: int = 3,
         content: str = "model",
         random_state: Any = None,
-        features: str = "paper",
+        features: str = "paper", demo_content: str = "lookup",
     ):
         self.stage1 = stage1
         self.stage2 = stage2
@@ -358,6 +362,7 @@ class LayeredClassifier(_TeachingClassifier):
         self.content = content
         self.random_state = random_state
         self.features = features
+        self.demo_content = demo_content
 
     def _rule_kind(self) -> str:
         return "staged" if self.decision == "staged" else "weighted"
@@ -471,10 +476,10 @@ class PersonalLayeredClassifier(LayeredClassifier):
         content: str = "model",
         prior_sd: float = 1.5,
         random_state: Any = None,
-        features: str = "paper",
+        features: str = "paper", demo_content: str = "lookup",
     ):
         super().__init__(stage1, stage2, class_weight, decision, calibration, tune_decision, inner_folds, content,
-                         random_state, features)
+                         random_state, features, demo_content)
         self.prior_sd = prior_sd
 
     def fit(self, X: Any, y: Any, groups: Any = None) -> "PersonalLayeredClassifier":
@@ -587,7 +592,7 @@ def _resampled(sampler: Any, estimator: Any) -> Any:
 
 
 def logistic(C=1.0, class_weight=None, max_iter=1000, calibration="multinomial", tune_decision=True, inner_folds=3,
-             content="model", random_state=None, features="paper") -> FlatClassifier:
+             content="model", random_state=None, features="paper", demo_content="lookup") -> FlatClassifier:
     """The paper's baseline: standardised features, multinomial logistic regression."""
     from sklearn.linear_model import LogisticRegression
     from sklearn.pipeline import Pipeline
@@ -600,86 +605,86 @@ def logistic(C=1.0, class_weight=None, max_iter=1000, calibration="multinomial",
         ]
     )
     return FlatClassifier(model, calibration=calibration, tune_decision=tune_decision, inner_folds=inner_folds,
-                          content=content, random_state=random_state, features=features)
+                          content=content, random_state=random_state, features=features, demo_content=demo_content)
 
 
 def flat_rf(
     n_estimators=100, max_depth=None, min_samples_leaf=100, max_features="sqrt", class_weight=None,
     calibration="multinomial", tune_decision=True, inner_folds=3, content="model", n_jobs=1, random_state=None,
-    features="paper",
+    features="paper", demo_content="lookup",
 ) -> FlatClassifier:
     """The flat random forest over the three labels (the paper's with the defaults of ``paper_flat_rf``)."""
     forest = _forest(n_estimators, max_depth, min_samples_leaf, max_features, class_weight, n_jobs)
     return FlatClassifier(forest, calibration=calibration, tune_decision=tune_decision, inner_folds=inner_folds,
-                          content=content, random_state=random_state, features=features)
+                          content=content, random_state=random_state, features=features, demo_content=demo_content)
 
 
 def layered_rf(
     n_estimators=100, max_depth=None, min_samples_leaf=100, max_features="sqrt", class_weight=None,
     decision="argmax", calibration="multinomial", tune_decision=True, inner_folds=3, content="model", n_jobs=1,
-    random_state=None, features="paper",
+    random_state=None, features="paper", demo_content="lookup",
 ) -> LayeredClassifier:
     """The layered random forest: the same forest settings in both stages (the paper's with the
     defaults of ``paper_layered_rf``)."""
     args = (n_estimators, max_depth, min_samples_leaf, max_features, class_weight, n_jobs)
     return LayeredClassifier(_forest(*args), _forest(*args), decision=decision, calibration=calibration,
                              tune_decision=tune_decision, inner_folds=inner_folds, content=content,
-                             random_state=random_state, features=features)
+                             random_state=random_state, features=features, demo_content=demo_content)
 
 
 def paper_flat_rf(
     n_estimators=100, max_depth=None, min_samples_leaf=1, max_features="sqrt", class_weight=None, calibration=None,
-    tune_decision=False, inner_folds=3, content="lookup", n_jobs=1, random_state=None, features="paper",
+    tune_decision=False, inner_folds=3, content="lookup", n_jobs=1, random_state=None, features="paper", demo_content="lookup",
 ) -> FlatClassifier:
     """The paper's flat forest: scikit-learn's forest defaults, argmax, the recorded-state content."""
     return flat_rf(n_estimators, max_depth, min_samples_leaf, max_features, class_weight, calibration, tune_decision,
-                   inner_folds, content, n_jobs, random_state, features)
+                   inner_folds, content, n_jobs, random_state, features, demo_content)
 
 
 def paper_layered_rf(
     n_estimators=100, max_depth=None, min_samples_leaf=1, max_features="sqrt", class_weight=None,
     decision="staged", calibration=None, tune_decision=False, inner_folds=3, content="lookup", n_jobs=1,
-    random_state=None, features="paper",
+    random_state=None, features="paper", demo_content="lookup",
 ) -> LayeredClassifier:
     """The paper's layered forest: scikit-learn's forest defaults, Fig. 3's staged rule, the recorded-state content."""
     return layered_rf(n_estimators, max_depth, min_samples_leaf, max_features, class_weight, decision, calibration,
-                      tune_decision, inner_folds, content, n_jobs, random_state, features)
+                      tune_decision, inner_folds, content, n_jobs, random_state, features, demo_content)
 
 
 def personal_layered_rf(
     n_estimators=100, max_depth=None, min_samples_leaf=100, max_features="sqrt", class_weight=None,
     decision="argmax", calibration="multinomial", tune_decision=True, inner_folds=3, content="model",
-    prior_sd=1.5, n_jobs=1, random_state=None, features="paper",
+    prior_sd=1.5, n_jobs=1, random_state=None, features="paper", demo_content="lookup",
 ) -> PersonalLayeredClassifier:
     """The layered random forest with per-person random effects (:class:`PersonalLayeredClassifier`)."""
     args = (n_estimators, max_depth, min_samples_leaf, max_features, class_weight, n_jobs)
     return PersonalLayeredClassifier(_forest(*args), _forest(*args), decision=decision, calibration=calibration,
                                      tune_decision=tune_decision, inner_folds=inner_folds, content=content,
-                                     prior_sd=prior_sd, random_state=random_state, features=features)
+                                     prior_sd=prior_sd, random_state=random_state, features=features, demo_content=demo_content)
 
 
 def xgboost(
     n_estimators=200, max_depth=3, learning_rate=0.05, subsample=1.0, colsample_bytree=1.0, min_child_weight=10.0,
     reg_lambda=1.0, class_weight=None, calibration="multinomial", tune_decision=True, inner_folds=3, content="model",
-    n_jobs=1, random_state=None, features="paper",
+    n_jobs=1, random_state=None, features="paper", demo_content="lookup",
 ) -> FlatClassifier:
     """Gradient-boosted trees (xgboost, hist) over the three labels."""
     booster = _booster(n_estimators, max_depth, learning_rate, subsample, colsample_bytree, min_child_weight, reg_lambda, n_jobs)
     return FlatClassifier(booster, class_weight=class_weight, calibration=calibration, tune_decision=tune_decision,
-                          inner_folds=inner_folds, content=content, random_state=random_state, features=features)
+                          inner_folds=inner_folds, content=content, random_state=random_state, features=features, demo_content=demo_content)
 
 
 def layered_xgboost(
     n_estimators=200, max_depth=3, learning_rate=0.05, subsample=1.0, colsample_bytree=1.0, min_child_weight=10.0,
     reg_lambda=1.0, class_weight=None, decision="argmax", calibration="multinomial", tune_decision=True, inner_folds=3,
-    content="model", n_jobs=1, random_state=None, features="paper",
+    content="model", n_jobs=1, random_state=None, features="paper", demo_content="lookup",
 ) -> LayeredClassifier:
     """The layered model with xgboost in both stages."""
     args = (n_estimators, max_depth, learning_rate, subsample, colsample_bytree, min_child_weight, reg_lambda, n_jobs)
     return LayeredClassifier(
         _booster(*args), _booster(*args), class_weight=class_weight, decision=decision, calibration=calibration,
         tune_decision=tune_decision, inner_folds=inner_folds, content=content, random_state=random_state,
-        features=features,
+        features=features, demo_content=demo_content,
     )
 
 
@@ -691,16 +696,16 @@ def _smote(k_neighbors):
 
 def smote_flat_rf(
     k_neighbors=5, n_estimators=100, max_depth=None, min_samples_leaf=1, max_features="sqrt", n_jobs=1, random_state=None,
-    features="paper",
+    features="paper", demo_content="lookup",
 ) -> FlatClassifier:
     """SMOTE (minority labels oversampled to the majority count), then the flat forest."""
     forest = _forest(n_estimators, max_depth, min_samples_leaf, max_features, None, n_jobs)
-    return FlatClassifier(_resampled(_smote(k_neighbors), forest), random_state=random_state, features=features)
+    return FlatClassifier(_resampled(_smote(k_neighbors), forest), random_state=random_state, features=features, demo_content=demo_content)
 
 
 def _resampled_stages(
     n_estimators=100, max_depth=None, min_samples_leaf=1, max_features="sqrt", decision="staged", n_jobs=1,
-    random_state=None, features="paper",
+    random_state=None, features="paper", demo_content="lookup",
 ) -> None:
     """The parameters every layered forest with a sampler in its stages takes after its sampler's
     (a signature only: :func:`_layered_resampled_rf` appends it to each such factory's)."""
@@ -726,7 +731,7 @@ def _layered_resampled_rf(make_sampler: Callable[..., Any]) -> Callable[..., Lay
         p = bound.arguments
         rf_args = (p["n_estimators"], p["max_depth"], p["min_samples_leaf"], p["max_features"], None, p["n_jobs"])
         stages = [_resampled(make_sampler(**{name: p[name] for name in own}), _forest(*rf_args)) for _ in range(2)]
-        return LayeredClassifier(*stages, decision=p["decision"], random_state=p["random_state"], features=p["features"])
+        return LayeredClassifier(*stages, decision=p["decision"], random_state=p["random_state"], features=p["features"], demo_content=p["demo_content"])
 
     factory.__signature__ = signature
     return factory
@@ -773,8 +778,8 @@ def smote_enn_layered_rf(k_neighbors=5, enn_n_neighbors=3, n_jobs=1):
 
 def balanced_rf(
     n_estimators=100, max_depth=None, min_samples_leaf=1, max_features="sqrt", n_jobs=1, random_state=None,
-    features="paper",
+    features="paper", demo_content="lookup",
 ) -> FlatClassifier:
     """imbalanced-learn's balanced random forest: each tree on a class-balanced bootstrap."""
     forest = _forest(n_estimators, max_depth, min_samples_leaf, max_features, None, n_jobs, balanced=True)
-    return FlatClassifier(forest, random_state=random_state, features=features)
+    return FlatClassifier(forest, random_state=random_state, features=features, demo_content=demo_content)
