@@ -185,6 +185,22 @@ def test_cli_evaluate_json_has_the_record_keys(dataset_file):
         assert set(rec["per_class"]) == {"none", "demonstration", "feedback"}
         if rec["teacher"] != "constant_rate":
             assert 0.0 <= rec["content_valence_agreement"] <= 1.0 and rec["content_valence"]["content"] == "model"
+            moves = rec["content_demo_moves"]
+            assert moves["demo_content"] == "lookup" and rec["content_demo_move_accuracy"] == moves["lookup"]
+            assert moves["n"] > 0 and all(0.0 <= moves[k] <= 1.0 for k in ("model", "lookup", "optimal"))
+            assert rec["params"].get("features", "paper") == "paper" and "features" not in rec["params"]
+
+
+def test_cli_evaluate_features_history_is_the_features_param(dataset_file):
+    result = runner.invoke(app, ["evaluate", "-t", "logistic", "--protocol", "decision", "--features", "history",
+                                 "--folds", "2", "--dataset", str(dataset_file), "--json"])
+    assert result.exit_code == 0, result.output
+    rec = json.loads(result.stdout)[0]
+    assert rec["params"]["features"] == "history"
+    assert list(rec["feature_importances"])[-6:] == ["since_feedback", "since_demonstration", "recent_good", "stuck",
+                                                     "in_demonstration", "move_good"]
+    bad = runner.invoke(app, ["evaluate", "-t", "logistic", "--features", "gaze", "--dataset", str(dataset_file)])
+    assert bad.exit_code == 2 and "gaze" in bad.output
 
 
 def test_cli_evaluate_prints_table_one(dataset_file):

@@ -307,8 +307,8 @@ class ContentPolicy:
 
     def model_moves(self, state: str, n: int) -> tuple[list[int], bool]:
         """The demonstration-move model's ``n`` moves from ``state`` (the most likely move each time;
-        the next state from the recorded transitions) and whether all ``n`` were made: the
-        demonstration ends early at a move whose next state no recorded session shows."""
+        the next state by :meth:`next_state`) and whether all ``n`` were made: the demonstration
+        ends early at a move whose next state is unknown."""
         if self.demo_model is None:
             raise ValueError("this content policy was built without a demonstration-move model")
         moves: list[int] = []
@@ -317,11 +317,26 @@ class ContentPolicy:
             x = demo_move_inputs(_good_masks([state], self.optimal), np.array([previous]), np.array([k]))
             move = int(self.demo_model.predict(x)[0])
             moves.append(move)
-            state = self.transitions.get((state, move))
+            state = self.next_state(state, move)
             if state is None:
                 return moves, len(moves) == n
             previous = move
         return moves, True
+
+    def next_state(self, state: str, move: int) -> str | None:
+        """Where ``move`` leads from ``state``: the recorded transition; else, for grid-cell keys, the
+        neighbouring cell in the move's direction (the schema's moves: +x, -x, +y, -y, +z, -z) with
+        the same target, if the task knows that state (``optimal``); else None (unknown)."""
+        seen = self.transitions.get((state, move))
+        if seen is not None:
+            return seen
+        here = _parse_state(state)
+        if here is None or len(here[0]) != 3 or not self.optimal:
+            return None
+        cell = list(here[0])
+        cell[move // 2] += 1 if move % 2 == 0 else -1
+        key = ",".join(map(str, cell)) + ("|" + here[1] if "|" in state else "")
+        return key if key in self.optimal else None
 
     def _similar_state(self, state: str) -> str | None:
         """The recorded demonstration start state nearest to ``state`` (same target), if keys are cells.
@@ -689,7 +704,7 @@ def demo_move_accuracy(frame: pd.DataFrame, folds: list[list[str]]) -> dict[str,
     moves) each option says its ``L`` moves from the start state, compared move by move:
 
     - ``model``: the demonstration-move model as deployed (:meth:`ContentPolicy.model_moves`, open
-      loop: its own moves and the recorded transitions; moves after an early end count as wrong);
+      loop: its own moves and :meth:`ContentPolicy.next_state`; moves after an early end count as wrong);
     - ``lookup``: the recorded-state lookup as deployed (:meth:`ContentPolicy.demonstration`), as its
       expected accuracy over the recorded demonstrations it draws from (replay of one starting in
       the state; else the most similar state's, repeated; else moves with the recorded frequencies);
