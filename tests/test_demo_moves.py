@@ -8,7 +8,6 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from hirlbench.data.catalog import open_dataset
 from hirlbench.fit.deploy import (
     ContentPolicy, DeployedTeacher, LearnedPlan, content_policies, demo_move_accuracy, optimal_tables,
 )
@@ -17,16 +16,10 @@ from hirlbench.fit.evaluate import fit_teacher_model, participant_folds
 from hirlbench.plugin.manager import get_registry
 from hirlbench.sim.session import SessionConfig
 from hirlbench.sim.session import run_sessions as run_sessions_vectorised
+from test_history_features import reach
 
 REG = get_registry()
-
-
-@pytest.fixture(scope="module")
-def reach():
-    frame = open_dataset().frame
-    frame = frame[frame["task"] == "reach"]
-    keep = sorted(frame["participant_id"].unique())[:12]
-    return frame[frame["participant_id"].isin(keep)].reset_index(drop=True)
+__all__ = ["reach"]  # the fixture, shared with the history tests
 
 
 def test_the_model_walks_the_recorded_transitions_from_the_start_state(reach):

@@ -112,7 +112,8 @@ class SessionHistory:
         self.recent: deque[bool] = deque(maxlen=RECENT_MOVES)  #: goodness of the learner's last moves
         self.stuck = 0  #: the learner's moves off a shortest path since the last good move or demonstration
 
-    def features(self, t_session: float, t_prev: float, episode: int, step: int, good: bool | None) -> tuple[float, ...]:
+    def features(self, t_session: float, t_prev: float, episode: int, step: int,
+                 good: bool | None) -> tuple[float, ...]:
         """The history features (:data:`HISTORY_FEATURES` order) of a row at ``t_session`` (``t_prev``:
         the session's previous row's ``t_session``), before its decision; ``good``: the learner's move
         is good (None: not recorded, a dataset's demonstration row: its previous move's, 0 if none)."""
@@ -170,7 +171,8 @@ def history_columns(frame: Any, optimal: Mapping[str, Mapping[str, Any]] | None)
     for task in np.unique(tasks):
         at = np.flatnonzero(tasks == task)
         good[at] = move_good(keys[at], actions[at], (optimal or {}).get(task))
-    order = np.lexsort((frame["step"].to_numpy(), frame["episode"].to_numpy(), frame["session_id"].astype(str).to_numpy()))
+    order = np.lexsort((frame["step"].to_numpy(), frame["episode"].to_numpy(),
+                        frame["session_id"].astype(str).to_numpy()))
     session = frame["session_id"].astype(str).to_numpy()[order]
     t = frame["t_session"].to_numpy(dtype=float)[order]
     episode, step = frame["episode"].to_numpy()[order], frame["step"].to_numpy()[order]

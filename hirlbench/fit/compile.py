@@ -171,8 +171,10 @@ class CompiledModel:
     (``self.reference``), so labels are identical, not just close; ``guarded_rows`` counts them.
     """
 
-    def __init__(self, model: Any, n_features: int = 6):
+    def __init__(self, model: Any, n_features: int | None = None):
         self.reference = model
+        if n_features is None:  # the fitted model's own width (12 for the history feature set), else the six
+            n_features = int(getattr(model, "n_features_in_", 6))
         self.guarded_rows = 0
         self.kind = "layered" if hasattr(model, "stage1_classes_") else "flat"
         if self.kind == "layered":

@@ -10,12 +10,14 @@ The decision model says *whether and how* to intervene; the content policy says 
   action), else the valence model (never a coin flip). The paper's policy (majority for the
   (state, action), else for the state, else the progress rule "good iff the move is on a
   shortest path") is :meth:`ContentPolicy.feedback`, which ``human_rate`` keeps;
-- demonstration: a recorded human demonstration that started in this state, replayed, else a
-  length drawn from a Gaussian fitted to the human demonstration lengths, with moves taken from
-  the recorded demonstrations of the *most similar* state (same target index, nearest grid cell
-  by city-block distance, ties to the lowest key), repeated or cut to that length; where state
-  keys are not grid cells, moves drawn from the recorded demonstration moves' frequencies. Never
-  expert paths: the paper's fallback is dataset-derived or random.
+- demonstration (``demo_content="lookup"``, the default): a recorded human demonstration that
+  started in this state, replayed, else a length drawn from a Gaussian fitted to the human
+  demonstration lengths, with moves taken from the recorded demonstrations of the *most similar*
+  state (same target index, nearest grid cell by city-block distance, ties to the lowest key),
+  repeated or cut to that length; where state keys are not grid cells, moves drawn from the
+  recorded demonstration moves' frequencies. Never expert paths: the paper's fallback is
+  dataset-derived or random. ``demo_content="model"``: the
+  moves of the learned :class:`DemoMoveModel` from this state (:meth:`ContentPolicy.model_moves`).
 
 A policy is built per task (:func:`content_policies`): a state two tasks share answers from its
 own task's sessions only. Every answer's source is counted in ``teacher.sources`` so a run can
@@ -149,8 +151,8 @@ class DemoMoveModel:
 def demo_rows(frame: pd.DataFrame) -> pd.DataFrame:
     """The demonstration rows of ``frame`` in time order with ``position`` (the move's index in its
     demonstration) and ``previous`` (the demonstration's previous move, -1 at its first)."""
-    rows = frame.loc[frame["label"] == "demonstration", ["session_id", "episode", "step", "demo_id", "state_key", "action",
-                                                          *(["task"] if "task" in frame.columns else [])]]
+    columns = ["session_id", "episode", "step", "demo_id", "state_key", "action"]
+    rows = frame.loc[frame["label"] == "demonstration", columns + (["task"] if "task" in frame.columns else [])]
     rows = rows.sort_values(["session_id", "episode", "step"], kind="stable")
     group = rows.groupby(["session_id", "demo_id"], sort=False)
     position = group.cumcount().to_numpy()
@@ -628,7 +630,8 @@ class DeployedTeacher:
         """Tell each session's history what its row was: demonstration, feedback or none."""
         for w, t in enumerate(teachers):
             d = decisions.get(w)
-            label = "demonstration" if isinstance(d, Demonstration) else "feedback" if isinstance(d, Feedback) else "none"
+            label = ("demonstration" if isinstance(d, Demonstration)
+                     else "feedback" if isinstance(d, Feedback) else "none")
             t.history.record(float(X[w, 3]), int(episode[w]), label, bool(good[w]))
 
     def decision_distribution(self, rows: Any, recorded: Any) -> np.ndarray:

@@ -255,6 +255,10 @@ class FlatClassifier(_TeachingClassifier):
         without groups, contiguous blocks of rows).
     content: what the deployed teacher says when it intervenes: ``"model"`` (the learned
         content model of :mod:`hirlbench.deploy`) or ``"lookup"`` (the recorded-state lookup).
+    features: the feature set the model reads (:data:`hirlbench.data.features.FEATURE_SETS`):
+        ``"paper"`` (the six) or ``"history"`` (twelve); ``fit`` checks the rows' width.
+    demo_content: what the deployed teacher demonstrates: ``"lookup"`` (the recorded-state replay)
+        or ``"model"`` (the learned demonstration-move model of :mod:`hirlbench.fit.deploy`).
     random_state: set on every nested ``random_state`` of ``estimator`` at fit time (None:
         leave them as they are); also seeds the inner folds.
 
@@ -634,7 +638,8 @@ def layered_rf(
 
 def paper_flat_rf(
     n_estimators=100, max_depth=None, min_samples_leaf=1, max_features="sqrt", class_weight=None, calibration=None,
-    tune_decision=False, inner_folds=3, content="lookup", n_jobs=1, random_state=None, features="paper", demo_content="lookup",
+    tune_decision=False, inner_folds=3, content="lookup", n_jobs=1, random_state=None, features="paper",
+    demo_content="lookup",
 ) -> FlatClassifier:
     """The paper's flat forest: scikit-learn's forest defaults, argmax, the recorded-state content."""
     return flat_rf(n_estimators, max_depth, min_samples_leaf, max_features, class_weight, calibration, tune_decision,
@@ -660,7 +665,8 @@ def personal_layered_rf(
     args = (n_estimators, max_depth, min_samples_leaf, max_features, class_weight, n_jobs)
     return PersonalLayeredClassifier(_forest(*args), _forest(*args), decision=decision, calibration=calibration,
                                      tune_decision=tune_decision, inner_folds=inner_folds, content=content,
-                                     prior_sd=prior_sd, random_state=random_state, features=features, demo_content=demo_content)
+                                     prior_sd=prior_sd, random_state=random_state, features=features,
+                                     demo_content=demo_content)
 
 
 def xgboost(
@@ -671,7 +677,8 @@ def xgboost(
     """Gradient-boosted trees (xgboost, hist) over the three labels."""
     booster = _booster(n_estimators, max_depth, learning_rate, subsample, colsample_bytree, min_child_weight, reg_lambda, n_jobs)
     return FlatClassifier(booster, class_weight=class_weight, calibration=calibration, tune_decision=tune_decision,
-                          inner_folds=inner_folds, content=content, random_state=random_state, features=features, demo_content=demo_content)
+                          inner_folds=inner_folds, content=content, random_state=random_state, features=features,
+                          demo_content=demo_content)
 
 
 def layered_xgboost(
@@ -700,7 +707,8 @@ def smote_flat_rf(
 ) -> FlatClassifier:
     """SMOTE (minority labels oversampled to the majority count), then the flat forest."""
     forest = _forest(n_estimators, max_depth, min_samples_leaf, max_features, None, n_jobs)
-    return FlatClassifier(_resampled(_smote(k_neighbors), forest), random_state=random_state, features=features, demo_content=demo_content)
+    return FlatClassifier(_resampled(_smote(k_neighbors), forest), random_state=random_state, features=features,
+                          demo_content=demo_content)
 
 
 def _resampled_stages(
@@ -731,7 +739,8 @@ def _layered_resampled_rf(make_sampler: Callable[..., Any]) -> Callable[..., Lay
         p = bound.arguments
         rf_args = (p["n_estimators"], p["max_depth"], p["min_samples_leaf"], p["max_features"], None, p["n_jobs"])
         stages = [_resampled(make_sampler(**{name: p[name] for name in own}), _forest(*rf_args)) for _ in range(2)]
-        return LayeredClassifier(*stages, decision=p["decision"], random_state=p["random_state"], features=p["features"], demo_content=p["demo_content"])
+        return LayeredClassifier(*stages, decision=p["decision"], random_state=p["random_state"], features=p["features"],
+                                 demo_content=p["demo_content"])
 
     factory.__signature__ = signature
     return factory
