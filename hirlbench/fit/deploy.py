@@ -588,10 +588,10 @@ class DeployedTeacher:
     def reset(self, session_context: SessionContext) -> None:
         self.rng = session_context.rng
         self.sources = Counter()
-        self.seconds_per_step = float(session_context.seconds_per_step)
         if self.features != "paper":
             from hirlbench.data.features import SessionHistory
 
+            self.seconds_per_step = float(session_context.seconds_per_step)
             #: the session's history (the one running state of the history features, online and offline)
             self.history = SessionHistory()
         #: a personalised model: this session's person, drawn from the fitted people (None otherwise)
