@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any, Optional
 
 import typer
-from hirlbench.cli.choices import Protocol
+from hirlbench.cli.choices import FeatureSet, Protocol
 from hirlbench.report.tables import table_one
 from hirlbench.ui import console, err_console, fail, progress, registry
 
@@ -53,13 +53,16 @@ def _learned_specs(names: list[str], all_learned: bool) -> list[Any]:
     return specs
 
 
-def _params_by_teacher(files: list[Path], specs: list[Any]) -> dict[str, dict]:
-    """Params per teacher (:func:`hirlbench.plugin.params.params_by_teacher`), checked before any fit."""
+def _params_by_teacher(files: list[Path], specs: list[Any], features: str | None = None) -> dict[str, dict]:
+    """Params per teacher (:func:`hirlbench.plugin.params.params_by_teacher`), checked before any fit;
+    ``features``: the ``features`` param of every teacher (``--features``; None: as the params say)."""
     from hirlbench.fit.evaluate import resolve_params
     from hirlbench.plugin.params import params_by_teacher
 
     out = params_by_teacher(files, [s.name for s in specs])
     for spec in specs:
+        if features is not None:
+            out[spec.name] = {**out[spec.name], "features": features}
         resolve_params(spec, out[spec.name])  # an unknown parameter fails before any fit
     return out
 
@@ -72,19 +75,23 @@ def evaluate(
     seed: int = typer.Option(0, "--seed", min=0, help="Seed of the split and of the models."),
     folds: int = typer.Option(5, "--folds", min=2, help="Cross-fitting folds over participants (grouped, decision)."),
     params: list[Path] = typer.Option([], "--params", help="JSON params file: `hirlbench tune` output or a plain mapping (repeatable)."),
+    features: Optional[FeatureSet] = typer.Option(None, "--features", help="Feature set of every --teacher (its `features` param): paper (the six, the default) or history (the six + the session's history; docs/teachers-learned.md)."),
     as_json: bool = typer.Option(False, "--json", help="Print the records as a JSON list."),
 ) -> None:
     """Fit learned teachers and score them: per-class precision/recall/F1 (the paper's Table I)."""
     try:
         from hirlbench.data.catalog import open_dataset
-        from hirlbench.fit.evaluate import constant_rate_record, content_valence_agreement, fit_and_score, generator_record
+        from hirlbench.fit.evaluate import (
+            constant_rate_record, content_demo_move_accuracy, content_valence_agreement, fit_and_score, generator_record,
+        )
 
         protocols = _protocols([p.value for p in protocol])
         specs = _learned_specs(teacher, all_learned)
-        overrides = _params_by_teacher(params, specs)
+        overrides = _params_by_teacher(params, specs, None if features is None else features.value)
         data = open_dataset(dataset)
         records = []
         valence: dict[str, dict] = {}  # by content option: the same cross-fitted content for every model
+        demo_moves: dict | None = None  # the demonstration options, the same for every model
         with progress(transient=True) as bar:
             task = bar.add_task("evaluating", total=len(specs) * len(protocols))
             for proto in protocols:
@@ -97,6 +104,11 @@ def evaluate(
                         valence[mode] = content_valence_agreement(models[0], data, seed, folds)
                     record["content_valence_agreement"] = valence[mode]["agreement"]
                     record["content_valence"] = valence[mode]
+                    if demo_moves is None:
+                        demo_moves = content_demo_move_accuracy(data, seed, folds)
+                    demo_mode = getattr(models[0], "demo_content", "lookup")
+                    record["content_demo_move_accuracy"] = demo_moves[demo_mode]
+                    record["content_demo_moves"] = {"demo_content": demo_mode, **demo_moves}
                     records.append(record)
                     bar.advance(task)
                 ceiling = generator_record(data, proto, seed, folds)

@@ -171,8 +171,10 @@ class CompiledModel:
     (``self.reference``), so labels are identical, not just close; ``guarded_rows`` counts them.
     """
 
-    def __init__(self, model: Any, n_features: int = 6):
+    def __init__(self, model: Any, n_features: int | None = None):
         self.reference = model
+        if n_features is None:  # the fitted model's own width (12 for the history feature set), else the six
+            n_features = int(getattr(model, "n_features_in_", 6))
         self.guarded_rows = 0
         self.kind = "layered" if hasattr(model, "stage1_classes_") else "flat"
         if self.kind == "layered":
@@ -197,6 +199,8 @@ class CompiledModel:
         self.rule = rule() if callable(rule) else None
         self.person_effects = getattr(model, "person_effects_", None)
         self.content = getattr(model, "content", "model")
+        self.features = getattr(model, "features", "paper")  #: the feature set the model reads
+        self.demo_content = getattr(model, "demo_content", "lookup")  #: what its demonstrations are
         self._post = self.calibrator is not None or self.rule is not None or self.person_effects is not None
         #: every stage bit-identical to scikit-learn (a constant stage is exact too)
         self.exact = all(s is None or s.exact for s in stages)
@@ -338,6 +342,8 @@ class FittedPredictor:
 
     def __init__(self, model: Any):
         self.reference = model
+        self.features = getattr(model, "features", "paper")  #: the feature set the model reads
+        self.demo_content = getattr(model, "demo_content", "lookup")  #: what its demonstrations are
 
     def predict_proba(self, X: np.ndarray) -> np.ndarray:
         return self.reference.predict_proba(X)
