@@ -270,3 +270,17 @@ def test_a_personalised_teacher_draws_a_person_per_session_and_decides_with_thei
     P = personalise(predictor.population_proba(X), predictor.person_effects)
     np.testing.assert_array_equal(labels, np.argmax(P, axis=1))
     assert labels.tolist() == [0, 2]
+
+
+def test_the_fitted_reference_deploys_the_content_options_of_the_compiled_model():
+    """``run --no-compile`` deploys a model's own content options (a ``paper_*`` teacher's valence
+    lookup), not the defaults: FittedPredictor states them as CompiledModel does."""
+    from types import SimpleNamespace
+
+    from hirlbench.fit.compile import FittedPredictor
+
+    model = SimpleNamespace(content="lookup", features="history", demo_content="model")
+    fitted = FittedPredictor(model)
+    assert (fitted.content, fitted.features, fitted.demo_content) == ("lookup", "history", "model")
+    plain = FittedPredictor(SimpleNamespace())
+    assert (plain.content, plain.features, plain.demo_content) == ("model", "paper", "lookup")

@@ -342,6 +342,7 @@ class FittedPredictor:
 
     def __init__(self, model: Any):
         self.reference = model
+        self.content = getattr(model, "content", "model")  #: what its feedback valence comes from, as CompiledModel
         self.features = getattr(model, "features", "paper")  #: the feature set the model reads
         self.demo_content = getattr(model, "demo_content", "lookup")  #: what its demonstrations are
 
