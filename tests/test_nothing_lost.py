@@ -508,6 +508,207 @@ def test_isolation_is_on_by_default_for_plugins_not_built_in(misbehaving_registr
     assert isolation_for(reg.teacher("exits_three"), "none") is False
 
 
+class _LearnerMisbehaves:
+    """A plugin learner (the scalar contract) that moves on its first two ``act`` calls and misbehaves on the third."""
+
+    def __init__(self, rng=None):
+        self.rng, self.params, self.calls = rng, {}, 0
+
+    def act(self, s):
+        self.calls += 1
+        return 0 if self.calls < 3 else self.misbehave()
+
+    def action_probabilities(self, s):
+        return [1 / 6] * 6
+
+    def greedy_action(self, s):
+        return 0
+
+    def observe(self, s, a, r, s2, done):
+        pass
+
+    def receive_feedback(self, s, a, value):
+        pass
+
+
+class LearnerExitsThree(_LearnerMisbehaves):
+    def misbehave(self):
+        sys.exit(3)
+
+
+class LearnerHardExit(_LearnerMisbehaves):
+    def misbehave(self):
+        os._exit(0)
+
+
+class LearnerOwnInterrupt(_LearnerMisbehaves):
+    def misbehave(self):
+        raise KeyboardInterrupt
+
+
+class LearnerHangs(_LearnerMisbehaves):
+    def misbehave(self):
+        import time
+
+        time.sleep(60)  # Python code: the child's own watchdog interrupts it
+
+
+class LearnerBusyInC(_LearnerMisbehaves):
+    def misbehave(self):
+        return sum(range(10**12))  # one C call: only the run's process can stop it (it kills the child)
+
+
+class LearnerTellsItsPid(_LearnerMisbehaves):
+    def misbehave(self):
+        raise RuntimeError(f"pid {os.getpid()}")
+
+
+class LearnerPrints(_LearnerMisbehaves):
+    def act(self, s):
+        print("hello from the learner's act")
+        return 0
+
+    def observe(self, s, a, r, s2, done):
+        print("hello from the learner's observe")
+
+
+#: per learner: its class and what its failure says (a call's limit: 0.5 s per session it serves)
+MISBEHAVING_LEARNERS = {
+    "exits_three_learner": (LearnerExitsThree, "learner 'exits_three_learner': act called sys.exit(3)"),
+    "hard_exit_learner": (LearnerHardExit, "running its sessions failed: its process exited with code 0"),
+    "own_interrupt_learner": (LearnerOwnInterrupt, "act raised KeyboardInterrupt (the plugin's own, not a Ctrl-C)"),
+    "hangs_learner": (LearnerHangs, "act took longer than the time limit of "),
+    "busy_in_c_learner": (LearnerBusyInC, "running its sessions: a call took longer than the time limit of "),
+    "tells_its_pid_learner": (LearnerTellsItsPid, "act raised RuntimeError: pid"),
+    "prints_learner": (LearnerPrints, None),
+}
+
+
+@pytest.fixture
+def misbehaving_learners(monkeypatch):
+    """A registry with a plugin ('careless_learners') of :data:`MISBEHAVING_LEARNERS` and the built-ins."""
+    import types
+
+    import hirlbench.plugin.manager as manager
+    from hirlbench import LearnerSpec, hookimpl
+
+    @hookimpl
+    def register_learners(register):
+        for name, (cls, _) in MISBEHAVING_LEARNERS.items():
+            register(LearnerSpec(name=name, factory=cls, family="misbehaving", description="misbehaves"))
+
+    module = types.ModuleType("careless_learners")
+    module.register_learners = register_learners
+    pm, failures = manager.make_plugin_manager(load_entry_points=False, extra=[("careless_learners", module)])
+    registry = manager.build_registry(pm, failures)
+    monkeypatch.setattr(manager, "get_registry", lambda: registry)
+    return registry
+
+
+@pytest.mark.parametrize("name", ["exits_three_learner", "hard_exit_learner", "own_interrupt_learner", "hangs_learner",
+                                  "busy_in_c_learner", "tells_its_pid_learner"])
+def test_a_plugin_learner_in_its_own_process_cannot_end_or_hang_the_run(name, hb, tmp_path, misbehaving_learners):
+    out = tmp_path / "run"
+    code, _out, err = hb("run", "--teacher", "none", "--learner", "advise", "--learner", name, *BASE, "--out", out,
+                         "--decision-time-limit", "0.5")
+    assert code == 1, err  # a plugin failure: the run finished, the other learner's sessions ran
+    assert "Traceback" not in err
+    reason = MISBEHAVING_LEARNERS[name][1]
+    assert f"failed: learner {name!r} of plugin 'careless_learners' (taught by teacher 'none') in 2 session(s)" in err
+    assert reason in err, err
+    records = RecordStore(out).read()
+    errors = [r for r in records if r["kind"] == "error"]
+    assert len(errors) == 2 and all(e["error"] == {**e["error"], "plugin": "careless_learners", "learner": name}
+                                    and reason in e["error"]["reason"] for e in errors)
+    sessions = [r for r in records if r["kind"] == "session"]
+    assert len(sessions) == 2 and {s["learner"]["name"] for s in sessions} == {"advise"}
+    assert (out / "leaderboard.md").is_file()
+    if name == "tells_its_pid_learner":  # it really ran elsewhere
+        assert int(errors[0]["error"]["reason"].split("pid ")[1].split()[0]) != os.getpid()
+
+
+@pytest.mark.parametrize("name, reason", [
+    ("exits_three_learner", "act called sys.exit(3)"),
+    ("own_interrupt_learner", "act raised KeyboardInterrupt (the plugin's own, not a Ctrl-C)"),
+])
+def test_in_process_too_a_learners_sys_exit_and_own_interrupt_are_plugin_failures(name, reason, hb, tmp_path,
+                                                                                  misbehaving_learners):
+    out = tmp_path / "run"
+    code, _out, err = hb("run", "--teacher", "none", "--learner", name, *BASE, "--out", out, "--plugin-isolation", "none")
+    assert code == 1, err
+    assert reason in err and "Traceback" not in err
+    assert len([r for r in RecordStore(out).read() if r["kind"] == "error"]) == 2
+
+
+class LearnerFactoryExits(_LearnerMisbehaves):
+    def __init__(self, rng=None):
+        sys.exit(4)
+
+
+def test_a_learner_whose_factory_exits_fails_its_sessions_before_any_is_run(hb, tmp_path, misbehaving_learners):
+    """The run builds each learner once to record its params: a plugin's factory runs in its child there too."""
+    from hirlbench import LearnerSpec
+
+    misbehaving_learners.add("learners", LearnerSpec(name="factory_exits", factory=LearnerFactoryExits, family="misbehaving",
+                                                     description="exits when built"), "careless_learners")
+    out = tmp_path / "run"
+    code, _out, err = hb("run", "--teacher", "none", "--learner", "advise", "--learner", "factory_exits", *BASE, "--out", out)
+    assert code == 1, err
+    assert "learner 'factory_exits': building the learner called sys.exit(4)" in err and "Traceback" not in err
+    records = RecordStore(out).read()
+    assert len([r for r in records if r["kind"] == "error"]) == 2
+    assert len([r for r in records if r["kind"] == "session"]) == 2
+
+
+@pytest.mark.parametrize("isolation", ["auto", "none"])
+def test_a_printing_learner_cannot_corrupt_run_json(isolation, hbfd, tmp_path, misbehaving_learners):
+    code, out, err = hbfd("run", "--teacher", "none", "--learner", "prints_learner", *BASE, "--out", tmp_path / "run",
+                          "--json", "--plugin-isolation", isolation)
+    assert code == 0, err
+    assert json.loads(out)["sessions_run"] == 2  # stdout is the one JSON object
+    assert "hello from the learner's act" in err and "hello from the learner's observe" in err
+
+
+@pytest.fixture
+def example_learner(monkeypatch):
+    """The outside example learner (plugins/examples/hirlbench-example-learner), registered from its folder."""
+    import hirlbench.plugin.manager as manager
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "plugins/examples/hirlbench-example-learner"))
+    import hirlbench_example_learner
+
+    pm, failures = manager.make_plugin_manager(load_entry_points=False,
+                                               extra=[("example_learner", hirlbench_example_learner)])
+    registry = manager.build_registry(pm, failures)
+    monkeypatch.setattr(manager, "get_registry", lambda: registry)
+    return registry
+
+
+@pytest.mark.parametrize("backend", ["kinematic", pytest.param("pybullet", marks=pytest.mark.slow)])
+def test_an_isolated_learner_gives_the_records_it_gives_in_process(backend, hb, tmp_path, example_learner):
+    """The learner's sessions run whole in its child (the engine there): isolation never changes a number."""
+    def records(isolation):
+        out = tmp_path / isolation
+        code, _out, err = hb("run", "--teacher", "oracle", "--teacher", "huang", "--learner", "epsilon_critic",
+                             "--sessions", "2", "--backend", backend, "--tasks", "reach", "--out", out,
+                             "--plugin-isolation", isolation)
+        assert code == 0, err
+        return {r["key"]: (r["learner"], r["metrics"], r["trace"], r["content_sources"])
+                for r in RecordStore(out).read() if r["kind"] == "session"}
+
+    isolated = records("auto")
+    assert len(isolated) == 4 and isolated == records("none")
+
+
+def test_learner_isolation_is_on_by_default_for_plugins_not_built_in(misbehaving_learners):
+    from hirlbench.sim.isolation import isolation_for
+
+    assert isolation_for(misbehaving_learners.learner("prints_learner")) is True
+    assert isolation_for(misbehaving_learners.learner("advise")) is False
+    assert isolation_for(misbehaving_learners.learner("advise"), "process") is True
+    assert isolation_for(misbehaving_learners.learner("prints_learner"), "none") is False
+
+
 # --- (6) model files: zip bombs and deep schemas are refused before skops reads them ------------------
 
 

@@ -99,11 +99,10 @@ def run(
     )
     if result.failures:
         for f in result.failures:
-            err_console.print(
-                f"[bold red]failed:[/] teacher {f['teacher']!r} of plugin {f['plugin']!r} in {f['sessions']} "
-                f"session(s): {f['reason']}",
-                highlight=False, soft_wrap=True,
-            )
+            who = (f"learner {f['learner']!r} of plugin {f['plugin']!r} (taught by teacher {f['teacher']!r})"
+                   if f.get("learner") else f"teacher {f['teacher']!r} of plugin {f['plugin']!r}")
+            err_console.print(f"[bold red]failed:[/] {who} in {f['sessions']} session(s): {f['reason']}",
+                              highlight=False, soft_wrap=True)
         raise typer.Exit(1)
 
 

@@ -19,6 +19,7 @@ plugin's failing teacher fails its own sessions with ``error`` records (see ``do
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import time
 from dataclasses import dataclass, field, replace
@@ -75,14 +76,12 @@ class RunResult:
 _ENV_CACHE: dict[tuple[str, str], Any] = {}
 
 
-def _env(task: str, backend: str):
-    """One environment per (task, backend) per worker process (building one costs ~0.2 s)."""
-    key = (task, backend)
+def _env(spec: Any, backend: str):
+    """One environment per (task, backend) per worker process (building one costs ~0.2 s); ``spec``: the TaskSpec."""
+    key = (spec.name, backend)
     env = _ENV_CACHE.get(key)
     if env is None:
-        from hirlbench.plugin import manager
-
-        env = _ENV_CACHE[key] = manager.get_registry().task(task).make(backend=backend)
+        env = _ENV_CACHE[key] = spec.make(backend=backend)
     return env
 
 
@@ -92,17 +91,25 @@ def run_chunk(plan: TeacherPlan, task: str, indices: Sequence[int], ctx: RunCont
 
     Where the task declares the backend batched (``TaskSpec.batch_backends``) the sessions
     advance together over one array env; elsewhere one after the other on this process's env.
-    Either way through the one engine (:func:`hirlbench.sim.session.run_sessions`).
+    Either way through the one engine (:func:`hirlbench.sim.session.run_sessions`). A plugin's
+    learner that is isolated (:func:`~hirlbench.sim.isolation.isolation_for`) has its sessions run
+    in its child process (:class:`~hirlbench.sim.isolation.SessionRunner`): the whole chunk there
+    when it is batched, else one request per session, so a failure costs what it costs in-process.
     """
     from hirlbench.plugin import manager
-    from hirlbench.sim.session import SessionConfig, run_sessions
+    from hirlbench.sim.isolation import SessionRunner, isolation_for
+    from hirlbench.sim.session import SessionConfig
 
     watch_parent(ctx.parent_pid)
     learner = learner or plan_learners(None)[0]
     backend = ctx.backend
-    spec = manager.get_registry().task(task)
-    env = _env(task, backend)
-    config: SessionConfig = replace(ctx.session_config, learner=learner.name, learner_params=learner.params)
+    reg = manager.get_registry()
+    spec = reg.task(task)
+    env = _env(spec, backend)
+    lspec = reg.learner(learner.name)
+    limit = math.inf if ctx.time_limit_s is None else ctx.time_limit_s
+    config: SessionConfig = replace(ctx.session_config, learner=lspec, learner_params=learner.params,
+                                    plugin_time_limit_s=limit)
     seeds = [session_seed(ctx.seed, task, i) for i in indices]
     ids = [f"{plan.name}-{task}-{i:04d}" for i in indices]
     fold = indices[0] % ctx.folds if len(indices) else 0
@@ -110,29 +117,23 @@ def run_chunk(plan: TeacherPlan, task: str, indices: Sequence[int], ctx: RunCont
     content = ctx.content[fold].get(task)  # None: the dataset does not cover the task (run.coverage)
     extra = {"content_policy": content}
     source = _teacher_source(plan, content, ctx)
-    started = time.perf_counter()
     rows = ctx.steps_dir is not None
     done: list[Any] = []
     if plan.failure is not None:
         done = [PluginError(plan.plugin, plan.name, plan.failure)] * len(indices)
-    elif spec.batched(backend):
-        try:
-            results = run_sessions(spec, source, seeds, config, session_ids=ids, extra=extra, record_rows=rows)
-        except PluginError as exc:  # a lock-step batch fails as a whole
-            done = [exc] * len(indices)
-        else:
-            each = (time.perf_counter() - started) / max(len(indices), 1)
-            done = [(r, each) for r in results]
-    else:
-        for ss, sid in zip(seeds, ids):
-            t0 = time.perf_counter()
+    elif learner.failure is not None:
+        done = [PluginError(learner.plugin, learner.name, learner.failure, kind="learner")] * len(indices)
+    elif isolation_for(lspec, ctx.isolation):
+        runner = SessionRunner(lspec)
+        jobs = [(seeds, ids)] if spec.batched(backend) else [([ss], [sid]) for ss, sid in zip(seeds, ids)]
+        for job_seeds, job_ids in jobs:
             try:
-                (r,) = run_sessions(env, source, [ss], config, task_name=task, session_ids=[sid], extra=extra,
-                                    record_rows=rows)
-            except PluginError as exc:
-                done.append(exc)
-                continue
-            done.append((r, time.perf_counter() - t0))
+                done += runner.call("running its sessions", run_sessions_here, spec, backend, source, job_seeds,
+                                    job_ids, config, extra, rows)
+            except PluginError as exc:  # the child died, was killed or could not be reached: its job fails
+                done += [exc] * len(job_seeds)
+    else:
+        done = run_sessions_here(spec, backend, source, seeds, ids, config, extra, rows)
     records = _records(plan, task, indices, seeds, done, ctx, learner, env.geometry())
     if rows:
         from hirlbench.run.steps import write_job_steps
@@ -140,6 +141,35 @@ def run_chunk(plan: TeacherPlan, task: str, indices: Sequence[int], ctx: RunCont
         write_job_steps(ctx.steps_dir, [r["key"] for r in records],
                         [res[0]["rows"] if isinstance(res, tuple) else None for res in done])
     return records
+
+
+def run_sessions_here(spec: Any, backend: str, source: Any, seeds: Sequence, ids: Sequence[str], config: Any,
+                      extra: dict[str, Any], rows: bool) -> list[Any]:
+    """Run one job's sessions in this process (the run's, a worker, or a learner's child): per session
+    ``(result, seconds)``, or the :class:`~hirlbench.errors.PluginError` that failed it (a lock-step
+    batch fails as a whole). ``spec``: the TaskSpec; ``config`` names the learner by its spec."""
+    from hirlbench.sim.session import run_sessions
+
+    started = time.perf_counter()
+    if spec.batched(backend):
+        try:
+            results = run_sessions(spec, source, seeds, config, session_ids=ids, extra=extra, record_rows=rows)
+        except PluginError as exc:
+            return [exc] * len(seeds)
+        each = (time.perf_counter() - started) / max(len(seeds), 1)
+        return [(r, each) for r in results]
+    env = _env(spec, backend)
+    done: list[Any] = []
+    for ss, sid in zip(seeds, ids):
+        t0 = time.perf_counter()
+        try:
+            (r,) = run_sessions(env, source, [ss], config, task_name=spec.name, session_ids=[sid], extra=extra,
+                                record_rows=rows)
+        except PluginError as exc:
+            done.append(exc)
+            continue
+        done.append((r, time.perf_counter() - t0))
+    return done
 
 
 def _records(plan: TeacherPlan, task: str, indices, seeds, done, ctx: RunContext, learner: LearnerPlan,
@@ -343,7 +373,7 @@ def run_benchmark(config: RunConfig, progress: Progress | None = None, *, leader
     planned = config.sessions * len({(p.name, p.decision) for p in plans}) * len(learners) * len(tasks)
     return RunResult(
         records=str(path), sessions_run=n_done, sessions_skipped=planned - n_done,
-        failures=sorted(failures.values(), key=lambda f: (f["teacher"], f["plugin"])), notes=notes,
+        failures=sorted(failures.values(), key=lambda f: (f["teacher"], f["plugin"], f.get("learner", ""))), notes=notes,
         seconds=round(time.perf_counter() - started, 2), folds=data.folds, jobs=jobs,
         predictive=list(gathered.predictive) if gathered is not None else predictive, leaderboard=board,
     )
@@ -403,13 +433,15 @@ def _sessions_to_run(ctx: RunContext, plans, learners, tasks, sessions: int, don
 
 
 def _count_failures(failures: dict[tuple[str, str], dict[str, Any]], records: Sequence[dict]) -> None:
-    """Count a job's ``error`` records per (teacher, plugin) for the run's summary."""
+    """Count a job's ``error`` records per (teacher, plugin, failed learner) for the run's summary
+    (a failure of a plugin's learner names it in ``learner``)."""
     for rec in records:
         if rec["kind"] == "error":
             err = rec["error"]
-            f = failures.setdefault((rec["teacher"]["name"], err["plugin"]),
+            learner = err.get("learner")
+            f = failures.setdefault((rec["teacher"]["name"], err["plugin"], learner),
                                     {"teacher": rec["teacher"]["name"], "plugin": err["plugin"],
-                                     "reason": err["reason"], "sessions": 0})
+                                     "reason": err["reason"], "sessions": 0, **({"learner": learner} if learner else {})})
             f["sessions"] += 1
 
 

@@ -12,6 +12,7 @@ policy of those participants' sessions of the task; scripted teachers that use d
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -70,7 +71,8 @@ class LearnerPlan:
     family: str
     plugin: str
     params: dict[str, Any]  #: the overrides passed to the factory
-    resolved: dict[str, Any]  #: the params the built learner reports (recorded)
+    resolved: dict[str, Any]  #: the params the built learner reports (recorded); its declared ones if it failed
+    failure: str | None = None  #: why the plugin's learner cannot be built (its sessions get error records)
 
     def identity(self) -> dict[str, Any]:
         """The learner's part of a session record."""
@@ -115,9 +117,37 @@ def plan_learners(config: RunConfig | None) -> list[LearnerPlan]:
     for name in dict.fromkeys(getattr(config, "learners", None) or [reg.default_learner()]):
         spec = reg.learner(name)
         params = dict(getattr(config, "learner_params", {}).get(name, {}))
-        resolved = SessionConfig(learner=spec, learner_params=params).resolved_learner_params()
-        plans.append(LearnerPlan(spec.name, spec.version, spec.family, spec.plugin, params, resolved))
+        if spec.plugin in manager.DEFAULT_PLUGINS and getattr(config, "plugin_isolation", "auto") != "process":
+            resolved, failure = SessionConfig(learner=spec, learner_params=params).resolved_learner_params(), None
+        else:  # a plugin's factory: it fails (or, isolated, ends, hangs) its own sessions, never the run
+            resolved, failure = _resolved_params(spec, params, config)
+        plans.append(LearnerPlan(spec.name, spec.version, spec.family, spec.plugin, params, resolved, failure))
     return plans
+
+
+def resolved_learner_params(spec: Any, params: dict[str, Any]) -> dict[str, Any]:
+    """The params a learner built with ``params`` reports (the factory is called once)."""
+    from hirlbench.sim.session import SessionConfig
+
+    return SessionConfig(learner=spec, learner_params=params).resolved_learner_params()
+
+
+def _resolved_params(spec: Any, params: dict[str, Any], config: Any) -> tuple[dict[str, Any], str | None]:
+    """A plugin learner's resolved params, built in its child process where it is isolated
+    (:class:`hirlbench.sim.isolation.SessionRunner`), else under the guard; on failure its declared
+    params (so its sessions still have keys) and the reason."""
+    from hirlbench.errors import PluginError
+    from hirlbench.sim.guard import DEFAULT_DECISION_TIME_LIMIT_S, GuardedLearners
+    from hirlbench.sim.isolation import SessionRunner, isolation_for
+
+    limit = getattr(config, "decision_time_limit_s", DEFAULT_DECISION_TIME_LIMIT_S)
+    try:
+        if isolation_for(spec, getattr(config, "plugin_isolation", "auto")):
+            return SessionRunner(spec).call("building the learner", resolved_learner_params, spec, params), None
+        guard = GuardedLearners(None, spec, math.inf if limit is None else limit)
+        return guard.timed("building the learner", 1, resolved_learner_params, (spec, params)), None
+    except PluginError as exc:
+        return spec.resolved_params(params), exc.reason
 
 
 @dataclass

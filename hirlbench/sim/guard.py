@@ -22,6 +22,7 @@ import time
 from typing import Any
 
 from hirlbench.errors import PluginError
+from hirlbench.sim import isolation as _isolation
 from hirlbench.sim.teaching import (
     BatchAnswers, InvalidDecision, batched_decide, check_answers, short_repr, validate_decision,
 )
@@ -66,8 +67,9 @@ class _UserInterrupts:
             raise KeyboardInterrupt
 
     def the_users(self) -> bool:
-        """Whether a KeyboardInterrupt now is the user's (or cannot be told apart: not installed)."""
-        return self.seen > 0 or not self.installed
+        """Whether a KeyboardInterrupt now is the user's (or cannot be told apart: not installed).
+        In a session child (:class:`hirlbench.sim.isolation.SessionRunner`, which ignores SIGINT) it never is."""
+        return (self.seen > 0 or not self.installed) and _isolation.SLOT is None
 
 
 _INTERRUPTS = _UserInterrupts()
@@ -293,14 +295,19 @@ def timed_call(what: str, limit: float | None, call: Any, args: tuple, *, watch:
     over-long call raises ``fail(reason)`` with a sentence naming ``what`` (and ``call_no``).
     """
     started = time.monotonic()
+    slot = _isolation.SLOT  # in a session child: the run's process reads the deadline there
     try:
         if watch and limit is not None:
             _WATCHDOG.call += 1
             _WATCHDOG.deadline = started + limit
+        if slot is not None and limit is not None:
+            slot.set(started + limit, limit)
         try:
             result = call(*args)
         finally:
             _WATCHDOG.deadline = None
+            if slot is not None:
+                slot.clear()
     except _DecisionTimeout:
         raise fail(f"{what} took longer than the time limit of {limit:g} s{_nth(call_no)}") from None
     except passthrough:
@@ -330,23 +337,38 @@ class GuardedLearners:
     Whatever the learner's code raises, and any move outside 0..5 from ``act`` or ``greedy``,
     becomes a :class:`~hirlbench.errors.PluginError` naming the learner and its plugin, so the
     run fails that learner's sessions (error records) and the others go on, as for teachers.
+    ``time_limit_s``: seconds one call may take per session it serves (``--decision-time-limit``;
+    None: the class default).
     """
 
     _FORWARD = ("observe", "receive_feedback", "receive_demonstration", "begin_evaluation", "end_evaluation")
     #: seconds one learner call may take per session it serves (the teachers' decision default)
     time_limit_s: float = DEFAULT_DECISION_TIME_LIMIT_S
 
-    def __init__(self, inner, spec):
+    def __init__(self, inner, spec, time_limit_s: float | None = None):
         self.inner, self.spec = inner, spec
-        self._watch = _WATCHDOG.start(self.time_limit_s)
+        if time_limit_s is not None:
+            self.time_limit_s = time_limit_s
+        self._watch = math.isfinite(self.time_limit_s) and _WATCHDOG.start(self.time_limit_s)
+
+    @classmethod
+    def build(cls, make, spec, n: int, time_limit_s: float | None = None) -> "GuardedLearners":
+        """``make()`` (building the n sessions' learners: the plugin's factory) under the same guard, then wrapped."""
+        guard = cls(None, spec, time_limit_s)
+        guard.inner = guard.timed("building the learner", n, make, ())
+        return guard
 
     def _fail(self, reason: str) -> PluginError:
         return PluginError(self.spec.plugin, self.spec.name, f"learner {self.spec.name!r}: {reason}", kind="learner")
 
     def _call(self, name: str, *args):
         n = len(args[0]) if args and hasattr(args[0], "__len__") else 1
-        return timed_call(name, self.time_limit_s * max(n, 1), getattr(self.inner, name), args, watch=self._watch,
-                          fail=self._fail, passthrough=(PluginError,))
+        return self.timed(name, n, getattr(self.inner, name), args)
+
+    def timed(self, what: str, n: int, fn, args: tuple):
+        """``fn(*args)`` under the guard, the time limit that of a call serving ``n`` sessions."""
+        return timed_call(what, self.time_limit_s * max(n, 1), fn, args, watch=self._watch, fail=self._fail,
+                          passthrough=(PluginError,))
 
     def _moves(self, name: str, idx, s):
         import numpy as np

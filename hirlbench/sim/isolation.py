@@ -48,6 +48,12 @@ from hirlbench.sim.teaching import InvalidDecision, SessionContext, StepContext,
 ISOLATION_MODES = ("auto", "process", "none")
 #: seconds a child may take to start and build its first teacher (imports of numpy and the plugin)
 START_TIMEOUT_S = 120.0
+#: seconds past the deadline a session child published before it is killed (its own watchdog goes first)
+SLOT_GRACE_S = 2.0
+#: the payload of a child that runs sessions (:class:`SessionRunner`) rather than serving teachers
+_SESSIONS = "sessions"
+#: in a session child: the slot its plugin calls publish their deadlines in (:func:`hirlbench.sim.guard.timed_call`)
+SLOT: "_DeadlineSlot | None" = None
 
 
 def isolation_for(spec: Any, mode: str = "auto") -> bool:
@@ -62,6 +68,54 @@ def isolation_for(spec: Any, mode: str = "auto") -> bool:
 
 
 # --- the wire ------------------------------------------------------------------------------------
+
+
+class _DeadlineSlot:
+    """Two doubles in a file both processes map: until when (``time.monotonic``, 0 for no call) the
+    plugin call a session child runs now may run, and its limit in seconds.
+
+    The child writes them around every guarded call (two stores, no round trip); the run's process
+    reads them while it waits for the child's answer and kills the child :data:`SLOT_GRACE_S`
+    past the deadline: a call spinning in C code, where the child's own watchdog cannot interrupt it.
+    """
+
+    SIZE = 16
+
+    def __init__(self, fd: int):
+        import mmap
+
+        self.fd = fd
+        self._map = mmap.mmap(fd, self.SIZE)
+        self._view = memoryview(self._map).cast("d")
+
+    @classmethod
+    def create(cls) -> "_DeadlineSlot":
+        import tempfile
+
+        with tempfile.TemporaryFile() as f:  # unlinked at once: only the two processes hold it
+            fd = os.dup(f.fileno())
+        os.ftruncate(fd, cls.SIZE)
+        return cls(fd)
+
+    def set(self, deadline: float, limit: float) -> None:
+        self._view[1] = limit
+        self._view[0] = deadline
+
+    def clear(self) -> None:
+        self._view[0] = 0.0
+
+    def overdue(self, now: float) -> float | None:
+        """The running call's limit when it is more than the grace past its deadline, else None."""
+        deadline = self._view[0]
+        return self._view[1] if 0.0 < deadline and deadline + SLOT_GRACE_S < now else None
+
+    def close(self) -> None:
+        if self._view is None:
+            return
+        self._view.release()
+        self._map.close()
+        os.close(self.fd)
+        self._view = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,22 +146,26 @@ def _one_line(text: str) -> str:
 
 
 class _Host:
-    """One child process serving the teachers of one spec, and the live objects it may reach."""
+    """One child process serving the teachers of one spec (or running sessions, :class:`SessionRunner`),
+    and the live objects it may reach.
 
-    def __init__(self, spec: Any, params: dict[str, Any]):
+    ``payload``: what the child loads first (cloudpickle: a plugin's class defined anywhere, lambdas
+    too). ``shared``: also share a :class:`_DeadlineSlot` with the child, through which it says
+    until when its current plugin call may run (the run's process kills it past that).
+    """
+
+    def __init__(self, payload: bytes, shared: bool = False):
         import socket
         import subprocess
         from multiprocessing.connection import Connection
 
-        import cloudpickle
-
-        self.spec, self.params = spec, params
-        payload = cloudpickle.dumps((spec, params))  # a plugin's class defined anywhere, lambdas too
         # a fresh interpreter (not multiprocessing's spawn: a loky worker's start method is 'loky',
         # which a spawned child cannot set up); its stdout is this process's stderr
         ours, theirs = socket.socketpair()
-        code = f"from hirlbench.sim.isolation import _child_entry; _child_entry({theirs.fileno()})"
-        self.proc = subprocess.Popen([sys.executable, "-c", code], pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL,
+        self.slot = _DeadlineSlot.create() if shared else None
+        fds = (theirs.fileno(),) + ((self.slot.fd,) if self.slot is not None else ())
+        code = f"from hirlbench.sim.isolation import _child_entry; _child_entry({', '.join(map(str, fds))})"
+        self.proc = subprocess.Popen([sys.executable, "-c", code], pass_fds=fds, stdin=subprocess.DEVNULL,
                                      stdout=sys.__stderr__.fileno() if sys.__stderr__ else subprocess.DEVNULL,
                                      close_fds=True)
         theirs.close()
@@ -141,6 +199,8 @@ class _Host:
             self.conn.close()
         except OSError:
             pass
+        if self.slot is not None:
+            self.slot.close()
 
     def handle(self, obj: Any, keep: set[int] | None) -> _Handle:
         """``obj`` as a handle the child can reach; kept in ``keep`` (or for the current call)."""
@@ -154,20 +214,28 @@ class _Host:
         """Send ``message``, answer the child's questions about live objects, return its answer.
 
         Raises :class:`_Raised` when the plugin raised, :class:`_ChildFailed` when the child died
-        or did not answer within ``limit`` seconds (it is then killed).
+        or did not answer within ``limit`` seconds, or (with a :class:`_DeadlineSlot`) when a call
+        it runs is :data:`SLOT_GRACE_S` past the deadline it published (it is then killed).
         """
         deadline = None if limit is None else time.monotonic() + limit
         try:
             self.conn.send(message)
         except (OSError, ValueError, pickle.PicklingError) as exc:
             raise _ChildFailed(self._death(f"could not be sent its call ({type(exc).__name__})")) from None
+        tick = 1.0 if self.slot is None else 0.1
         while True:
-            wait = None if deadline is None else deadline - time.monotonic()
+            now = time.monotonic()
+            wait = None if deadline is None else deadline - now
             if wait is not None and wait <= 0:
                 self.kill()
                 raise _ChildFailed("timeout")
+            if self.slot is not None:
+                late = self.slot.overdue(now)
+                if late is not None:
+                    self.kill()
+                    raise _ChildFailed(f"slot timeout {late:g}")
             try:
-                ready = self.conn.poll(wait if wait is None or wait < 1.0 else 1.0)
+                ready = self.conn.poll(tick if wait is None or wait > tick else wait)
             except (OSError, ValueError):
                 raise _ChildFailed(self._death("closed its pipe")) from None
             if not ready:
@@ -242,15 +310,21 @@ _HOSTS: dict[tuple, _Host] = {}
 atexit.register(lambda: shutdown())  # before multiprocessing's own exit handler joins its children
 
 
-def _host_for(spec: Any, params: dict[str, Any]) -> _Host:
+def _host_for(spec: Any, params: dict[str, Any] | None) -> _Host:
+    """This process's child for ``spec``'s teachers with ``params``, or (``params`` None) for the
+    sessions of ``spec``'s learner; started afresh when the last one was killed or died."""
     import json
 
-    key = (spec.plugin, spec.name, json.dumps(params, sort_keys=True, default=repr), os.getpid())
+    import cloudpickle
+
+    what = "sessions" if params is None else json.dumps(params, sort_keys=True, default=repr)
+    key = (type(spec).__name__, spec.plugin, spec.name, what, os.getpid())
     host = _HOSTS.get(key)
     if host is None or not host.alive():
         if host is not None:
             host.kill()
-        host = _HOSTS[key] = _Host(spec, params)
+        payload = cloudpickle.dumps((_SESSIONS, None) if params is None else (spec, params))
+        host = _HOSTS[key] = _Host(payload, shared=params is None)
     return host
 
 
@@ -331,6 +405,48 @@ class IsolatedTeacher:
             return validate_decision(decision)
         except InvalidDecision as exc:
             raise self.fail(f"{exc} (call {self.calls})") from None
+
+
+class SessionRunner:
+    """A plugin learner's sessions, run in a child process: the engine, the learner (guarded as in
+    the run's process, :class:`hirlbench.sim.guard.GuardedLearners`) and the teacher go there
+    whole, the results come back.
+
+    One round trip per job (a lock-step chunk, or one session on a backend that runs sessions one
+    at a time), not per learner call. :meth:`call` runs ``fn(*args)`` (``fn`` importable, the args
+    cloudpickled) in this process's child for ``spec``; whatever ends, kills or hangs the child —
+    ``sys.exit`` outside a guarded call, ``os._exit``, a crash, a call spinning in C past the
+    deadline it published — is a :class:`~hirlbench.errors.PluginError` of the learner.
+    """
+
+    def __init__(self, spec: Any):
+        self.spec, self.plugin, self.name = spec, spec.plugin, spec.name
+
+    def fail(self, reason: str) -> PluginError:
+        return PluginError(self.plugin, self.name, f"learner {self.name!r}: {reason}", kind="learner")
+
+    def call(self, what: str, fn: Any, *args: Any) -> Any:
+        import cloudpickle
+
+        try:
+            data = cloudpickle.dumps((fn, args))
+        except Exception as exc:  # noqa: BLE001 - something of the job cannot cross to the child
+            raise self.fail(f"{what}: the job cannot be sent to its process ({type(exc).__name__}: {_one_line(exc)})") from None
+        host = _host_for(self.spec, None)
+        with host.lock:
+            try:
+                return host.request(("run", data), None, set())
+            except _ChildFailed as exc:
+                text = str(exc)
+                if text.startswith("slot timeout "):
+                    limit = float(text.split()[-1])
+                    raise self.fail(f"{what}: a call took longer than the time limit of {limit:g} s; "
+                                    "its process was stopped") from None
+                raise self.fail(f"{what} failed: {text}") from None
+            except _Raised as exc:
+                if exc.kind == "SystemExit":
+                    raise self.fail(f"{what} called sys.exit({exc.text or ''})") from None
+                raise self.fail(f"{what} raised {exc.kind}{': ' + exc.text if exc.text else ''}") from None
 
 
 def _drop(host: _Host, tid: int, handles: set[int]) -> None:
@@ -433,12 +549,16 @@ def _die_with_parent() -> None:
         pass
 
 
-def _child_entry(fd: int) -> None:  # pragma: no cover - runs in the child process
-    """The child's main (``python -c``): the connection on ``fd``, then :func:`_child_main`."""
+def _child_entry(fd: int, slot_fd: int | None = None) -> None:  # pragma: no cover - runs in the child process
+    """The child's main (``python -c``): the connection on ``fd`` (and a session child's
+    :class:`_DeadlineSlot` on ``slot_fd``), then :func:`_child_main`."""
     from multiprocessing.connection import Connection
 
+    global SLOT
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the run's: it stops the child
     _die_with_parent()
+    if slot_fd is not None:
+        SLOT = _DeadlineSlot(slot_fd)
     conn = Connection(fd)
     try:
         path, payload = conn.recv()
@@ -459,6 +579,9 @@ def _child_main(conn: Any, payload: bytes) -> None:  # pragma: no cover - runs i
         spec, params = cloudpickle.loads(payload)
     except BaseException as exc:  # noqa: BLE001 - the plugin's module cannot be imported here
         conn.send(("raised", type(exc).__name__, _one_line(str(exc))))
+        return
+    if spec == _SESSIONS:
+        _serve_sessions(conn)
         return
     teachers: dict[int, Any] = {}
     while True:
@@ -484,7 +607,36 @@ def _child_main(conn: Any, payload: bytes) -> None:  # pragma: no cover - runs i
                     result = getattr(teacher, method)(*[_context(conn, a) for a in args])
             data = pickle.dumps(("ok", result), protocol=pickle.HIGHEST_PROTOCOL)
         except BaseException as exc:  # noqa: BLE001 - SystemExit and KeyboardInterrupt are the plugin's too
-            text = "" if exc.args == () else _one_line(" ".join(map(str, exc.args)) if isinstance(exc, SystemExit) else str(exc))
-            conn.send(("raised", type(exc).__name__, text))
+            conn.send(("raised", type(exc).__name__, _raised_text(exc)))
+            continue
+        conn.send_bytes(data)
+
+
+def _raised_text(exc: BaseException) -> str:
+    return "" if exc.args == () else _one_line(" ".join(map(str, exc.args)) if isinstance(exc, SystemExit) else str(exc))
+
+
+def _serve_sessions(conn: Any) -> None:  # pragma: no cover - runs in the child process
+    """A session child's loop: run each job ``fn(*args)`` (:meth:`SessionRunner.call`), send its result."""
+    import cloudpickle
+
+    while True:
+        try:
+            message = conn.recv()
+        except (EOFError, OSError):
+            return
+        try:
+            if SLOT is not None:  # loading the job imports the plugin's modules: bounded too
+                SLOT.set(time.monotonic() + START_TIMEOUT_S, START_TIMEOUT_S)
+            fn, args = cloudpickle.loads(message[1])
+            if SLOT is not None:
+                SLOT.clear()
+            result = fn(*args)
+            try:
+                data = pickle.dumps(("ok", result), protocol=pickle.HIGHEST_PROTOCOL)
+            except Exception:  # noqa: BLE001 - a plugin's object in the results: cloudpickle has it by value
+                data = cloudpickle.dumps(("ok", result))
+        except BaseException as exc:  # noqa: BLE001 - SystemExit and KeyboardInterrupt are the plugin's too
+            conn.send(("raised", type(exc).__name__, _raised_text(exc)))
             continue
         conn.send_bytes(data)

@@ -47,6 +47,9 @@ class SessionConfig:
     learner: Any = None
     learner_params: Mapping[str, Any] = field(default_factory=dict)
     time_limit_s: float | None = None  #: None: the task's own session time limit
+    #: seconds one call of a plugin's learner may take per session it serves (``--decision-time-limit``;
+    #: None: :class:`~hirlbench.sim.guard.GuardedLearners`' default); not recorded, it changes no number
+    plugin_time_limit_s: float | None = None
 
     def learner_spec(self):
         """The learner's :class:`~hirlbench.plugin.registry.LearnerSpec`."""
@@ -236,21 +239,24 @@ class SingleEnvBatch:
         return self.env
 
 
-def _learners(spec, params: Mapping[str, Any], env: Any, streams: list[dict]) -> Any:
+def _learners(spec, params: Mapping[str, Any], env: Any, streams: list[dict], time_limit_s: float | None = None) -> Any:
     """The batched implementation where the learner has one and the env has a fixed state set, else scalar ones."""
     rngs = [ss.rng("learner") for ss in streams]
     index = getattr(env, "state_index_of", None)
-    if index is not None and spec.batch_factory is not None:
-        batch = spec.build_batch(len(streams), index, rngs, **dict(params))
-    else:
-        batch = ScalarLearners([spec.build(rng=r, **dict(params)) for r in rngs], env.state_keys)
+
+    def build() -> Any:
+        if index is not None and spec.batch_factory is not None:
+            return spec.build_batch(len(streams), index, rngs, **dict(params))
+        return ScalarLearners([spec.build(rng=r, **dict(params)) for r in rngs], env.state_keys)
+
     from hirlbench.plugin.manager import DEFAULT_PLUGINS
 
     if getattr(spec, "plugin", "") in DEFAULT_PLUGINS:  # built-ins are tested here: no wrapper on the hot path
-        return batch
+        return build()
     from hirlbench.sim.guard import GuardedLearners
 
-    return GuardedLearners(batch, spec)  # a plugin's learner fails its own sessions, never the run
+    # a plugin's learner (its factory included) fails its own sessions, never the run
+    return GuardedLearners.build(build, spec, len(streams), time_limit_s)
 
 
 def resolve_teachers(teachers: Any, n: int, extra: Mapping[str, Any]) -> Callable[[int], Any]:
@@ -294,7 +300,7 @@ def _engine(env, teacher_of, ks, streams, config: SessionConfig, ids, participan
     """Build the learners, views and reset teachers of one batch."""
     spec = config.learner_spec()
     n = env.n
-    learner = _learners(spec, config.learner_params, env, streams)
+    learner = _learners(spec, config.learner_params, env, streams, config.plugin_time_limit_s)
     views = [env.view(i) for i in range(n)]
     lviews = [LearnerView(learner.source(i), learner.params_of(i), _LazyRng(ss, "view"), spec.name)
               for i, ss in enumerate(streams)]
