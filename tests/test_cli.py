@@ -4,6 +4,7 @@ side entry points folded into commands (issue 13)."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -24,21 +25,63 @@ def _help(*args: str) -> str:
 
 
 def test_run_help_shows_the_allowed_values_of_every_choice_option():
+    """Fixed choices list their values; those plugins define say where they are listed (--help loads no plugin)."""
     text = _help("run")
-    for shown in ("<argmax|sample>[,...]", "<pybullet|kinematic>", "<loky|dask>", "<decision|all>",
-                  "reach, reach_obstacle, sequential"):
+    for shown in ("<argmax|sample>[,...]", "<loky|dask>", "<decision|all>", "<auto|process|none>",
+                  "--backend BACKEND", "Values: `hirlbench list tasks --json`", "`hirlbench list tasks`"):
         assert shown in text, shown
 
 
 @pytest.mark.parametrize("args, shown", [
     (("evaluate",), "paper|grouped|decision|all"),
     (("tune",), "paper|grouped|decision"),
-    (("tune",), "realism>"),
-    (("dataset", "generate"), "<pybullet|kinematic>"),
+    (("tune",), "--objective OBJECTIVE"),
+    (("dataset", "generate"), "--backend BACKEND"),
     (("list",), "teachers|learners|tasks|metrics|datasets"),
 ])
 def test_other_commands_show_their_choices(args, shown):
     assert shown in _help(*args)
+
+
+@pytest.mark.parametrize("args, option, values", [
+    (["run", "--teacher", "none", "--backend", "bullet"], "--backend", "'pybullet', 'kinematic'"),
+    (["dataset", "generate", "--out", "x", "--backend", "bullet"], "--backend", "'pybullet', 'kinematic'"),
+    (["tune", "--teacher", "flat_rf", "--objective", "f1"], "--objective", "'realism'"),
+])
+def test_a_plugin_defined_choice_is_still_refused_by_the_parser_naming_the_option_and_values(args, option, values, tmp_path):
+    res = subprocess.run([sys.executable, "-m", "hirlbench.cli", *args], capture_output=True, text=True, timeout=300,
+                         cwd=tmp_path)
+    assert res.returncode == 2, res.stderr
+    lines = [line for line in res.stderr.splitlines() if line.startswith("error:")]
+    assert len(lines) == 1 and "Traceback" not in res.stderr, res.stderr
+    assert f"Invalid value for '{option}'" in lines[0] and "is not one of" in lines[0] and values in lines[0]
+    assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+def test_help_never_imports_a_plugin(tmp_path):
+    """A plugin whose import is slow or fails cannot delay or break --help: no --help imports it
+    (its import would write the marker file); a command that uses the registry does (the control)."""
+    site = tmp_path / "site"
+    (site / "marker_plugin-1.0.dist-info").mkdir(parents=True)
+    marker = tmp_path / "imported"
+    (site / "marker_plugin.py").write_text(
+        f"import pathlib\npathlib.Path({str(marker)!r}).write_text('imported')\n"
+        "raise RuntimeError('this plugin cannot be imported')\n")
+    (site / "marker_plugin-1.0.dist-info" / "METADATA").write_text("Metadata-Version: 2.1\nName: marker-plugin\nVersion: 1.0\n")
+    (site / "marker_plugin-1.0.dist-info" / "entry_points.txt").write_text("[hirlbench]\nmarker_plugin = marker_plugin\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(site), os.environ.get("PYTHONPATH", "")])}
+
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "hirlbench.cli", *args], capture_output=True, text=True,
+                              timeout=300, env=env)
+
+    for args in (["--help"], ["run", "--help"], ["list", "--help"], ["tune", "--help"], ["dataset", "generate", "--help"],
+                 ["teach", "--help"], ["check", "--help"]):
+        res = cli(*args)
+        assert res.returncode == 0, (args, res.stderr)
+        assert not marker.exists(), f"hirlbench {' '.join(args)} imported the plugin"
+    res = cli("plugins", "--json")
+    assert marker.exists() and "this plugin cannot be imported" in res.stdout + res.stderr
 
 
 def test_the_written_out_choices_agree_with_the_code_that_uses_them():

@@ -1,15 +1,18 @@
-"""The command line's choice options, as enums so that ``--help`` shows their allowed values.
+"""The command line's choice options: one definition per choice, used by typer.
 
-Fixed choices (executor, decision rule, protocol, ...) are defined here from the core's own
-constants. Choices that plugins define (the backends tasks declare, the registered task names)
-are read from the plugin registry once, when the command line is built, so a newly installed
-plugin's backend or task shows up in ``--help`` like a built-in one. Building those lists never
-raises: a plugin that fails to load is reported by the command that uses the registry.
+Fixed choices (executor, decision rule, protocol, ...) are enums of the core's own constants, so
+``--help`` shows their allowed values. Choices that plugins define (the backends tasks declare,
+the tuning objectives, the registered task names) are :class:`RegistryChoice` s: building the
+command line and ``--help`` never load a plugin (a plugin's slow or failing import cannot delay
+or break them); the registry is read when a value is given, or by the command that runs. Their
+help says where the values are listed (``hirlbench list tasks --json``). A value outside them
+is refused by the parser in one sentence naming the option and the allowed values (exit 2).
 """
 
 from __future__ import annotations
 
 from enum import Enum
+from typing import Any, Callable
 
 import typer
 
@@ -64,7 +67,6 @@ def default_backend() -> str | None:
     return names[0] if names else None
 
 
-Backend = _enum("Backend", backend_names())
 def objective_names() -> list[str]:
     """``hirlbench tune --objective``: one per registered predictive metric (ranking ones first) and
     the realism objective; the names of :func:`hirlbench.fit.tune.objectives` (tests/test_cli.py checks)."""
@@ -73,13 +75,37 @@ def objective_names() -> list[str]:
     return [m.name for m in predictive] + ["realism"]
 
 
-Objective = _enum("Objective", objective_names())
+class RegistryChoice:
+    """A choice option whose values plugins define, as typer's ``parser``: the registry is read
+    only when a value is given (``--help`` and the options left out never read it).
+
+    ``values``: the one function listing the allowed values; ``listed``: the command that lists them.
+    """
+
+    def __init__(self, name: str, values: Callable[[], list[str]], listed: str):
+        self.__name__ = name  # typer names the parameter type after its parser
+        self.values, self.listed = values, listed
+
+    def __call__(self, value: Any) -> str:
+        allowed = self.values()
+        if value not in allowed:
+            raise typer.BadParameter(f"{value!r} is not one of {', '.join(map(repr, allowed)) or 'none registered'}")
+        return value
+
+    def help(self, text: str) -> str:
+        """``text`` and where the values are listed."""
+        return f"{text} Values: `{self.listed}`."
+
+
+#: ``--backend``: a backend some registered task declares (default :func:`default_backend`)
+BACKEND = RegistryChoice("BACKEND", backend_names, "hirlbench list tasks --json")
+#: ``hirlbench tune --objective``
+OBJECTIVE = RegistryChoice("OBJECTIVE", objective_names, "hirlbench list metrics")
 
 
 def tasks_help(what: str = "Comma-separated tasks") -> str:
-    """Help text naming the registered tasks and the default (all of them)."""
-    names = task_names()
-    return f"{what}: {', '.join(names) or 'none registered'} (default: all; `hirlbench list tasks`)."
+    """Help text for ``--tasks`` (the default is every registered task; the names are not read here)."""
+    return f"{what} (default: every registered task; `hirlbench list tasks`)."
 
 
 def split_tasks(value: str | None) -> list[str]:

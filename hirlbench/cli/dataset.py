@@ -9,7 +9,7 @@ from typing import Optional
 import typer
 from rich.table import Table
 
-from hirlbench.cli.choices import Backend, default_backend, split_tasks, tasks_help
+from hirlbench.cli.choices import BACKEND, default_backend, split_tasks, tasks_help
 from hirlbench.ui import console, fail, progress
 
 
@@ -121,7 +121,7 @@ def generate(
     participants: int = typer.Option(30, "--participants", min=1, max=1_000_000, help="Number of persona participants."),
     seed: int = typer.Option(0, "--seed", min=0, help="Root seed; the same seed gives a byte-identical data file."),
     tasks: Optional[str] = typer.Option(None, "--tasks", metavar="TASK[,TASK...]", help=tasks_help()),
-    backend: Backend = typer.Option(default_backend(), "--backend", help="The tasks' simulator."),
+    backend: Optional[str] = typer.Option(None, "--backend", parser=BACKEND, metavar="BACKEND", help=BACKEND.help("The tasks' simulator (default: the first task's reference backend).")),
     jobs: int = typer.Option(1, "--jobs", min=1, help="Worker processes (results do not depend on it)."),
     teacher: str = typer.Option("persona", "--teacher", help="The scripted teacher playing the participants (persona_v1 reproduces hirl-synth-v1)."),
     rows_per_move: int = typer.Option(1, "--rows-per-move", min=1, max=50, help="Rows (frames) logged per move, as a study GUI sampling K frames per move would; every frame carries the move's label."),
@@ -136,9 +136,9 @@ def generate(
     check_output_folder(out, force=True)  # a file, an unwritable place: one sentence before any work
     reg = registry()
     task_list = tuple(split_tasks(tasks))
+    backend = backend or default_backend()
     if backend is None:
         fail("no registered task declares a backend; `hirlbench plugins` shows what loaded")
-    backend = backend.value
     for t in task_list:
         spec = reg.task(t)  # unknown names raise with a suggestion
         spec.check_backend(backend)

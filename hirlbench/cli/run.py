@@ -9,7 +9,7 @@ from typing import Any, List, Optional
 import typer
 
 from hirlbench.cli.choices import (
-    Backend, Decision, Executor, FitRows, PluginIsolation, default_backend, split_choices, split_tasks, tasks_help,
+    BACKEND, Decision, Executor, FitRows, PluginIsolation, default_backend, split_choices, split_tasks, tasks_help,
 )
 from hirlbench.plugin.params import parse_assignments
 from hirlbench.sim.guard import DEFAULT_DECISION_TIME_LIMIT_S
@@ -30,7 +30,7 @@ def run(
     params_files: List[Path] = typer.Option([], "--params", help="JSON params file: a `hirlbench tune` result (for the teacher it names), {\"TEACHER\": {...}} per teacher, or a plain mapping (for every --teacher); repeatable, later files win (docs/plugin-hooks.md)."),
     param: List[str] = typer.Option([], "--param", metavar="TEACHER.NAME=VALUE", help="Set one teacher parameter, typed by its declared default (repeatable; wins over --params; `hirlbench list teachers --json` lists them)."),
     learner_param: List[str] = typer.Option([], "--learner-param", metavar="LEARNER.NAME=VALUE", help="Set one learner parameter (repeatable; `hirlbench list learners --json`)."),
-    backend: Backend = typer.Option(default_backend(), "--backend", help="The tasks' simulator (`hirlbench list tasks --json` shows each task's backends)."),
+    backend: Optional[str] = typer.Option(None, "--backend", parser=BACKEND, metavar="BACKEND", help=BACKEND.help("The tasks' simulator (default: the first task's reference backend).")),
     jobs: Optional[int] = typer.Option(None, "--jobs", "-j", min=1, help="Worker processes for the fold fits and the sessions (default: every core, at most 8; the records are the same for any number)."),
     executor: Executor = typer.Option(Executor.loky, "--executor", help="loky (this machine) or dask (a Dask cluster, with --scheduler)."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Dask scheduler address (with --executor dask)."),
@@ -41,16 +41,16 @@ def run(
     fit_rows: FitRows = typer.Option(FitRows.decision, "--fit-rows", help="Fit deployed models on decision points (default) or on all rows (the paper's)."),
     force: bool = typer.Option(False, "--force", help="Write into --out even if it holds files hirlbench did not write."),
     decision_time_limit: float = typer.Option(DEFAULT_DECISION_TIME_LIMIT_S, "--decision-time-limit", min=0.001,
-                                              help="Seconds one teacher decision may take before that teacher's session fails."),
+                                              help="Seconds one call of a plugin may take (a teacher's decision; a learner's call, per session it serves) before its sessions fail."),
     as_json: bool = typer.Option(False, "--json", help="Print the run's summary and leaderboard rows as one JSON object (tables are not printed)."),
     plugin_isolation: PluginIsolation = typer.Option(PluginIsolation.auto, "--plugin-isolation",
-                                                     help="Run plugin teachers in a child process that is killed past the time limit and cannot end the run: auto (plugins not built in), process (every plugin), none."),
+                                                     help="Run plugin teachers and learners in a child process that is killed past the time limit and cannot end the run: auto (plugins not built in), process (every plugin), none."),
 ) -> None:
     """The main job: fit, deploy, score; records, leaderboard and figures in --out.
 
-    Exit code 0: every session ran; 1: some teacher's plugin failed (its sessions hold error
-    records, the others ran and the leaderboard marks it failed); 2: a mistake in the request,
-    reported before anything was written.
+    Exit code 0: every session ran; 1: a plugin's teacher or learner failed (its sessions hold
+    error records, the others ran and the leaderboard marks it failed); 2: a mistake in the
+    request, reported before anything was written.
     """
     from hirlbench.report.leaderboard import print_tables
     from hirlbench.report.tables import table_one
@@ -69,12 +69,13 @@ def run(
     for name in learners:
         reg.learner(name)
     task_list = split_tasks(tasks)
+    backend = backend or default_backend()
     if backend is None:
         fail("no registered task declares a backend; `hirlbench plugins` shows what loaded")
     config = RunConfig(
         teachers=names, tasks=task_list, sessions=sessions, seed=seed, dataset=dataset,
         decision=split_choices(decision, Decision, "--decision"), params=_params(params_files, names, param, reg),
-        backend=backend.value, jobs=jobs, executor=executor.value, scheduler=scheduler, out=out, resume=resume,
+        backend=backend, jobs=jobs, executor=executor.value, scheduler=scheduler, out=out, resume=resume,
         compiled=not no_compile, folds=folds, fit_rows=fit_rows.value, force=force,
         decision_time_limit_s=decision_time_limit, learners=learners, plugin_isolation=plugin_isolation.value,
         learner_params=parse_assignments(learner_param, {n: reg.learner(n) for n in learners}, "--learner-param", "learner"),

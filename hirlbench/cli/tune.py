@@ -9,7 +9,7 @@ from typing import Optional
 import typer
 from rich.table import Table
 
-from hirlbench.cli.choices import Objective, TuneProtocol
+from hirlbench.cli.choices import OBJECTIVE, TuneProtocol
 from hirlbench.cli.evaluate import _learned_specs, _user_errors
 from hirlbench.ui import console, fail, progress
 
@@ -17,7 +17,7 @@ from hirlbench.ui import console, fail, progress
 def tune(
     teacher: str = typer.Option(..., "--teacher", "-t", help="The learned teacher to tune."),
     trials: int = typer.Option(50, "--trials", help="Total finished trials of the study (a rerun adds only the missing ones)."),
-    objective: Optional[Objective] = typer.Option(None, "--objective", help="What to optimise (default: the headline predictive metric)."),
+    objective: Optional[str] = typer.Option(None, "--objective", parser=OBJECTIVE, metavar="OBJECTIVE", help=OBJECTIVE.help("What to optimise: a predictive metric or realism (default: the headline predictive metric).")),
     protocol: TuneProtocol = typer.Option(TuneProtocol("grouped"), "--protocol", help="Whose training rows are tuned on (the test rows of `hirlbench evaluate` never are)."),
     storage: Optional[str] = typer.Option(None, "--storage", help="Optuna storage: an RDB URL (sqlite:///...) or a journal file path (default OUT/optuna-journal.log)."),
     out: Path = typer.Option(Path("hirlbench-results") / "tune", "--out", help="Folder for best-params-<teacher>.json and the default journal."),
@@ -32,7 +32,7 @@ def tune(
 
         from hirlbench.fit.tune import default_objective
 
-        objective_name = objective.value if objective is not None else default_objective()
+        objective_name = objective if objective is not None else default_objective()
         get_objective(objective_name)
         spec = _learned_specs([teacher], False)[0]
         data = open_dataset(dataset)
