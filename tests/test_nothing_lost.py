@@ -686,18 +686,26 @@ def example_learner(monkeypatch):
 
 @pytest.mark.parametrize("backend", ["kinematic", pytest.param("pybullet", marks=pytest.mark.slow)])
 def test_an_isolated_learner_gives_the_records_it_gives_in_process(backend, hb, tmp_path, example_learner):
-    """The learner's sessions run whole in its child (the engine there): isolation never changes a number."""
+    """The learner's sessions run whole in its child (the engine there): isolation never changes a
+    number, of the records or of the sessions' step rows (sent back as one table)."""
+    import pandas as pd
+
     def records(isolation):
         out = tmp_path / isolation
         code, _out, err = hb("run", "--teacher", "oracle", "--teacher", "huang", "--learner", "epsilon_critic",
                              "--sessions", "2", "--backend", backend, "--tasks", "reach", "--out", out,
                              "--plugin-isolation", isolation)
         assert code == 0, err
-        return {r["key"]: (r["learner"], r["metrics"], r["trace"], r["content_sources"])
-                for r in RecordStore(out).read() if r["kind"] == "session"}
+        files = [f for f in sorted((out / "steps").glob("*.parquet")) if not f.name.startswith("human-")]
+        steps = pd.concat([pd.read_parquet(f) for f in files], ignore_index=True)  # the simulated sessions' rows
+        return ({r["key"]: (r["learner"], r["metrics"], r["trace"], r["content_sources"])
+                 for r in RecordStore(out).read() if r["kind"] == "session"},
+                steps.sort_values(["record_key", "t_session"], kind="stable").reset_index(drop=True))
 
-    isolated = records("auto")
-    assert len(isolated) == 4 and isolated == records("none")
+    (isolated, isolated_steps), (in_process, in_process_steps) = records("auto"), records("none")
+    assert len(isolated) == 4 and isolated == in_process
+    assert len(isolated_steps) > 0
+    pd.testing.assert_frame_equal(isolated_steps, in_process_steps)
 
 
 def test_learner_isolation_is_on_by_default_for_plugins_not_built_in(misbehaving_learners):

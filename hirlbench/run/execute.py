@@ -128,8 +128,8 @@ def run_chunk(plan: TeacherPlan, task: str, indices: Sequence[int], ctx: RunCont
         jobs = [(seeds, ids)] if spec.batched(backend) else [([ss], [sid]) for ss, sid in zip(seeds, ids)]
         for job_seeds, job_ids in jobs:
             try:
-                done += runner.call("running its sessions", run_sessions_here, spec, backend, source, job_seeds,
-                                    job_ids, config, extra, rows)
+                done += _unpacked(*runner.call("running its sessions", run_sessions_packed, spec, backend, source,
+                                               job_seeds, job_ids, config, extra, rows))
             except PluginError as exc:  # the child died, was killed or could not be reached: its job fails
                 done += [exc] * len(job_seeds)
     else:
@@ -169,6 +169,31 @@ def run_sessions_here(spec: Any, backend: str, source: Any, seeds: Sequence, ids
             done.append(exc)
             continue
         done.append((r, time.perf_counter() - t0))
+    return done
+
+
+def run_sessions_packed(*args: Any) -> tuple[list[Any], Any, list[int | None]]:
+    """:func:`run_sessions_here` in a learner's child: the sessions' rows as one table (one pickled
+    frame is sent back far faster than a thousand small ones), the results without them, and each
+    session's number of rows (None: no rows); :func:`_unpacked` undoes it."""
+    import pandas as pd
+
+    done = run_sessions_here(*args)
+    frames = [d[0].get("rows") if isinstance(d, tuple) else None for d in done]
+    present = [f for f in frames if f is not None]
+    table = pd.concat(present, ignore_index=True) if present else None
+    bare = [({**d[0], "rows": None}, d[1]) if isinstance(d, tuple) else d for d in done]
+    return bare, table, [None if f is None else len(f) for f in frames]
+
+
+def _unpacked(done: list[Any], table: Any, counts: list[int | None]) -> list[Any]:
+    """The results of :func:`run_sessions_packed` with each session's rows back in place."""
+    start = 0
+    for d, n in zip(done, counts):
+        if n is not None:
+            if isinstance(d, tuple):
+                d[0]["rows"] = table.iloc[start:start + n].reset_index(drop=True)
+            start += n
     return done
 
 
