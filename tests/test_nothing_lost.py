@@ -645,16 +645,26 @@ class LearnerFactoryExits(_LearnerMisbehaves):
         sys.exit(4)
 
 
-def test_a_learner_whose_factory_exits_fails_its_sessions_before_any_is_run(hb, tmp_path, misbehaving_learners):
+class LearnerFactoryBusyInC(_LearnerMisbehaves):
+    def __init__(self, rng=None):
+        sum(range(10**12))
+
+
+@pytest.mark.parametrize("cls, reason", [
+    (LearnerFactoryExits, "learner 'factory_fails': building the learner called sys.exit(4)"),
+    (LearnerFactoryBusyInC, "learner 'factory_fails': building the learner: a call took longer than the time limit of "),
+])
+def test_a_learner_whose_factory_fails_fails_its_sessions_before_any_is_run(cls, reason, hb, tmp_path, misbehaving_learners):
     """The run builds each learner once to record its params: a plugin's factory runs in its child there too."""
     from hirlbench import LearnerSpec
 
-    misbehaving_learners.add("learners", LearnerSpec(name="factory_exits", factory=LearnerFactoryExits, family="misbehaving",
-                                                     description="exits when built"), "careless_learners")
+    misbehaving_learners.add("learners", LearnerSpec(name="factory_fails", factory=cls, family="misbehaving",
+                                                     description="fails when built"), "careless_learners")
     out = tmp_path / "run"
-    code, _out, err = hb("run", "--teacher", "none", "--learner", "advise", "--learner", "factory_exits", *BASE, "--out", out)
+    code, _out, err = hb("run", "--teacher", "none", "--learner", "advise", "--learner", "factory_fails", *BASE, "--out", out,
+                         "--decision-time-limit", "0.5")
     assert code == 1, err
-    assert "learner 'factory_exits': building the learner called sys.exit(4)" in err and "Traceback" not in err
+    assert reason in err and "Traceback" not in err
     records = RecordStore(out).read()
     assert len([r for r in records if r["kind"] == "error"]) == 2
     assert len([r for r in records if r["kind"] == "session"]) == 2

@@ -137,17 +137,24 @@ def _resolved_params(spec: Any, params: dict[str, Any], config: Any) -> tuple[di
     (:class:`hirlbench.sim.isolation.SessionRunner`), else under the guard; on failure its declared
     params (so its sessions still have keys) and the reason."""
     from hirlbench.errors import PluginError
-    from hirlbench.sim.guard import DEFAULT_DECISION_TIME_LIMIT_S, GuardedLearners
+    from hirlbench.sim.guard import DEFAULT_DECISION_TIME_LIMIT_S
     from hirlbench.sim.isolation import SessionRunner, isolation_for
 
     limit = getattr(config, "decision_time_limit_s", DEFAULT_DECISION_TIME_LIMIT_S)
+    limit = math.inf if limit is None else limit
     try:
         if isolation_for(spec, getattr(config, "plugin_isolation", "auto")):
-            return SessionRunner(spec).call("building the learner", resolved_learner_params, spec, params), None
-        guard = GuardedLearners(None, spec, math.inf if limit is None else limit)
-        return guard.timed("building the learner", 1, resolved_learner_params, (spec, params)), None
+            return SessionRunner(spec).call("building the learner", guarded_learner_params, spec, params, limit), None
+        return guarded_learner_params(spec, params, limit), None
     except PluginError as exc:
         return spec.resolved_params(params), exc.reason
+
+
+def guarded_learner_params(spec: Any, params: dict[str, Any], limit: float) -> dict[str, Any]:
+    """:func:`resolved_learner_params` under the learner's guard (``limit`` seconds; a failure is a PluginError)."""
+    from hirlbench.sim.guard import GuardedLearners
+
+    return GuardedLearners(None, spec, limit).timed("building the learner", 1, resolved_learner_params, (spec, params))
 
 
 @dataclass

@@ -253,6 +253,8 @@ class _Host:
                 return reply[1]
             if kind == "raised":
                 raise _Raised(reply[1], reply[2])
+            if kind == "failed":  # a session child's guard already said what the plugin did
+                raise reply[1]
             self._serve(reply, call_handles)
 
     def _serve(self, question: tuple, call_handles: set[int]) -> None:
@@ -628,14 +630,19 @@ def _serve_sessions(conn: Any) -> None:  # pragma: no cover - runs in the child 
         try:
             if SLOT is not None:  # loading the job imports the plugin's modules: bounded too
                 SLOT.set(time.monotonic() + START_TIMEOUT_S, START_TIMEOUT_S)
-            fn, args = cloudpickle.loads(message[1])
-            if SLOT is not None:
-                SLOT.clear()
+            try:
+                fn, args = cloudpickle.loads(message[1])
+            finally:
+                if SLOT is not None:
+                    SLOT.clear()
             result = fn(*args)
             try:
                 data = pickle.dumps(("ok", result), protocol=pickle.HIGHEST_PROTOCOL)
             except Exception:  # noqa: BLE001 - a plugin's object in the results: cloudpickle has it by value
                 data = cloudpickle.dumps(("ok", result))
+        except PluginError as exc:  # the guard's sentence, as it would be in the run's process
+            conn.send(("failed", exc))
+            continue
         except BaseException as exc:  # noqa: BLE001 - SystemExit and KeyboardInterrupt are the plugin's too
             conn.send(("raised", type(exc).__name__, _raised_text(exc)))
             continue
