@@ -653,7 +653,7 @@ class LearnerFactoryBusyInC(_LearnerMisbehaves):
 @pytest.mark.parametrize("cls, reason", [
     (LearnerFactoryExits, "learner 'factory_fails': building the learner called sys.exit(4)"),
     (LearnerFactoryBusyInC, "learner 'factory_fails': building the learner: a call took longer than the time limit of "),
-])
+], ids=["sys_exit", "busy_in_c"])
 def test_a_learner_whose_factory_fails_fails_its_sessions_before_any_is_run(cls, reason, hb, tmp_path, misbehaving_learners):
     """The run builds each learner once to record its params: a plugin's factory runs in its child there too."""
     from hirlbench import LearnerSpec

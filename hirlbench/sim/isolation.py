@@ -23,7 +23,13 @@ an earlier step's context is not kept: using it after its call returned is a ``R
 
 One child serves every teacher of one (plugin, teacher, params) in a run's process; a child that
 is killed or died is started afresh for the next session. :func:`isolation_for` says which
-teachers are isolated: ``"auto"`` (the default) isolates every plugin that is not built in.
+teachers and learners are isolated: ``"auto"`` (the default) isolates every plugin that is not
+built in.
+
+A plugin's **learner** is called at every step, too often for a round trip per call: its
+sessions run whole in a child (:class:`SessionRunner`: the engine, the guarded learner and the
+teacher there; one round trip per job). The child publishes the deadline of each guarded call
+in a :class:`_DeadlineSlot` the run's process reads while it waits, and is killed past it.
 """
 
 from __future__ import annotations
