@@ -37,3 +37,11 @@ def test_the_bench_says_which_host_it_ran_on():
     assert host["cores"] >= 1 and host["cpu_count"] >= 1
     assert isinstance(host["cpu_model"], str) and host["python"].startswith("3.")
     assert host["load_at_start"] is None or len(host["load_at_start"]) == 3
+
+
+def test_the_parallel_figure_runs_a_session_on_the_runs_env_cache():
+    """``parallel_speedup``'s unit of work: pybullet sessions on the run's per-process env (a
+    change of that cache's signature once broke `hirlbench bench` with a traceback)."""
+    from hirlbench.tools.bench import _bench_chunk, _task
+
+    assert _bench_chunk(_task(), "none", [0]) > 0

@@ -180,7 +180,7 @@ def _bench_chunk(task: str, teacher: str, indices) -> int:
     from hirlbench.run.keys import session_seed
     from hirlbench.sim.session import run_session
 
-    env = _env(task, "pybullet")
+    env = _env(get_registry().task(task), "pybullet")  # the run's per-process env cache takes the TaskSpec
     moves = 0
     for i in indices:
         tutor = get_registry().teacher(teacher).build()
