@@ -339,8 +339,10 @@ def run_bench(quick: bool = False) -> dict[str, Any]:
         "loop_overhead": "teaching loop per move (pybullet, none teacher): " + _describe(profile_shares(pybullet_loop)),
         "decision_speedup": (
             f"worst forest {worst}: {w['compiled_us']:.1f} us per decision"
-            + (f", of which {walk:.1f} us is the first stage's kernel call (walk + its Python wrapper)" if walk else "")
-            + f"; backends {'/'.join(w['backends'])}; the unpruned forests' node loads (memory latency)"
+            + (f", of which {walk:.1f} us is the first stage's kernel call (walk + its Python wrapper) and "
+               f"{w['compiled_us'] - walk:.1f} us runs outside it (the predictor's Python: a calibrated teacher's "
+               f"probabilities of every tree, calibration map and tuned rule)" if walk else "")
+            + f"; backends {'/'.join(w['backends'])}"
         ),
         "kinematic_speedup": "vectorised layered_rf loop: " + _describe(profile_shares(lambda: run_sessions_vectorised(detour, plan, seeds, batch_size=250))),
         "kinematic_speedup_scripted": "vectorised oracle loop: " + _describe(profile_shares(lambda: run_sessions_vectorised(detour, "oracle", seeds, batch_size=250))),
