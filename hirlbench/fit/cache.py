@@ -124,9 +124,7 @@ def load(key: str) -> tuple[Any, float] | None:
     try:
         with open(path, "rb") as fh:
             entry = pickle.load(fh)
-    except FileNotFoundError:
-        return None
-    except Exception:  # a damaged or foreign entry: refit (the same numbers) and overwrite it
+    except Exception:  # not cached, or a damaged or foreign entry: refit (the same numbers) and overwrite it
         return None
     if not (isinstance(entry, dict) and entry.get("version") == FIT_CACHE_VERSION and "model" in entry):
         return None

@@ -401,8 +401,11 @@ _OPTIMAL: dict[tuple[str, ...], dict] = {}
 
 
 def move_good(rows: pd.DataFrame, optimal: Mapping[str, Any]) -> np.ndarray:
-    """Per row: whether its ``action`` is a good move (in ``optimal[state_key]``) of one task."""
-    return np.array([int(a) in optimal.get(str(k), ()) for k, a in zip(rows["state_key"], rows["action"])], dtype=bool)
+    """Per row: whether its ``action`` is a good move (in ``optimal[state_key]``) of one task
+    (:func:`hirlbench.data.features.move_good` on the rows' columns)."""
+    from hirlbench.data.features import move_good as good_moves
+
+    return good_moves(rows["state_key"], rows["action"], optimal)
 
 
 def fit_valence(frame: pd.DataFrame, optimal: Mapping[Any, Any] | None) -> ValenceModel | None:

@@ -52,6 +52,7 @@ class RecordedRows:
 
 def recorded_rows(rows: Any, recorded: Any) -> RecordedRows:
     """The rows of one recorded session (in order) under the scripted teachers' view."""
+    from hirlbench.data.features import move_good
     from hirlbench.data.structure import decision_points  # pandas: not imported with the teachers
 
     n = len(rows)
@@ -61,7 +62,7 @@ def recorded_rows(rows: Any, recorded: Any) -> RecordedRows:
     keys = rows["state_key"].astype(str).tolist()
     acts = rows["action"].astype(int).to_numpy()
     demo_row = (rows["label"].astype(str) == "demonstration").to_numpy()
-    good = np.array([int(a) in optimal.get(k, ()) for k, a in zip(keys, acts)], dtype=bool) & ~demo_row
+    good = move_good(keys, acts, optimal) & ~demo_row
     table = recorded.expert
     expert = None
     if table is not None:
