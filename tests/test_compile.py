@@ -66,14 +66,20 @@ def test_forest_teachers_decide_exactly_as_the_fitted_model_on_every_training_ro
     assert compiled.guarded_rows == 0  # no row was handed to the fitted model
 
 
-def test_a_tuned_model_compiles_its_calibration_and_rule_exactly(bundled):
+@pytest.mark.parametrize("name,params,kind", [("layered_rf", {}, "weighted"), ("flat_rf", {}, "weighted"),
+                                               ("layered_rf", {"decision": "staged"}, "staged")])
+def test_a_tuned_model_compiles_its_calibration_and_rule_exactly(bundled, name, params, kind):
     frame, X, y = bundled
-    model = _fit("layered_rf", frame)
-    assert model.calibrator_ is not None and model.decision_rule()[0] == "weighted"
+    model = _fit(name, frame, **params)
+    assert model.calibrator_ is not None and model.decision_rule()[0] == kind
     compiled = compile_model(model, X_check=X)
     assert compiled.exact and not compiled._fused and compiled.rule is not None
+    # the forests, the calibration map and the rule in one kernel call (kernel.rule_decide)
+    assert compiled._rule_post is not None
     assert compiled.predict_proba(X).tobytes() == model.predict_proba(X).tobytes()
-    np.testing.assert_array_equal(compiled.decide_labels(X), model.predict(X))
+    labels = model.predict(X)
+    np.testing.assert_array_equal(compiled.decide_labels(X), labels)
+    np.testing.assert_array_equal([compiled.decide_labels(X[i : i + 1])[0] for i in range(0, len(X), 97)], labels[::97])
     assert compiled.content == "model"
 
 

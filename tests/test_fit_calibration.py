@@ -90,3 +90,28 @@ def test_inner_folds_hold_each_participant_out_once():
     assert len(small) == 2 and np.sum(small, axis=0).tolist() == [1] * 8
     with pytest.raises(ValueError, match="participants"):
         cal.inner_folds(groups[:4], 4, 3, seed=0)
+
+
+def test_a_rows_calibrated_probabilities_do_not_depend_on_the_rows_beside_it():
+    # NumPy's matrix product rounded 2% of rows differently alone than in a batch; calibrate_rows
+    # computes each row on its own, so one row, a batch and the compiled kernel agree bit for bit
+    rng = np.random.default_rng(4)
+    P = rng.dirichlet([0.3, 0.5, 0.5], size=3000)
+    y = rng.integers(0, 3, len(P))
+    c = cal.ProbabilityCalibrator().fit(P, y)
+    batch = c.transform(P)
+    one = np.vstack([c.transform(P[i : i + 1]) for i in range(0, len(P), 7)])
+    assert one.tobytes() == batch[::7].tobytes()
+    np.testing.assert_allclose(batch.sum(axis=1), 1.0, rtol=0, atol=1e-12)
+
+
+def test_the_rules_are_numpys_argmax_and_the_staged_comparisons_ties_included():
+    rng = np.random.default_rng(5)
+    P = rng.dirichlet([0.5, 0.5, 0.5], size=2000)
+    P[:100] = [0.25, 0.25, 0.5]  # ties after weighting
+    P[100:200] = [0.5, 0.25, 0.25]
+    w = np.array([1.0, 2.0, 1.0])
+    assert cal.weighted_labels(P, w).tolist() == np.argmax(P * w, axis=1).tolist()
+    t1, t2 = 0.5, 0.5
+    staged = np.where(1.0 - P[:, 0] >= t1, np.where(P[:, 1] >= t2 * (P[:, 1] + P[:, 2]), 1, 2), 0)
+    assert cal.staged_labels(P, [t1, t2]).tolist() == staged.tolist()

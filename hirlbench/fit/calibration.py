@@ -15,12 +15,20 @@ model's probabilities and labels are the fitted model's bit for bit.
 - :func:`personalise`: a person's random effects (shifts of the log-odds of "intervene" and of
   "demonstration | intervene") applied to population probabilities.
 - :func:`inner_folds`: the inner participant folds the fitting uses.
+
+The calibration map and the decision rules are numba functions over rows (:func:`calibrate_rows`,
+:func:`rule_labels`), one row at a time in a fixed order of operations: a row's numbers do not
+depend on how many rows are computed with it (NumPy's matrix product, a BLAS call, rounds a row
+differently in a batch than alone: measured on 2% of rows), and the compiled model's fused
+kernel (:mod:`hirlbench.fit.kernel`) calls the same functions, so its labels are the fitted
+model's bit for bit.
 """
 
 from __future__ import annotations
 
 from typing import Any, Sequence
 
+import numba
 import numpy as np
 
 #: probabilities are clipped to [CLIP, 1 - CLIP] before a log or a logit
@@ -45,14 +53,67 @@ def _sigmoid(z: np.ndarray) -> np.ndarray:
     return 1.0 / (1.0 + np.exp(-z))
 
 
+#: the decision rules' codes in :func:`rule_labels`
+WEIGHTED, STAGED = 0, 1
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def calibrate_rows(P, present, coef, intercept, out):
+    """``out[r] = softmax(log(clip(P[r, present])) @ coef.T + intercept)`` over the labels ``present``
+    (at least two; the others get 0), row by row: each row's sums in the order of ``present``."""
+    k = present.shape[0]
+    z = np.empty(k)
+    for r in range(P.shape[0]):
+        for c in range(out.shape[1]):
+            out[r, c] = 0.0
+        for i in range(k):
+            acc = 0.0
+            for j in range(k):
+                p = P[r, present[j]]
+                p = CLIP if p < CLIP else (1.0 if p > 1.0 else p)
+                acc += np.log(p) * coef[i, j]
+            z[i] = acc + intercept[i]
+        m = z[0]
+        for i in range(1, k):
+            if z[i] > m:
+                m = z[i]
+        s = 0.0
+        for i in range(k):
+            z[i] = np.exp(z[i] - m)
+            s += z[i]
+        for i in range(k):
+            out[r, present[i]] = z[i] / s
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def rule_label(p0, p1, p2, kind, values):
+    """One row's label by a decision rule: WEIGHTED ``argmax(P * values)`` (first maximum), or
+    STAGED: none unless ``1 - p0 >= values[0]``, then demonstration iff ``p1 >= values[1] * (p1 + p2)``."""
+    if kind == STAGED:
+        if not (1.0 - p0 >= values[0]):
+            return 0
+        return 1 if p1 >= values[1] * (p1 + p2) else 2
+    a, b, c = p0 * values[0], p1 * values[1], p2 * values[2]
+    if a >= b and a >= c:
+        return 0
+    return 1 if b >= c else 2
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def rule_labels(P, kind, values, labels):
+    """:func:`rule_label` of every row of ``P`` into ``labels``."""
+    for r in range(P.shape[0]):
+        labels[r] = rule_label(P[r, 0], P[r, 1], P[r, 2], kind, values)
+
+
 class ProbabilityCalibrator:
     """Multinomial scaling of three-label probabilities: ``softmax(log(P) @ coef.T + intercept)``.
 
     ``C`` is the inverse L2 strength of the logistic regression fitted on ``log(P)``; with enough
     rows it hardly matters (9 + 3 numbers are fitted). It is fitted over the labels present
     among its rows (``present_``): a label missing there keeps probability 0, and with a single
-    label present the calibrated answer is that label. ``transform`` is plain NumPy, so a compiled
-    model applying it to the same probabilities gets the same numbers.
+    label present the calibrated answer is that label. ``transform`` is :func:`calibrate_rows`,
+    which the compiled model's kernel calls too, so both get the same numbers.
     """
 
     def __init__(self, C: float = 10.0):
@@ -78,16 +139,19 @@ class ProbabilityCalibrator:
 
     def transform(self, P: np.ndarray) -> np.ndarray:
         """Calibrated probabilities of the rows of ``P`` (each row sums to 1)."""
-        P = np.asarray(P, dtype=np.float64)
+        P = np.ascontiguousarray(P, dtype=np.float64)
         out = np.zeros((len(P), 3))
         if len(self.present_) == 1:
             out[:, self.present_[0]] = 1.0
             return out
-        z = _log(P[:, self.present_]) @ self.coef_.T + self.intercept_
-        z -= z.max(axis=1, keepdims=True)
-        e = np.exp(z)
-        out[:, self.present_] = e / e.sum(axis=1, keepdims=True)
+        calibrate_rows(P, *self.args, out)
         return out
+
+    @property
+    def args(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(present, coef, intercept)`` as :func:`calibrate_rows` takes them (contiguous)."""
+        return (np.ascontiguousarray(self.present_, dtype=np.int64), np.ascontiguousarray(self.coef_, dtype=np.float64),
+                np.ascontiguousarray(self.intercept_, dtype=np.float64))
 
 
 def _mean_class_f1(y: np.ndarray, pred: np.ndarray) -> float:
@@ -100,19 +164,22 @@ def _mean_class_f1(y: np.ndarray, pred: np.ndarray) -> float:
     return float(np.mean(f1))
 
 
+def _labels_by(P: np.ndarray, kind: int, values: Sequence[float]) -> np.ndarray:
+    P = np.ascontiguousarray(P, dtype=np.float64)
+    labels = np.empty(len(P), dtype=np.int64)
+    rule_labels(P, kind, np.ascontiguousarray(values, dtype=np.float64), labels)
+    return labels
+
+
 def weighted_labels(P: np.ndarray, weights: Sequence[float]) -> np.ndarray:
     """``argmax(P * weights)`` per row (ties to the lower label)."""
-    return np.argmax(np.asarray(P) * np.asarray(weights, dtype=float), axis=1)
+    return _labels_by(P, WEIGHTED, weights)
 
 
 def staged_labels(P: np.ndarray, thresholds: Sequence[float]) -> np.ndarray:
     """The staged rule on three-label probabilities: none unless ``1 - P[none] >= t1``; then
     demonstration iff ``P[demo] >= t2 * (P[demo] + P[feedback])``, else feedback."""
-    P = np.asarray(P)
-    t1, t2 = float(thresholds[0]), float(thresholds[1])
-    intervene = 1.0 - P[:, 0] >= t1
-    demo = P[:, 1] >= t2 * (P[:, 1] + P[:, 2])
-    return np.where(intervene, np.where(demo, 1, 2), 0)
+    return _labels_by(P, STAGED, thresholds)
 
 
 def tune_weights(P: np.ndarray, y: np.ndarray) -> np.ndarray:

@@ -82,6 +82,8 @@ def _install_cache_locator() -> None:
 import llvmlite.binding as _llvm  # noqa: E402
 import numba  # noqa: E402
 
+from hirlbench.fit.calibration import calibrate_rows, rule_label  # noqa: E402
+
 # process-wide and before the first compile; numba's cache key ignores it (hence cache_dir())
 _llvm.set_option("", "-x86-cmov-converter=false")
 _install_cache_locator()
@@ -316,6 +318,55 @@ def _layered_decide(X, nodes1, shift1, mask1, roots1, val1, nodes2, shift2, mask
     return -1
 
 
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def _post_labels(P, calibrated, present, coef, intercept, kind, values, labels):
+    """A tuned model's labels from its three probabilities ``P``: calibrated (when ``calibrated``) by
+    :func:`~hirlbench.fit.calibration.calibrate_rows`, then its rule
+    (:func:`~hirlbench.fit.calibration.rule_label`): the fitted model's own functions."""
+    Q = P
+    if calibrated:
+        Q = np.empty_like(P)
+        calibrate_rows(P, present, coef, intercept, Q)
+    for r in range(P.shape[0]):
+        labels[r] = rule_label(Q[r, 0], Q[r, 1], Q[r, 2], kind, values)
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def _flat_rule(X, nodes, shift, mask, roots, val, calibrated, present, coef, intercept, kind, values, labels):
+    """A tuned flat forest's labels in one call: every tree's probabilities (a calibrated rule needs
+    them all), the calibration map and the rule (:func:`_post_labels`); -1 or a bad row."""
+    P = np.empty((X.shape[0], val.shape[1]))
+    bad = _forest_proba(X, nodes, shift, mask, roots, val, P)
+    if bad >= 0:
+        return bad
+    _post_labels(P, calibrated, present, coef, intercept, kind, values, labels)
+    return -1
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def _layered_rule(X, nodes1, shift1, mask1, roots1, val1, nodes2, shift2, mask2, roots2, val2,
+                  calibrated, present, coef, intercept, kind, values, labels):
+    """A tuned layered model (two binary forests) in one call: both stages' probabilities ``p1``,
+    ``p2`` composed as ``[1 - p1, p1 * p2, p1 * (1 - p2)]``, then :func:`_post_labels`; -1 or a bad row."""
+    n = X.shape[0]
+    xs, bad = _keys(X, ((n + LANES - 1) // LANES) * LANES)
+    if bad >= 0:
+        return bad
+    p1 = np.empty((n, val1.shape[1]))
+    p2 = np.empty((n, val2.shape[1]))
+    unused = np.empty(n, np.bool_)
+    _walk(xs, n, nodes1, shift1, mask1, roots1, val1, p1, unused, FULL)
+    _walk(xs, n, nodes2, shift2, mask2, roots2, val2, p2, unused, FULL)
+    P = np.empty((n, 3))
+    for r in range(n):
+        q1, q2 = p1[r, 1], p2[r, 1]
+        P[r, 0] = 1.0 - q1
+        P[r, 1] = q1 * q2
+        P[r, 2] = q1 * (1.0 - q2)
+    _post_labels(P, calibrated, present, coef, intercept, kind, values, labels)
+    return -1
+
+
 def _depth_first(tree: Any) -> tuple[np.ndarray, ...]:
     """``(right, feature, threshold, value, is_leaf)`` with nodes in depth-first order (left child = i + 1)."""
     t = tree.tree_
@@ -438,6 +489,18 @@ def layered_decide(stage1: ForestKernel, stage2: ForestKernel, X: np.ndarray, st
     labels = np.empty(X.shape[0], dtype=np.int64)
     if len(X):
         _check(_timed(_layered_decide, X, *stage1.args, *stage2.args, bool(staged), labels))
+    return labels
+
+
+def rule_decide(stages: tuple[ForestKernel, ...], X: np.ndarray, post: tuple) -> np.ndarray:
+    """Labels of a tuned model whose stages are forests (one flat forest of the three labels, or two
+    binary ones), with ``post = (calibrated, present, coef, intercept, kind, values)``
+    (see :func:`_flat_rule` / :func:`_layered_rule`), in one call."""
+    X = stages[0]._rows(X)
+    labels = np.empty(X.shape[0], dtype=np.int64)
+    if len(X):
+        fn = _flat_rule if len(stages) == 1 else _layered_rule
+        _check(_timed(fn, X, *[a for s in stages for a in s.args], *post, labels))
     return labels
 
 

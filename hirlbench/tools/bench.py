@@ -339,9 +339,9 @@ def run_bench(quick: bool = False) -> dict[str, Any]:
         "loop_overhead": "teaching loop per move (pybullet, none teacher): " + _describe(profile_shares(pybullet_loop)),
         "decision_speedup": (
             f"worst forest {worst}: {w['compiled_us']:.1f} us per decision"
-            + (f", of which {walk:.1f} us is the first stage's kernel call (walk + its Python wrapper) and "
-               f"{w['compiled_us'] - walk:.1f} us runs outside it (the predictor's Python: a calibrated teacher's "
-               f"probabilities of every tree, calibration map and tuned rule)" if walk else "")
+            + (f", of which {walk:.1f} us is the first stage's probabilities alone (one kernel call: walk + its "
+               f"Python wrapper) and {w['compiled_us'] - walk:.1f} us the rest (a layered teacher's second stage; a "
+               f"tuned teacher's calibration map and rule, in the same kernel call; the predictor's Python)" if walk else "")
             + f"; backends {'/'.join(w['backends'])}"
         ),
         "kinematic_speedup": "vectorised layered_rf loop: " + _describe(profile_shares(lambda: run_sessions_vectorised(detour, plan, seeds, batch_size=250))),
