@@ -217,3 +217,50 @@ def test_the_ceiling_is_kept_between_leaderboards_and_read_back_to_the_same_numb
     monkeypatch.setenv("HIRLBENCH_CACHE", "off")
     assert c2st.human_ceiling(people, 30) == first
     assert len(list((tmp_path / "cache" / "c2st-ceiling").glob("*.json"))) == 1
+
+
+def _binning_columns():
+    rng = np.random.default_rng(11)
+    n = 6000
+    yield rng.normal(size=n), rng.random(n) ** 3  # continuous, uneven weights
+    tied = np.round(rng.normal(size=n) * 40) / 7  # ~300 distinct values: percentiles land on ties
+    yield tied, rng.random(n)
+    holes = rng.normal(size=n)
+    holes[rng.random(n) < 0.1] = np.nan  # missing values
+    w = rng.random(n)
+    w[rng.random(n) < 0.05] = 0.0  # zero weights
+    yield holes, w
+    yield rng.integers(0, 20, n).astype(float), rng.random(n)  # few values: midpoints
+    yield rng.normal(size=n), None  # unweighted
+
+
+@pytest.mark.skipif(not __import__("hirlbench_metrics.binning").binning.supported(),
+                    reason="this scikit-learn bins without weights")
+def test_the_fast_bin_edges_are_scikit_learns():
+    from sklearn.ensemble._hist_gradient_boosting import binning as skl
+
+    from hirlbench_metrics import binning
+
+    for col, w in _binning_columns():
+        want = skl._find_binning_thresholds(col, 255, w)
+        got = binning.find_thresholds(col, 255, w)
+        assert got.dtype == want.dtype and got.tobytes() == want.tobytes()
+        with binning.weighted_binning():
+            assert skl._find_binning_thresholds is binning.find_thresholds
+        assert skl._find_binning_thresholds is not binning.find_thresholds  # put back
+
+
+def test_a_classifier_fitted_with_the_fast_edges_is_scikit_learns():
+    from sklearn.ensemble import HistGradientBoostingClassifier
+
+    from hirlbench_metrics.binning import weighted_binning
+
+    rng = np.random.default_rng(12)
+    X = np.column_stack([c for c, _ in _binning_columns()])
+    y = (np.nan_to_num(X[:, 0]) + rng.normal(size=len(X)) > 0.3).astype(int)
+    w = rng.random(len(X)) + 0.1
+    params = dict(max_iter=20, max_leaf_nodes=15, random_state=0)
+    want = HistGradientBoostingClassifier(**params).fit(X, y, sample_weight=w).predict_proba(X)
+    with weighted_binning():
+        got = HistGradientBoostingClassifier(**params).fit(X, y, sample_weight=w).predict_proba(X)
+    assert got.tobytes() == want.tobytes()

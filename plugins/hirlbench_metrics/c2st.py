@@ -112,7 +112,11 @@ def _fold_logit(X: np.ndarray, y: np.ndarray, w: np.ndarray, X_test: np.ndarray,
     from sklearn.ensemble import HistGradientBoostingClassifier
     from threadpoolctl import threadpool_limits
 
-    with threadpool_limits(1):  # one core per process: a worker pool shares the machine
+    from hirlbench_metrics.binning import weighted_binning
+
+    # one core per process: a worker pool shares the machine; scikit-learn's bin edges, one
+    # weighted-percentile call a column (hirlbench_metrics.binning)
+    with threadpool_limits(1), weighted_binning():
         clf = HistGradientBoostingClassifier(random_state=seed, **_PARAMS)
         clf.fit(X, y, sample_weight=w / w.mean())
         p = np.clip(clf.predict_proba(X_test)[:, 1], 1e-6, 1 - 1e-6)
