@@ -175,3 +175,19 @@ def test_an_unknown_learner_is_one_sentence_and_exit_2(tmp_path):
             "--out", str(tmp_path)]
     res = subprocess.run(args, capture_output=True, text=True, timeout=120)
     assert res.returncode == 2 and "did you mean 'advise'" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_hirlbench_jobs_sets_the_default_workers_and_a_bad_value_is_one_sentence(tmp_path, monkeypatch):
+    from hirlbench.run.config import default_jobs, machine_cores
+
+    monkeypatch.setenv("HIRLBENCH_JOBS", "3")
+    assert default_jobs() == 3
+    monkeypatch.delenv("HIRLBENCH_JOBS")
+    assert default_jobs() == min(machine_cores(), 8)
+    out = tmp_path / "out"
+    for value in ("zero", "0"):
+        res = subprocess.run([sys.executable, "-m", "hirlbench.cli", "run", "--teacher", "none", "--out", str(out)],
+                             capture_output=True, text=True, timeout=120, env={**os.environ, "HIRLBENCH_JOBS": value})
+        assert res.returncode == 2 and "Traceback" not in res.stderr
+        assert f"HIRLBENCH_JOBS must be a whole number >= 1, got {value!r}" in res.stderr
+        assert not out.exists()

@@ -29,15 +29,17 @@ def leaderboard(
         fail(str(exc))
     if not gathered.n_records:
         fail(f"no records in {str(records_dir)!r}; run `hirlbench run` first")
+    from hirlbench.run.config import RunConfigError, default_jobs
     from hirlbench.run.outdir import FolderLock, check_output_folder, claim
 
+    try:
+        n_jobs = default_jobs() if jobs is None else jobs
+    except RunConfigError as exc:
+        fail(str(exc))
     target = check_output_folder(out or records_dir, what="--out" if out else "run folder")
     with FolderLock(target):
         claim(target)
-        from hirlbench.run.config import default_jobs
-
-        result = build_leaderboard(gathered, target, seed=gathered.seed or 0 if seed is None else seed,
-                                   n_jobs=default_jobs() if jobs is None else jobs)
+        result = build_leaderboard(gathered, target, seed=gathered.seed or 0 if seed is None else seed, n_jobs=n_jobs)
     if as_json:
         print(json.dumps(leaderboard_report(result), indent=2))
         return

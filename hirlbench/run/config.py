@@ -41,8 +41,23 @@ def machine_cores() -> int:
         return max(os.cpu_count() or 1, 1)
 
 
+#: the environment variable that sets ``--jobs`` when the option is not given (the test suite sets
+#: it to 1: it runs two tests at once, one a core, and a pool of workers per test only costs their start)
+JOBS_ENV = "HIRLBENCH_JOBS"
+
+
 def default_jobs() -> int:
-    """``--jobs`` when it is not given: the machine's cores, at most :data:`MAX_DEFAULT_JOBS`."""
+    """``--jobs`` when it is not given: ``$HIRLBENCH_JOBS`` when set, else the machine's cores, at
+    most :data:`MAX_DEFAULT_JOBS`."""
+    value = os.environ.get(JOBS_ENV)
+    if value is not None and value.strip():
+        try:
+            jobs = int(value)
+        except ValueError:
+            jobs = 0
+        if jobs < 1:
+            raise RunConfigError(f"environment variable {JOBS_ENV} must be a whole number >= 1, got {value!r}")
+        return jobs
     return min(machine_cores(), MAX_DEFAULT_JOBS)
 
 

@@ -331,6 +331,8 @@ def run_benchmark(config: RunConfig, progress: Progress | None = None, *, leader
     started = time.perf_counter()
     reg = manager.get_registry()
     check_config(config, reg)
+    notes: list[str] = []
+    jobs = _jobs(config, notes)  # $HIRLBENCH_JOBS checked before the folder is touched
     out = check_output_folder(config.out, force=config.force)
     if config.executor == "dask" and config.scheduler:
         check_scheduler(config.scheduler)
@@ -343,8 +345,6 @@ def run_benchmark(config: RunConfig, progress: Progress | None = None, *, leader
     store = RecordStore(staging.folder if config.resume and staging.pending() else out)
     if config.resume:  # an interrupted run without --resume is continued in its staging folder
         check_resume(store, config.seed, dataset.sha256)
-    notes: list[str] = []
-    jobs = _jobs(config, notes)
     data = fit_data(dataset, config)
     if len(data.folds) < config.folds:  # a small study: one fold per participant, said in the notes
         notes.append(f"--folds {config.folds} reduced to {len(data.folds)}: the dataset has {len(data.folds)} participants")
