@@ -244,3 +244,27 @@ def test_a_flat_forest_stops_a_row_only_once_its_argmax_is_certain(bundled, n_ro
     np.testing.assert_array_equal(out[~decided], proba[~decided])  # the rest bit for bit
     labels = np.concatenate([compiled.decide_labels(rows[s : s + n_rows]) for s in range(0, len(rows), n_rows)])
     np.testing.assert_array_equal(labels, model.predict(rows))
+
+
+def test_a_batch_walks_each_distinct_row_once_and_every_copy_gets_its_answer(bundled):
+    """Lock-step batches repeat rows (sessions in the same situation): each distinct row is walked once,
+    and every copy gets the fitted model's answer bit for bit, wherever it sits in the batch."""
+    from hirlbench.fit.kernel import LANES, _distinct, _keys
+
+    frame, X, _ = bundled
+    rng = np.random.default_rng(4)
+    few = X[rng.choice(len(X), 5, replace=False)]
+    flat = _fit("flat_rf", frame)
+    models = (flat, _fit("paper_flat_rf", frame, n_estimators=40), _fit("paper_layered_rf", frame, n_estimators=40))
+    compiled = [compile_model(m) for m in models]
+    assert compiled[1]._fused and compiled[2]._fused  # the one-call decisions (_forest_decide, _layered_decide)
+    for k in (1, 5):  # fewer distinct rows than LANES (single-row walks) among many rows
+        rows = np.vstack([few[:k][rng.integers(0, k, 300)], X[rng.choice(len(X), 40 * (k > 1), replace=False)]])
+        rows = rows[rng.permutation(len(rows))]
+        xs, _ = _keys(rows, -(-len(rows) // LANES) * LANES)
+        first, inv = _distinct(xs, len(rows))
+        assert len(first) == len(np.unique(xs[: len(rows)], axis=0))  # one per distinct key row
+        np.testing.assert_array_equal(xs[first][inv], xs[: len(rows)])  # each row's representative is equal to it
+        assert compiled[0].stage.kernel(rows).tobytes() == flat.estimator_.predict_proba(rows).tobytes()
+        for model, c in zip(models, compiled):
+            np.testing.assert_array_equal(c.decide_labels(rows), model.predict(rows))

@@ -241,6 +241,79 @@ def _walk(xs, n, nodes, shift, mask, roots, val, out, decided, stop):
                 out[r, c] /= n_trees
 
 
+@numba.njit(nogil=True, boundscheck=False, error_model="numpy")
+def _distinct(xs, n):
+    """The distinct rows among the first ``n`` key rows ``xs``: ``(first, inv)`` with ``first[u]`` the first row
+    of the u-th distinct one (in order of appearance) and ``inv[r]`` the distinct row of row ``r``.
+
+    An open-addressing hash table of the rows' keys, twice the rows in size; equal keys are equal
+    float32 rows, whose walks are equal, so a batch walks each distinct row once.
+    """
+    nf = xs.shape[1]
+    size = 1
+    while size < 2 * n:
+        size <<= 1
+    slots = np.full(size, -1, np.int64)
+    first = np.empty(n, np.int64)
+    inv = np.empty(n, np.int64)
+    m = 0
+    for r in range(n):
+        h = np.uint64(0xCBF29CE484222325)
+        for f in range(nf):
+            h = (h ^ np.uint64(xs[r, f] & 0xFFFFFFFF)) * np.uint64(0x100000001B3)
+        slot = np.int64((h ^ (h >> np.uint64(29))) & np.uint64(size - 1))
+        while True:
+            u = slots[slot]
+            if u < 0:
+                slots[slot] = m
+                first[m] = r
+                inv[r] = m
+                m += 1
+                break
+            q = first[u]
+            same = True
+            for f in range(nf):
+                if xs[q, f] != xs[r, f]:
+                    same = False
+                    break
+            if same:
+                inv[r] = u
+                break
+            slot = (slot + 1) & (size - 1)
+    return first[:m], inv
+
+
+@numba.njit(nogil=True, boundscheck=False, error_model="numpy")
+def _walk_distinct(xs, n, nodes, shift, mask, roots, val, out, decided, stop):
+    """:func:`_walk` with each distinct row walked once (:func:`_distinct`), the results copied to its equal rows.
+
+    A row's walk depends on its keys alone (the trees in order, into zeros), so its ``out`` and
+    ``decided`` are those of the full batch's walk, bit for bit. In a lock-step step many
+    sessions stand in the same situation (about 1 row in 7 of the default layered_rf's calls is
+    distinct).
+    """
+    if n < 2:  # one row (a single session's decision): nothing to share
+        _walk(xs, n, nodes, shift, mask, roots, val, out, decided, stop)
+        return
+    first, inv = _distinct(xs, n)
+    m = first.shape[0]
+    if m == n:
+        _walk(xs, n, nodes, shift, mask, roots, val, out, decided, stop)
+        return
+    nf = xs.shape[1]
+    xu = np.empty((((m + LANES - 1) // LANES) * LANES, nf), np.int32)
+    for i in range(xu.shape[0]):
+        xu[i] = xs[first[min(i, m - 1)]]
+    ou = np.empty((m, out.shape[1]))
+    du = np.empty(m, np.bool_)
+    _walk(xu, m, nodes, shift, mask, roots, val, ou, du, stop)
+    for r in range(n):
+        u = inv[r]
+        decided[r] = du[u]
+        for c in range(out.shape[1]):
+            out[r, c] = ou[u, c]
+
+
 @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
 def _forest_proba(X, nodes, shift, mask, roots, val, out):
     """scikit-learn's ``predict_proba(X)`` into ``out``; returns -1, or the first row that is not finite in float32."""
@@ -248,7 +321,7 @@ def _forest_proba(X, nodes, shift, mask, roots, val, out):
     xs, bad = _keys(X, ((n + LANES - 1) // LANES) * LANES)
     if bad >= 0:
         return bad
-    _walk(xs, n, nodes, shift, mask, roots, val, out, np.empty(n, np.bool_), FULL)  # FULL: none decided
+    _walk_distinct(xs, n, nodes, shift, mask, roots, val, out, np.empty(n, np.bool_), FULL)  # FULL: none decided
     return -1
 
 
@@ -266,7 +339,7 @@ def _forest_decide(X, nodes, shift, mask, roots, val, labels):
     if bad >= 0:
         return bad
     out = np.empty((n, val.shape[1]))
-    _walk(xs, n, nodes, shift, mask, roots, val, out, np.empty(n, np.bool_), ARGMAX_CERTAIN)
+    _walk_distinct(xs, n, nodes, shift, mask, roots, val, out, np.empty(n, np.bool_), ARGMAX_CERTAIN)
     for r in range(n):
         labels[r] = _first_max(out, r)
     return -1
@@ -287,7 +360,7 @@ def _layered_decide(X, nodes1, shift1, mask1, roots1, val1, nodes2, shift2, mask
         return bad
     p1 = np.empty((n, val1.shape[1]))
     decided = np.empty(n, np.bool_)
-    _walk(xs, n, nodes1, shift1, mask1, roots1, val1, p1, decided, NONE_CERTAIN)
+    _walk_distinct(xs, n, nodes1, shift1, mask1, roots1, val1, p1, decided, NONE_CERTAIN)
     rows = np.empty(n, np.int64)
     m = 0
     for r in range(n):
@@ -305,7 +378,7 @@ def _layered_decide(X, nodes1, shift1, mask1, roots1, val1, nodes2, shift2, mask
     for i in range(m_pad):
         xs2[i] = xs[rows[min(i, m - 1)]]
     p2 = np.empty((m, val2.shape[1]))
-    _walk(xs2, m, nodes2, shift2, mask2, roots2, val2, p2, np.empty(m, np.bool_), FULL)
+    _walk_distinct(xs2, m, nodes2, shift2, mask2, roots2, val2, p2, np.empty(m, np.bool_), FULL)
     for i in range(m):
         q1, q2 = p1[rows[i], 1], p2[i, 1]
         if staged:
