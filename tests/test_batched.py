@@ -177,3 +177,45 @@ def test_generators_seeded_in_a_batch_are_numpys_own():
             assert gens[k].bit_generator.state == want.bit_generator.state
             assert gens[k].integers(2**62, size=3).tolist() == want.integers(2**62, size=3).tolist()
     assert made[0][0].bit_generator.seed_seq.spawn(1)[0].entropy == 0  # the real SeedSequence behind it
+
+
+@pytest.mark.parametrize("m", [1, 3, 400])
+def test_the_advise_kernels_give_numpys_numbers_bit_for_bit(m):
+    """The shaped draw and the Q-learning update in numba vs the NumPy formulas they replace, on
+    tables of every kind of entry (ties, large and tiny Q gaps, deltas up to the table's edge)."""
+    from hirlbench.sim.kernels import shaped_draws
+    from hirlbench.sim.rng import inverse_cdf
+    from hirlbench_learners.advise import BatchAdvise
+
+    rng = np.random.default_rng(m)
+    n_states = 7
+    b = BatchAdvise(m, {str(k): k for k in range(n_states)}, [np.random.default_rng(k) for k in range(m)], tau=0.2)
+    q = rng.normal(-5, 3, b.q.shape) * 10.0 ** rng.integers(-3, 2, b.q.shape)
+    b.q[:] = np.where(rng.random(b.q.shape) < 0.5, np.round(q), q)  # ties too
+    b.delta[:] = np.clip(rng.integers(-3, 4, b.delta.shape) * rng.choice([1, 1, 1, 50, 400], b.delta.shape),
+                         -b.ADVISE_TABLE, b.ADVISE_TABLE)
+    idx = np.arange(m)
+    for step in range(30):
+        s = rng.integers(0, n_states, m)
+        b._uniforms = BlockUniforms([np.random.default_rng(k + 100 * step) for k in range(m)])
+        ref = BlockUniforms([np.random.default_rng(k + 100 * step) for k in range(m)])
+        p = b.policy(idx, s)
+        np.testing.assert_array_equal(b.act(idx, s), inverse_cdf(p, ref.draw(idx)))
+        cdf, rows = np.empty((m, 6)), idx * n_states + s
+        want = np.cumsum(p, axis=1)
+        want /= want[:, -1:]
+        assert shaped_draws(b._boltzmann(rows), b._d2, rows, b._advise, b._offset, np.zeros(m), np.empty(m, np.int64), cdf) < 0
+        assert cdf.tobytes() == want.tobytes()  # what the draw compares the uniform with, bit for bit
+        a, r, s2 = rng.integers(0, 6, m), rng.normal(-1, 2, m), rng.integers(0, n_states, m)
+        done = rng.random(m) < 0.2
+        q = b.q.copy().reshape(m * n_states, 6)  # the NumPy update, on a copy
+        rows = idx * n_states + s
+        target = np.where(done, r, r + b.params.gamma * q[idx * n_states + s2].max(axis=1))
+        q[rows, a] = q[rows, a] + b.params.alpha * (target - q[rows, a])
+        b.observe(idx, s, a, r, s2, done)
+        assert b.q.reshape(m * n_states, 6).tobytes() == q.tobytes()
+    b.delta[0, 0] = b.ADVISE_TABLE + 1  # beyond the table: the NumPy formula
+    s = np.zeros(m, np.int64)
+    b._uniforms, ref = (BlockUniforms([np.random.default_rng(k) for k in range(m)]) for _ in range(2))
+    with np.errstate(over="ignore"):
+        np.testing.assert_array_equal(b.act(idx, s), inverse_cdf(b.policy(idx, s), ref.draw(idx)))

@@ -56,11 +56,19 @@ def cache_dir() -> Path:
     return Path(base) / "hirlbench" / "numba-kernels"
 
 
-def _install_cache_locator() -> None:
-    """Send numba's cache for this file (and only this file) to :func:`cache_dir`."""
-    from numba.core import caching
+#: the source files whose numba kernels are cached in :func:`cache_dir` (this one, and those of :func:`cache_kernels_of`)
+_CACHED_FILES = {os.path.abspath(__file__)}
 
-    this = os.path.abspath(__file__)
+
+def cache_kernels_of(py_file: str) -> None:
+    """Cache the ``cache=True`` kernels of source file ``py_file`` in :func:`cache_dir` too, compiled under
+    this module's LLVM options (call it at import, before the file's first ``numba.njit``)."""
+    _CACHED_FILES.add(os.path.abspath(py_file))
+
+
+def _install_cache_locator() -> None:
+    """Send numba's cache for this file (and only the files of :func:`cache_kernels_of`) to :func:`cache_dir`."""
+    from numba.core import caching
 
     class _KernelCacheLocator(caching.UserProvidedCacheLocator):
         def __init__(self, py_func, py_file):
@@ -70,7 +78,7 @@ def _install_cache_locator() -> None:
 
         @classmethod
         def from_function(cls, py_func, py_file):
-            if os.path.abspath(py_file) != this:
+            if os.path.abspath(py_file) not in _CACHED_FILES:
                 return None
             return caching._SourceFileBackedLocatorMixin.from_function.__func__(cls, py_func, py_file)
 

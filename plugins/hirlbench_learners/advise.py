@@ -17,6 +17,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from hirlbench.sim.kernels import boltzmann_exponents, q_update, shaped_draws
 from hirlbench.sim.rng import BlockUniforms, GreedyCache, TieBreaker, inverse_cdf
 from hirlbench.sim.learner import GREEDY_TIE, N_ACTIONS
 
@@ -200,11 +201,11 @@ class BatchTabular:
         return inverse_cdf(self.policy(idx, s), self._uniforms.draw(idx))
 
     def _q_update(self, idx, s, a, r, s2, done) -> None:
-        """One Q-learning update per session from (s, a, r, s2)."""
-        rows = idx * self.n_states + s
-        target = np.where(done, r, r + self.params.gamma * self._q2[idx * self.n_states + s2].max(axis=1))
-        qa = self._q2[rows, a]
-        self._q2[rows, a] = qa + self.params.alpha * (target - qa)
+        """One Q-learning update per session from (s, a, r, s2), in one kernel call (:func:`~hirlbench.sim.kernels.q_update`)."""
+        rows = np.asarray(idx * self.n_states + s, np.int64)
+        q_update(self._q2, rows, np.asarray(a, np.int64), np.asarray(r, np.float64),
+                 np.asarray(idx * self.n_states + s2, np.int64), np.asarray(done, np.bool_),
+                 float(self.params.alpha), float(self.params.gamma))
 
     def receive_demonstration(self, idx, s, a) -> None:
         """Demonstrated moves are ordinary transitions (``observe``); nothing more."""
@@ -242,6 +243,9 @@ class _Row(BatchRow):
         return shaped_policy(self.q_values(state), self.feedback_delta(state), self.params.tau, self.params.consistency)
 
 
+_NO_CDF = np.empty((0, N_ACTIONS))
+
+
 class BatchAdvise(BatchTabular):
     """The Q and feedback-delta tables of n :class:`AdviseQLearner` s, ``(n, n_states, 6)`` arrays."""
 
@@ -258,12 +262,23 @@ class BatchAdvise(BatchTabular):
         with np.errstate(over="ignore"):  # P_F is 0 or 1 to double precision out there
             self._advise = advise_probabilities(np.arange(-self._offset, self._offset + 1, dtype=float), self.params.consistency)
 
+    def _boltzmann(self, rows: np.ndarray) -> np.ndarray:
+        """``exp((q - max q) / tau)`` of table rows ``rows``, not normalised (NumPy's exp)."""
+        return np.exp(boltzmann_exponents(self._q2, rows, float(self.params.tau)))
+
+    def act(self, idx: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """``inverse_cdf(self.policy(idx, s), uniforms)``, the policy and the draw in one kernel call."""
+        rows = np.asarray(idx * self.n_states + s, np.int64)
+        u = self._uniforms.draw(idx)
+        actions = np.empty(len(rows), np.int64)
+        if shaped_draws(self._boltzmann(rows), self._d2, rows, self._advise, self._offset, u, actions, _NO_CDF) >= 0:
+            return inverse_cdf(self.policy(idx, s), u)  # a delta beyond the table: the formula in NumPy
+        return actions
+
     def policy(self, idx: np.ndarray, s: np.ndarray) -> np.ndarray:
         """(m, 6) shaped policies ``pi(.|s)`` of sessions ``idx`` in states ``s`` (see ``shaped_policy``)."""
-        rows = idx * self.n_states + s
-        q = self._q2[rows]
-        z = (q - q.max(axis=1, keepdims=True)) / self.params.tau
-        boltz = np.exp(z)
+        rows = np.asarray(idx * self.n_states + s, np.int64)
+        boltz = self._boltzmann(rows)
         boltz /= boltz.sum(axis=1, keepdims=True)
         d = self._d2[rows]
         if d.size and np.abs(d).max() > self._offset:
