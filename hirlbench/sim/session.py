@@ -15,6 +15,8 @@ evaluated without a teacher.
 
 from __future__ import annotations
 
+import gc
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, Sequence
 
@@ -365,16 +367,36 @@ def run_sessions(
     out: list[dict[str, Any]] = []
     for start in range(0, n, max(size, 1) if make_batch is not None else 1):
         stop = min(start + (size if make_batch is not None else 1), n)
-        streams = [_SessionStreams(s) for s in seeds[start:stop]]  # the caller's seeds are not spawned from
-        _seed_batch(streams)
-        if make_batch is not None:
-            batch_env = make_batch(stop - start)
-        else:
-            batch_env = SingleEnvBatch(env, _seed_int(streams[0]["env"]), task_name)
-        eng = _engine(batch_env, teacher_of, range(start, stop), streams, config, ids[start:stop],
-                      participant_id, extra, record_rows, on_row)
-        out.extend(run_engine(eng))
+        with _collector_paused():
+            streams = [_SessionStreams(s) for s in seeds[start:stop]]  # the caller's seeds are not spawned from
+            _seed_batch(streams)
+            if make_batch is not None:
+                batch_env = make_batch(stop - start)
+            else:
+                batch_env = SingleEnvBatch(env, _seed_int(streams[0]["env"]), task_name)
+            eng = _engine(batch_env, teacher_of, range(start, stop), streams, config, ids[start:stop],
+                          participant_id, extra, record_rows, on_row)
+            out.extend(run_engine(eng))
     return out
+
+
+@contextmanager
+def _collector_paused():
+    """Python's cyclic garbage collector off while one batch runs, on again after (if it was on).
+
+    A batch allocates tens of thousands of objects (generators, teachers, results), enough for
+    several automatic collections, and every few batches one of them is a full collection that
+    walks the whole heap (a fitted model's objects included: about 0.1 s, as much as a batch of
+    1000 scripted sessions). The engine makes no reference cycles of its own; anything cyclic a
+    plugin makes is collected by the first automatic collection after the batch. No number changes.
+    """
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
 
 
 def _batch_maker(env: Any) -> Callable[[int], Any] | None:
