@@ -219,3 +219,38 @@ def test_the_advise_kernels_give_numpys_numbers_bit_for_bit(m):
     b._uniforms, ref = (BlockUniforms([np.random.default_rng(k) for k in range(m)]) for _ in range(2))
     with np.errstate(over="ignore"):
         np.testing.assert_array_equal(b.act(idx, s), inverse_cdf(b.policy(idx, s), ref.draw(idx)))
+
+
+def test_tie_breaks_replayed_in_numba_are_numpys_integers():
+    """The evaluation's tie-breaks from fresh streams' seed words (numba PCG64 + Lemire) vs ``Generator.integers``
+    one call at a time: small k, k whose draws are often rejected, the kept half of a 64-bit output."""
+    from hirlbench.sim.rng import GreedyCache, TieBreaker
+    from hirlbench.sim.session import _LazyRngs, _SessionStreams, _seed_batch, session_seeds
+
+    seeds = [np.random.SeedSequence(5, spawn_key=(2**32 - 5, i)) for i in range(6)] + [np.random.SeedSequence(2**70)]
+
+    def lazy():
+        streams = [_SessionStreams(s) for s in seeds]
+        _seed_batch(streams)
+        return _LazyRngs(streams, "eval")
+
+    rngs = lazy()
+    ties = TieBreaker(rngs)
+    assert ties.pcg is not None and rngs._made == [None] * len(seeds)  # replayed without making a generator
+    ref = [np.random.default_rng(session_seeds(s)["eval"]) for s in seeds]
+    rng = np.random.default_rng(0)
+    for step in range(300):
+        idx = np.flatnonzero(rng.random(len(seeds)) < 0.6)
+        k = rng.choice([2, 3, 5, 6, 2**31 + 1, 2**32 - 1], len(idx))
+        assert ties.integers(idx, k).tolist() == [ref[i].integers(0, n) for i, n in zip(idx.tolist(), k.tolist())]
+    # the greedy cache's fused draw, against the same cache on generators (the random_raw blocks)
+    best = lambda idx, s: (np.arange(6) * (s[:, None] + 1)) % 3 == 0  # noqa: E731 - sets of 1 to 3 actions
+    fast, slow = (GreedyCache(len(seeds), 4, TieBreaker(r), best) for r in (lazy(), [np.random.default_rng(session_seeds(s)["eval"]) for s in seeds]))
+    assert fast.ties.pcg is not None and slow.ties.pcg is None
+    for step in range(200):
+        idx = np.flatnonzero(rng.random(len(seeds)) < 0.7)
+        s = rng.integers(0, 4, len(idx))
+        assert fast.greedy(idx, s).tolist() == slow.greedy(idx, s).tolist()
+    used = lazy()
+    used[3].random()  # a stream drawn from: no replay from the seed words
+    assert used.fresh_seed_words() is None and TieBreaker(used).pcg is None

@@ -94,3 +94,100 @@ def q_update(q2, rows, a, r, rows2, done, alpha, gamma):
     for i in range(m):
         qa = q2[rows[i], a[i]]
         q2[rows[i], a[i]] = qa + alpha * (target[i] - qa)
+
+
+# --- NumPy's PCG64, for the evaluation's tie-breaks -------------------------------------------
+
+_M32 = np.uint64(0xFFFFFFFF)
+_MUL_HI, _MUL_LO = np.uint64(2549297995355413924), np.uint64(4865540595714422341)  # PCG_DEFAULT_MULTIPLIER_128
+_U1, _U32, _U58, _U63 = np.uint64(1), np.uint64(32), np.uint64(58), np.uint64(63)
+
+
+@numba.njit(nogil=True, boundscheck=False, error_model="numpy")
+def _mul_wide(a, b):
+    """The 128-bit product of two uint64s as (high, low)."""
+    a0, a1, b0, b1 = a & _M32, a >> _U32, b & _M32, b >> _U32
+    p00, p01, p10 = a0 * b0, a0 * b1, a1 * b0
+    mid = (p00 >> _U32) + (p01 & _M32) + (p10 & _M32)
+    return a1 * b1 + (p01 >> _U32) + (p10 >> _U32) + (mid >> _U32), (p00 & _M32) | (mid << _U32)
+
+
+@numba.njit(nogil=True, boundscheck=False, error_model="numpy")
+def _pcg_step(st, i):
+    """``state = state * multiplier + inc`` (mod 2**128) of row ``i`` of ``st`` = [state hi, state lo, inc hi, inc lo]."""
+    hi, lo = _mul_wide(st[i, 1], _MUL_LO)
+    hi += st[i, 0] * _MUL_LO + st[i, 1] * _MUL_HI
+    lo2 = lo + st[i, 3]
+    st[i, 0] = hi + st[i, 2] + (_U1 if lo2 < lo else np.uint64(0))
+    st[i, 1] = lo2
+
+
+@numba.njit(nogil=True, boundscheck=False, error_model="numpy")
+def pcg64_next64(st, i):
+    """The next 64-bit output of PCG64 stream ``i`` (``random_raw``): a step, then XSL-RR of the state."""
+    _pcg_step(st, i)
+    hi, lo = st[i, 0], st[i, 1]
+    x, rot = hi ^ lo, hi >> _U58
+    return (x >> rot) | (x << ((np.uint64(64) - rot) & _U63))
+
+
+@numba.njit(**_OPTS)
+def pcg64_states(words):
+    """PCG64 states seeded as ``PCG64(seed_seq)`` is from ``seed_seq.generate_state(4, uint64)`` (rows of ``words``):
+    ``pcg64_set_seed``, i.e. PCG's ``srandom_r`` with state words 0-1 and sequence words 2-3."""
+    n = words.shape[0]
+    st = np.zeros((n, 4), np.uint64)
+    for i in range(n):
+        st[i, 2] = (words[i, 2] << _U1) | (words[i, 3] >> _U63)
+        st[i, 3] = (words[i, 3] << _U1) | _U1
+        _pcg_step(st, i)
+        lo = st[i, 1] + words[i, 1]
+        st[i, 0] += words[i, 0] + (_U1 if lo < st[i, 1] else np.uint64(0))
+        st[i, 1] = lo
+        _pcg_step(st, i)
+    return st
+
+
+@numba.njit(**_OPTS)
+def pcg64_raw(st, i, n):
+    """``random_raw(n)`` of stream ``i`` (for the check against NumPy)."""
+    out = np.empty(n, np.uint64)
+    for j in range(n):
+        out[j] = pcg64_next64(st, i)
+    return out
+
+
+@numba.njit(nogil=True, boundscheck=False, error_model="numpy")
+def _lemire(st, half, has_half, j, k):
+    """``integers(0, k)`` of PCG64 stream ``j`` for ``1 < k < 2**32``: Lemire's multiply-shift on 32-bit outputs
+    (the low half of a 64-bit output, its high half kept for the next), as ``Generator.integers``."""
+    kk = np.uint64(k)
+    threshold = (np.uint64(4294967296) - kk) % kk
+    while True:
+        if has_half[j]:
+            has_half[j] = False
+            x = half[j]
+        else:
+            r = pcg64_next64(st, j)
+            has_half[j], half[j] = True, r >> _U32
+            x = r & _M32
+        m = x * kk
+        if (m & _M32) >= threshold:
+            return np.int64(m >> _U32)
+
+
+@numba.njit(**_OPTS)
+def tie_draws(st, half, has_half, idx, k, out):
+    """``out[i] = integers(0, k[i])`` of stream ``idx[i]``, for each ``i`` in order."""
+    for i in range(idx.shape[0]):
+        out[i] = _lemire(st, half, has_half, idx[i], k[i]) if k[i] > 1 else 0
+
+
+@numba.njit(**_OPTS)
+def greedy_from_sets(code, idx, st, half, has_half, set_count, set_nth, out):
+    """The greedy action of each row from its best-action set ``code`` (6 bits): the set's only action, or
+    its ``integers(0, count)``-th one drawn from stream ``idx[i]``."""
+    for i in range(code.shape[0]):
+        c = code[i]
+        n = set_count[c]
+        out[i] = set_nth[c, _lemire(st, half, has_half, idx[i], n) if n > 1 else 0]

@@ -94,6 +94,15 @@ class TieBreaker:
         self.block = 2 * block
         self.buf = np.empty((len(rngs), self.block), dtype=np.uint64)
         self.pos = np.full(len(rngs), self.block)
+        #: fresh PCG64 streams replayed in numba (:mod:`hirlbench.sim.kernels`): their states, and the
+        #: kept high half of each stream's last 64-bit output; None: the ``random_raw`` blocks above
+        self.pcg: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        fresh = getattr(rngs, "fresh_seed_words", None)
+        words = fresh() if fresh is not None and self.exact_vectorised else None
+        if words is not None and pcg64_is_exact():
+            from hirlbench.sim.kernels import pcg64_states
+
+            self.pcg = (pcg64_states(words), np.zeros(len(words), np.uint64), np.zeros(len(words), np.bool_))
 
     def _next32(self, idx: np.ndarray) -> np.ndarray:
         pos = self.pos[idx]
@@ -109,6 +118,12 @@ class TieBreaker:
 
     def integers(self, idx: np.ndarray, k: np.ndarray) -> np.ndarray:
         """``rngs[i].integers(0, k_i)`` for each session ``i`` in ``idx``."""
+        if self.pcg is not None:
+            from hirlbench.sim.kernels import tie_draws
+
+            out = np.empty(len(idx), np.int64)
+            tie_draws(*self.pcg, np.asarray(idx, np.int64), np.asarray(k, np.int64), out)
+            return out
         if not self.exact_vectorised:
             return np.array([self.rngs[i].integers(0, n) for i, n in zip(idx.tolist(), k.tolist())], dtype=np.int64)
         k = k.astype(np.uint64)
@@ -134,6 +149,20 @@ class TieBreaker:
 
 
 _LEMIRE_EXACT: bool | None = None
+_PCG64_EXACT: bool | None = None
+
+
+def pcg64_is_exact() -> bool:
+    """Whether :mod:`hirlbench.sim.kernels`' PCG64 (seeding and outputs) equals NumPy's here (checked once)."""
+    global _PCG64_EXACT
+    if _PCG64_EXACT is None:
+        from hirlbench.sim.kernels import pcg64_raw, pcg64_states
+
+        words = np.random.default_rng(20240611).integers(0, 2**64, (3, 4), dtype=np.uint64, endpoint=False)
+        st = pcg64_states(words)
+        _PCG64_EXACT = all(np.array_equal(pcg64_raw(st, i, 100), np.random.PCG64(PrecomputedSeed(w, 0, (), 4)).random_raw(100))
+                           for i, w in enumerate(words))
+    return _PCG64_EXACT
 
 
 def lemire_is_exact() -> bool:
@@ -177,6 +206,12 @@ class GreedyCache:
         if new.size:
             code[new] = self.best_of(idx[new], s[new]) @ _BITS
             self.sets[idx[new], s[new]] = code[new]
+        if self.ties.pcg is not None:
+            from hirlbench.sim.kernels import greedy_from_sets
+
+            actions = np.empty(len(code), np.int64)
+            greedy_from_sets(code, np.asarray(idx, np.int64), *self.ties.pcg, _SET_COUNT, _SET_NTH, actions)
+            return actions
         count = _SET_COUNT[code]
         actions = _SET_NTH[code, 0]
         tied = np.flatnonzero(count > 1)
@@ -283,9 +318,25 @@ def batch_generators(parents: Sequence[tuple[int, tuple, int]], children: Sequen
     """``default_rng(SeedSequence(e, spawn_key=key + (c,), pool_size=p))`` for each child c of each parent ``(e, key, p)``.
 
     One list per child, in parent order. The hashing for all of them in array operations
-    (:func:`seed_states`); a parent whose entropy or key is not made of non-negative ints, or
+    (:func:`batch_seed_words`); a parent whose entropy or key is not made of non-negative ints, or
     whose pool is not 4 words, is seeded by NumPy itself.
     """
+    return [[seeded_generator(entropy, tuple(key) + (c,), pool, w) for (entropy, key, pool), w in zip(parents, words)]
+            for c, words in zip(children, batch_seed_words(parents, children))]
+
+
+def seeded_generator(entropy: Any, spawn_key: tuple, pool: int, words: np.ndarray | None) -> np.random.Generator:
+    """``default_rng(SeedSequence(entropy, spawn_key=spawn_key, pool_size=pool))``, from its seed words where
+    they were hashed in a batch (:func:`batch_seed_words`; None: NumPy hashes them)."""
+    if words is None:
+        return np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=spawn_key, pool_size=pool))
+    return np.random.Generator(np.random.PCG64(PrecomputedSeed(words, entropy, spawn_key, pool)))
+
+
+def batch_seed_words(parents: Sequence[tuple[int, tuple, int]], children: Sequence[int]) -> list[list[np.ndarray | None]]:
+    """``SeedSequence(e, spawn_key=key + (c,), pool_size=p).generate_state(4, np.uint64)`` for each child c of
+    each parent ``(e, key, p)`` (what ``PCG64`` is seeded from), one list per child; None for a parent
+    whose entropy or key is not made of non-negative ints, or whose pool is not 4 words."""
     out: list[list[Any]] = [[None] * len(parents) for _ in children]
     groups: dict[int, list[int]] = {}
     base: list[list[int]] = []
@@ -295,14 +346,11 @@ def batch_generators(parents: Sequence[tuple[int, tuple, int]], children: Sequen
             groups.setdefault(len(words), []).append(k)
             base.append(words)
         else:
-            for j, c in enumerate(children):
-                out[j][k] = np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=tuple(key) + (c,), pool_size=pool))
             base.append([])
     for ks in groups.values():
         words = np.array([base[k] + [0] for k in ks], dtype=np.uint32)
         for j, c in enumerate(children):
             words[:, -1] = c
             for k, st in zip(ks, seed_states(words)):
-                entropy, key, pool = parents[k]
-                out[j][k] = np.random.Generator(np.random.PCG64(PrecomputedSeed(st, entropy, tuple(key) + (c,), pool)))
+                out[j][k] = st
     return out

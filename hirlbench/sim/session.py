@@ -115,13 +115,25 @@ class _SessionStreams(Mapping):
         ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
         self._entropy, self._key, self._pool, self._base = ss.entropy, tuple(ss.spawn_key), ss.pool_size, ss.n_children_spawned
         self._rngs: dict[str, np.random.Generator] = {}
+        self._words: dict[str, np.ndarray] = {}  #: PCG64 seed words of streams hashed in a batch, generator not made yet
 
     def rng(self, name: str) -> np.random.Generator:
         """``default_rng(self[name])`` (made in a batch by :func:`_seed_batch` where it was)."""
         rng = self._rngs.get(name)
         if rng is None:
-            rng = self._rngs[name] = np.random.default_rng(self[name])
+            words = self._words.pop(name, None)
+            if words is None:
+                rng = np.random.default_rng(self[name])
+            else:
+                from hirlbench.sim.rng import seeded_generator
+
+                rng = seeded_generator(self._entropy, self._key + (self._base + _STREAMS.index(name),), self._pool, words)
+            self._rngs[name] = rng
         return rng
+
+    def fresh_words(self, name: str) -> np.ndarray | None:
+        """Stream ``name``'s PCG64 seed words (``self[name].generate_state(4, uint64)``) while its generator is not made, else None."""
+        return self._words.get(name) if name not in self._rngs else None
 
     def __getitem__(self, name: str) -> np.random.SeedSequence:
         k = _STREAMS.index(name)
@@ -134,19 +146,26 @@ class _SessionStreams(Mapping):
         return len(_STREAMS)
 
 
-def _seed_batch(streams: list[_SessionStreams], names: Sequence[str] = ("learner", "teacher", "eval")) -> None:
+def _seed_batch(streams: list[_SessionStreams], names: Sequence[str] = ("learner", "teacher"),
+                words_of: Sequence[str] = ("eval",)) -> None:
     """The generators of streams ``names`` of every session, seeded in one array computation
-    (:func:`hirlbench.sim.rng.batch_generators`: NumPy's SeedSequence hash, the same states)."""
-    from hirlbench.sim.rng import batch_generators
+    (:func:`hirlbench.sim.rng.batch_generators`: NumPy's SeedSequence hash, the same states), and
+    the seed words of streams ``words_of`` (:func:`~hirlbench.sim.rng.batch_seed_words`), their
+    generators made when first asked for (the evaluation's tie-breaks replay fresh streams from
+    the words, see :class:`~hirlbench.sim.rng.TieBreaker`)."""
+    from hirlbench.sim.rng import batch_seed_words, seeded_generator
 
     parents = [(st._entropy, st._key, st._pool) for st in streams]
     base = {st._base for st in streams}
     if base != {0}:  # a seed that had spawned children already: NumPy's own path
         return
-    made = batch_generators(parents, [_STREAMS.index(name) for name in names])
-    for name, gens in zip(names, made):
-        for st, g in zip(streams, gens):
-            st._rngs[name] = g
+    children = [_STREAMS.index(name) for name in (*names, *words_of)]
+    for name, c, words in zip((*names, *words_of), children, batch_seed_words(parents, children)):
+        for st, w in zip(streams, words):
+            if name in names:
+                st._rngs[name] = seeded_generator(st._entropy, st._key + (c,), st._pool, w)
+            elif w is not None:
+                st._words[name] = w
 
 
 class _LazyRng:
@@ -172,6 +191,12 @@ class _LazyRngs(Sequence):
 
     def __len__(self) -> int:
         return len(self._made)
+
+    def fresh_seed_words(self) -> np.ndarray | None:
+        """(n, 4) PCG64 seed words of every session's stream while none of the generators is made (no draw
+        taken yet), else None: who replays the streams from them owns the streams from then on."""
+        words = [None if made is not None else st.fresh_words(self._name) for st, made in zip(self._streams, self._made)]
+        return np.stack(words) if words and all(w is not None for w in words) else None
 
     def __getitem__(self, i):
         if isinstance(i, slice):
