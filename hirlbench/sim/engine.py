@@ -64,6 +64,7 @@ class Engine:
     decide_batch: Any = None  #: set by run_engine: the teachers' common ``decide_batch``, if any
     feedback_window: int = 0  #: set by run_engine: the teachers' largest ``feedback_window`` (PastFeedback)
     teacher_state: dict | None = None  #: per-run state of batched teachers (:meth:`StepBatch.run_state`)
+    teacher_array: Any = None  #: set by run_engine: ``teachers`` as an object array (a step's subset in one index)
 
 
 class _Book:
@@ -281,7 +282,9 @@ class _LazyStepContext(StepContext):
 def _decisions(eng: Engine, batch: StepBatch) -> Any:
     """A :class:`BatchAnswers`, or an iterator of (position, decision) for every deciding session:
     one ``decide_batch`` call, else ``decide`` per session."""
-    group = [eng.teachers[i] for i in batch.col("sessions")]
+    sessions = batch.sessions
+    # one C loop: the whole run (the common case while every session runs) or the object array's rows
+    group = list(eng.teachers) if len(sessions) == len(eng.teachers) else eng.teacher_array[sessions].tolist()
     if eng.decide_batch is not None:
         answers = eng.decide_batch(group, batch)
         if isinstance(answers, BatchAnswers):
@@ -305,6 +308,9 @@ def run_engine(eng: Engine) -> list[dict[str, Any]]:
     """Run the sessions to their end; one result dict per session (outcome, trace, sources, rows)."""
     n = eng.env.n
     eng.decide_batch = batched_decide(eng.teachers)
+    eng.teacher_array = np.empty(len(eng.teachers), dtype=object)
+    for i, t in enumerate(eng.teachers):  # one by one: a teacher that is a sequence stays one object
+        eng.teacher_array[i] = t
     eng.feedback_window = max((int(getattr(t, "feedback_window", 0) or 0) for t in eng.teachers), default=0)
     book = _Book(n, eng.max_steps)
     if eng.feedback_window > 0:
