@@ -254,3 +254,22 @@ def test_tie_breaks_replayed_in_numba_are_numpys_integers():
     used = lazy()
     used[3].random()  # a stream drawn from: no replay from the seed words
     assert used.fresh_seed_words() is None and TieBreaker(used).pcg is None
+
+
+def test_the_greedy_evaluations_best_sets_are_numpys():
+    """BatchAdvise's best-action rows in one kernel call vs the NumPy rule on its policy (ties within GREEDY_TIE)."""
+    from hirlbench.sim.learner import GREEDY_TIE
+    from hirlbench_learners.advise import BatchAdvise, BatchTabular
+
+    rng = np.random.default_rng(3)
+    m, n_states = 300, 5
+    b = BatchAdvise(m, {str(k): k for k in range(n_states)}, [np.random.default_rng(k) for k in range(m)])
+    b.q[:] = np.round(rng.normal(-5, 2, b.q.shape), 1)  # ties, and near-ties at every scale
+    b.q[:, :, 1] = b.q[:, :, 0] + rng.choice([0.0, 1e-12, 1e-9, 1e-6], (m, n_states))
+    b.delta[:] = rng.integers(-2, 3, b.delta.shape)
+    idx, s = np.arange(m), rng.integers(0, n_states, m)
+    p = b.policy(idx, s)
+    want = p >= p.max(axis=1, keepdims=True) - GREEDY_TIE
+    assert (want.sum(axis=1) > 1).any()  # some rows tie
+    np.testing.assert_array_equal(b._best(idx, s), want)
+    np.testing.assert_array_equal(BatchTabular._best(b, idx, s), want)

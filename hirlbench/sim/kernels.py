@@ -48,25 +48,15 @@ def shaped_draws(boltz, d2, rows, table, offset, u, actions, cdf_out):
     ``u`` with), or (0, k) for none.
     """
     m, k = boltz.shape
-    for i in range(m):
-        r = rows[i]
-        for a in range(k):
-            if abs(d2[r, a]) > offset:
-                return i
+    bad = _beyond(d2, rows, offset)
+    if bad >= 0:
+        return bad
     p = np.empty(k)
     cdf = np.empty(k)
     for i in range(m):
-        r = rows[i]
-        s = boltz[i, 0]
-        for a in range(1, k):
-            s += boltz[i, a]
+        _shaped_row(boltz, d2, rows, table, offset, i, p)
         for a in range(k):
-            p[a] = (boltz[i, a] / s) * table[d2[r, a] + offset]
-        t = p[0]
-        for a in range(1, k):
-            t += p[a]
-        for a in range(k):
-            cdf[a] = p[a] / t if a == 0 else cdf[a - 1] + p[a] / t
+            cdf[a] = p[a] if a == 0 else cdf[a - 1] + p[a]
         n = 0
         keep = cdf_out.shape[0] > 0
         for a in range(k):
@@ -76,6 +66,52 @@ def shaped_draws(boltz, d2, rows, table, offset, u, actions, cdf_out):
                 cdf_out[i, a] = c
         actions[i] = min(n, k - 1)
     return -1
+
+
+@numba.njit(**_OPTS)
+def shaped_best(boltz, d2, rows, table, offset, tie, best):
+    """``best[i] = p >= p.max() - tie`` of each row's shaped policy ``p`` (see :func:`shaped_draws`); -1 or a bad row."""
+    m, k = boltz.shape
+    bad = _beyond(d2, rows, offset)
+    if bad >= 0:
+        return bad
+    p = np.empty(k)
+    for i in range(m):
+        _shaped_row(boltz, d2, rows, table, offset, i, p)
+        top = p[0]
+        for a in range(1, k):
+            if p[a] > top:
+                top = p[a]
+        for a in range(k):
+            best[i, a] = p[a] >= top - tie
+    return -1
+
+
+@numba.njit(nogil=True, boundscheck=False, error_model="numpy")
+def _beyond(d2, rows, offset):
+    """The first row with a feedback delta beyond the P_F table, or -1."""
+    for i in range(rows.shape[0]):
+        for a in range(d2.shape[1]):
+            if abs(d2[rows[i], a]) > offset:
+                return i
+    return -1
+
+
+@numba.njit(nogil=True, boundscheck=False, error_model="numpy")
+def _shaped_row(boltz, d2, rows, table, offset, i, p):
+    """Row ``i``'s shaped policy into ``p``: ``boltz / boltz.sum()`` times P_F, normalised (NumPy's row sums, left to right)."""
+    k = boltz.shape[1]
+    r = rows[i]
+    s = boltz[i, 0]
+    for a in range(1, k):
+        s += boltz[i, a]
+    for a in range(k):
+        p[a] = (boltz[i, a] / s) * table[d2[r, a] + offset]
+    t = p[0]
+    for a in range(1, k):
+        t += p[a]
+    for a in range(k):
+        p[a] = p[a] / t
 
 
 @numba.njit(**_OPTS)

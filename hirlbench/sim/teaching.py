@@ -235,10 +235,10 @@ def batched_decide(teachers: Sequence[Any]) -> Any:
 def check_answers(ans: BatchAnswers, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The positions answering feedback and demonstrations, after :func:`validate_decision`'s checks in array form."""
     kind = np.asarray(ans.kind)
-    if kind.shape != (m,) or not np.isin(kind, (0, DEMONSTRATION, FEEDBACK)).all():
+    if kind.shape != (m,) or not ((kind == 0) | (kind == DEMONSTRATION) | (kind == FEEDBACK)).all():
         raise InvalidDecision(f"decide_batch returned BatchAnswers with kinds {kind!r}; expected {m} codes 0, 1 or 2")
     fw, dw = np.flatnonzero(kind == FEEDBACK), np.flatnonzero(kind == DEMONSTRATION)
-    if fw.size and not np.isin(np.asarray(ans.value)[fw], (1, -1)).all():
+    if fw.size and not (np.abs(np.asarray(ans.value)[fw]) == 1).all():
         raise InvalidDecision("decide_batch returned feedback values other than +1/-1")
     if dw.size:
         moves, lengths = np.asarray(ans.demo_moves), np.asarray(ans.demo_lengths)

@@ -17,7 +17,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from hirlbench.sim.kernels import boltzmann_exponents, q_update, shaped_draws
+from hirlbench.sim.kernels import boltzmann_exponents, q_update, shaped_best, shaped_draws
 from hirlbench.sim.rng import BlockUniforms, GreedyCache, TieBreaker, inverse_cdf
 from hirlbench.sim.learner import GREEDY_TIE, N_ACTIONS
 
@@ -274,6 +274,14 @@ class BatchAdvise(BatchTabular):
         if shaped_draws(self._boltzmann(rows), self._d2, rows, self._advise, self._offset, u, actions, _NO_CDF) >= 0:
             return inverse_cdf(self.policy(idx, s), u)  # a delta beyond the table: the formula in NumPy
         return actions
+
+    def _best(self, idx: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """The greedy evaluation's best-action rows (``p >= p.max() - GREEDY_TIE``), in one kernel call."""
+        rows = np.asarray(idx * self.n_states + s, np.int64)
+        best = np.empty((len(rows), N_ACTIONS), np.bool_)
+        if shaped_best(self._boltzmann(rows), self._d2, rows, self._advise, self._offset, GREEDY_TIE, best) >= 0:
+            return super()._best(idx, s)  # a delta beyond the table: the formula in NumPy
+        return best
 
     def policy(self, idx: np.ndarray, s: np.ndarray) -> np.ndarray:
         """(m, 6) shaped policies ``pi(.|s)`` of sessions ``idx`` in states ``s`` (see ``shaped_policy``)."""
