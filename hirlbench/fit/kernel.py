@@ -8,7 +8,9 @@ leaves' ``tree_.value`` rows (class fractions) sit in a float64 array beside it.
 right at itself below every key, so a walk step is branch-free and 8 walks advance in
 lock-step until all 8 stand on leaves: 8 rows through one tree in a batch (every row through a
 tree before the next tree, which stays in cache), 8 trees for a single row. Memory latency of
-the unpruned trees (about a million nodes per 100-tree forest) is what limits the walk.
+the unpruned trees (about a million nodes per 100-tree forest) is what limits the walk. A batch
+walks each distinct row once (:func:`_distinct`, a hash of the rows' keys): in a lock-step step
+many sessions stand in the same situation.
 Labels need fewer trees than probabilities: :meth:`ForestKernel.decide` stops a row's walk once
 its argmax is certain (the leading class ahead by more than the remaining trees can add), and
 :func:`layered_decide` answers a layered model's labels in one call: stage 1 stops early for a

@@ -28,13 +28,20 @@ def boltzmann_exponents(q2, rows, tau):
     z = np.empty((m, k))
     for i in range(m):
         r = rows[i]
-        top = q2[r, 0]
-        for a in range(1, k):
-            if q2[r, a] > top:
-                top = q2[r, a]
+        top = _row_max(q2, r)
         for a in range(k):
             z[i, a] = (q2[r, a] - top) / tau
     return z
+
+
+@numba.njit(nogil=True, boundscheck=False, error_model="numpy")
+def _row_max(q2, r):
+    """``q2[r].max()``."""
+    top = q2[r, 0]
+    for a in range(1, q2.shape[1]):
+        if q2[r, a] > top:
+            top = q2[r, a]
+    return top
 
 
 @numba.njit(**_OPTS)
@@ -118,15 +125,10 @@ def _shaped_row(boltz, d2, rows, table, offset, i, p):
 def q_update(q2, rows, a, r, rows2, done, alpha, gamma):
     """One Q-learning update per row: ``q2[rows, a] += alpha * (target - q2[rows, a])``, ``target`` being
     ``r`` when ``done``, else ``r + gamma * q2[rows2].max(axis=1)`` (read before any row is written)."""
-    m, k = rows.shape[0], q2.shape[1]
+    m = rows.shape[0]
     target = np.empty(m)
     for i in range(m):
-        r2 = rows2[i]
-        top = q2[r2, 0]
-        for b in range(1, k):
-            if q2[r2, b] > top:
-                top = q2[r2, b]
-        target[i] = r[i] if done[i] else r[i] + gamma * top
+        target[i] = r[i] if done[i] else r[i] + gamma * _row_max(q2, rows2[i])
     for i in range(m):
         qa = q2[rows[i], a[i]]
         q2[rows[i], a[i]] = qa + alpha * (target[i] - qa)
