@@ -177,3 +177,99 @@ def test_generators_seeded_in_a_batch_are_numpys_own():
             assert gens[k].bit_generator.state == want.bit_generator.state
             assert gens[k].integers(2**62, size=3).tolist() == want.integers(2**62, size=3).tolist()
     assert made[0][0].bit_generator.seed_seq.spawn(1)[0].entropy == 0  # the real SeedSequence behind it
+
+
+@pytest.mark.parametrize("m", [1, 3, 400])
+def test_the_advise_kernels_give_numpys_numbers_bit_for_bit(m):
+    """The shaped draw and the Q-learning update in numba vs the NumPy formulas they replace, on
+    tables of every kind of entry (ties, large and tiny Q gaps, deltas up to the table's edge)."""
+    from hirlbench.sim.kernels import shaped_draws
+    from hirlbench.sim.rng import inverse_cdf
+    from hirlbench_learners.advise import BatchAdvise
+
+    rng = np.random.default_rng(m)
+    n_states = 7
+    b = BatchAdvise(m, {str(k): k for k in range(n_states)}, [np.random.default_rng(k) for k in range(m)], tau=0.2)
+    q = rng.normal(-5, 3, b.q.shape) * 10.0 ** rng.integers(-3, 2, b.q.shape)
+    b.q[:] = np.where(rng.random(b.q.shape) < 0.5, np.round(q), q)  # ties too
+    b.delta[:] = np.clip(rng.integers(-3, 4, b.delta.shape) * rng.choice([1, 1, 1, 50, 400], b.delta.shape),
+                         -b.ADVISE_TABLE, b.ADVISE_TABLE)
+    idx = np.arange(m)
+    for step in range(30):
+        s = rng.integers(0, n_states, m)
+        b._uniforms = BlockUniforms([np.random.default_rng(k + 100 * step) for k in range(m)])
+        ref = BlockUniforms([np.random.default_rng(k + 100 * step) for k in range(m)])
+        p = b.policy(idx, s)
+        np.testing.assert_array_equal(b.act(idx, s), inverse_cdf(p, ref.draw(idx)))
+        cdf, rows = np.empty((m, 6)), idx * n_states + s
+        want = np.cumsum(p, axis=1)
+        want /= want[:, -1:]
+        assert shaped_draws(b._boltzmann(rows), b._d2, rows, b._advise, b._offset, np.zeros(m), np.empty(m, np.int64), cdf) < 0
+        assert cdf.tobytes() == want.tobytes()  # what the draw compares the uniform with, bit for bit
+        a, r, s2 = rng.integers(0, 6, m), rng.normal(-1, 2, m), rng.integers(0, n_states, m)
+        done = rng.random(m) < 0.2
+        q = b.q.copy().reshape(m * n_states, 6)  # the NumPy update, on a copy
+        rows = idx * n_states + s
+        target = np.where(done, r, r + b.params.gamma * q[idx * n_states + s2].max(axis=1))
+        q[rows, a] = q[rows, a] + b.params.alpha * (target - q[rows, a])
+        b.observe(idx, s, a, r, s2, done)
+        assert b.q.reshape(m * n_states, 6).tobytes() == q.tobytes()
+    b.delta[0, 0] = b.ADVISE_TABLE + 1  # beyond the table: the NumPy formula
+    s = np.zeros(m, np.int64)
+    b._uniforms, ref = (BlockUniforms([np.random.default_rng(k) for k in range(m)]) for _ in range(2))
+    with np.errstate(over="ignore"):
+        np.testing.assert_array_equal(b.act(idx, s), inverse_cdf(b.policy(idx, s), ref.draw(idx)))
+
+
+def test_tie_breaks_replayed_in_numba_are_numpys_integers():
+    """The evaluation's tie-breaks from fresh streams' seed words (numba PCG64 + Lemire) vs ``Generator.integers``
+    one call at a time: small k, k whose draws are often rejected, the kept half of a 64-bit output."""
+    from hirlbench.sim.rng import GreedyCache, TieBreaker
+    from hirlbench.sim.session import _LazyRngs, _SessionStreams, _seed_batch, session_seeds
+
+    seeds = [np.random.SeedSequence(5, spawn_key=(2**32 - 5, i)) for i in range(6)] + [np.random.SeedSequence(2**70)]
+
+    def lazy():
+        streams = [_SessionStreams(s) for s in seeds]
+        _seed_batch(streams)
+        return _LazyRngs(streams, "eval")
+
+    rngs = lazy()
+    ties = TieBreaker(rngs)
+    assert ties.pcg is not None and rngs._made == [None] * len(seeds)  # replayed without making a generator
+    ref = [np.random.default_rng(session_seeds(s)["eval"]) for s in seeds]
+    rng = np.random.default_rng(0)
+    for step in range(300):
+        idx = np.flatnonzero(rng.random(len(seeds)) < 0.6)
+        k = rng.choice([2, 3, 5, 6, 2**31 + 1, 2**32 - 1], len(idx))
+        assert ties.integers(idx, k).tolist() == [ref[i].integers(0, n) for i, n in zip(idx.tolist(), k.tolist())]
+    # the greedy cache's fused draw, against the same cache on generators (the random_raw blocks)
+    best = lambda idx, s: (np.arange(6) * (s[:, None] + 1)) % 3 == 0  # noqa: E731 - sets of 1 to 3 actions
+    fast, slow = (GreedyCache(len(seeds), 4, TieBreaker(r), best) for r in (lazy(), [np.random.default_rng(session_seeds(s)["eval"]) for s in seeds]))
+    assert fast.ties.pcg is not None and slow.ties.pcg is None
+    for step in range(200):
+        idx = np.flatnonzero(rng.random(len(seeds)) < 0.7)
+        s = rng.integers(0, 4, len(idx))
+        assert fast.greedy(idx, s).tolist() == slow.greedy(idx, s).tolist()
+    used = lazy()
+    used[3].random()  # a stream drawn from: no replay from the seed words
+    assert used.fresh_seed_words() is None and TieBreaker(used).pcg is None
+
+
+def test_the_greedy_evaluations_best_sets_are_numpys():
+    """BatchAdvise's best-action rows in one kernel call vs the NumPy rule on its policy (ties within GREEDY_TIE)."""
+    from hirlbench.sim.learner import GREEDY_TIE
+    from hirlbench_learners.advise import BatchAdvise, BatchTabular
+
+    rng = np.random.default_rng(3)
+    m, n_states = 300, 5
+    b = BatchAdvise(m, {str(k): k for k in range(n_states)}, [np.random.default_rng(k) for k in range(m)])
+    b.q[:] = np.round(rng.normal(-5, 2, b.q.shape), 1)  # ties, and near-ties at every scale
+    b.q[:, :, 1] = b.q[:, :, 0] + rng.choice([0.0, 1e-12, 1e-9, 1e-6], (m, n_states))
+    b.delta[:] = rng.integers(-2, 3, b.delta.shape)
+    idx, s = np.arange(m), rng.integers(0, n_states, m)
+    p = b.policy(idx, s)
+    want = p >= p.max(axis=1, keepdims=True) - GREEDY_TIE
+    assert (want.sum(axis=1) > 1).any()  # some rows tie
+    np.testing.assert_array_equal(b._best(idx, s), want)
+    np.testing.assert_array_equal(BatchTabular._best(b, idx, s), want)
