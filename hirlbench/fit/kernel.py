@@ -438,8 +438,8 @@ def _layered_rule(X, nodes1, shift1, mask1, roots1, val1, nodes2, shift2, mask2,
     p1 = np.empty((n, val1.shape[1]))
     p2 = np.empty((n, val2.shape[1]))
     unused = np.empty(n, np.bool_)
-    _walk(xs, n, nodes1, shift1, mask1, roots1, val1, p1, unused, FULL)
-    _walk(xs, n, nodes2, shift2, mask2, roots2, val2, p2, unused, FULL)
+    _walk_distinct(xs, n, nodes1, shift1, mask1, roots1, val1, p1, unused, FULL)
+    _walk_distinct(xs, n, nodes2, shift2, mask2, roots2, val2, p2, unused, FULL)
     P = np.empty((n, 3))
     for r in range(n):
         q1, q2 = p1[r, 1], p2[r, 1]
