@@ -45,3 +45,17 @@ def test_the_parallel_figure_runs_a_session_on_the_runs_env_cache():
     from hirlbench.tools.bench import _bench_chunk, _task
 
     assert _bench_chunk(_task(), "none", [0]) > 0
+
+
+def test_a_figure_in_rounds_is_the_median_with_its_range():
+    from hirlbench.tools.bench import in_rounds
+
+    calls = []
+
+    def measure(i):
+        calls.append(i)
+        return {"ratio": [3.0, 1.0, 2.0][i], "detail": i}
+
+    first, median, span = in_rounds(measure, lambda r: r["ratio"], 3)
+    assert calls == [0, 1, 2] and median == 2.0 and span == [1.0, 3.0]
+    assert first["detail"] == 0 and first["rounds"] == [3.0, 1.0, 2.0]

@@ -694,7 +694,12 @@ def test_a_billion_sessions_start_at_once_in_constant_memory_and_an_interrupt_ke
         assert peak < 1_000_000, peak  # kB
     finally:
         proc.send_signal(signal.SIGINT)
-        _out, err = proc.communicate(timeout=60)
+        try:
+            _out, err = proc.communicate(timeout=60)
+        except subprocess.TimeoutExpired:  # SIGINT ignored (e.g. started by a shell in the background): end it
+            proc.kill()
+            proc.communicate()
+            raise
     assert proc.returncode == 130, err[-2000:]
     assert "Traceback" not in err
     records = [json.loads(line) for part in (out / ".hirlbench-staging" / "parts").glob("*.jsonl")

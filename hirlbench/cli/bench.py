@@ -58,16 +58,23 @@ def bench(
                       f"{v['sklearn_us']:.0f} us -> {v['compiled_us']:.1f} us ({'/'.join(v['backends'])}); "
                       f"{v['rounds']} rounds {low:.0f}-{high:.0f}x")
     table.add_row("(b) decision_speedup", f"{result['decision_speedup']:.0f}x", ">= 500x", "", lim["decision_speedup"])
+    def rounds(key: str, fmt: str) -> str:
+        low, high = result.get(f"{key}_range", (result[key], result[key]))
+        return f"; {result.get('rounds', 1)} rounds {low:{fmt}}-{high:{fmt}}"
+
     for key, k in (("kinematic_speedup", a["kinematic"]), ("kinematic_speedup_scripted", a["kinematic_scripted"])):
         table.add_row(f"(c) kinematic vs pybullet sessions/s ({k['teacher']}, {k['task']})",
                       f"{result[key]:.0f}x", ">= 60x" if key == "kinematic_speedup" else ">= 300x",
-                      f"{k['vectorised']['sessions_per_s']:.0f} vs {k['pybullet']['sessions_per_s']:.1f}", lim[key])
+                      f"{k['vectorised']['sessions_per_s']:.0f} vs {k['pybullet']['sessions_per_s']:.1f} (first round)"
+                      + rounds(key, ".0f"), lim[key])
     p = a["parallel"]
     table.add_row(f"(d) {p['workers']} workers vs 1 (pybullet)", f"{result['parallel_speedup']:.2f}x", ">= 1.8x",
-                  f"{p['one_worker_s']:.1f} s -> {p['n_workers_s']:.1f} s for {p['sessions']} sessions", lim["parallel_speedup"])
+                  f"{p['one_worker_s']:.1f} s -> {p['n_workers_s']:.1f} s for {p['sessions']} sessions (first round)"
+                  + rounds("parallel_speedup", ".2f"), lim["parallel_speedup"])
     h = a["sessions_per_hour"]
     table.add_row(f"(e) sessions/hour ({h['teacher']}, {h['task']}, kinematic, {h['workers']} workers)",
-                  f"{result['sessions_per_hour']:,.0f}", ">= 4,000,000", f"{h['sessions']} sessions in {h['seconds']:.1f} s",
+                  f"{result['sessions_per_hour']:,.0f}", ">= 4,000,000",
+                  f"{h['sessions']} sessions in {h['seconds']:.1f} s (first round)" + rounds("sessions_per_hour", ",.0f"),
                   lim["sessions_per_hour"])
     f = a["kernel_first_call"]
     table.add_row("forest kernel first call", "", "", f"compile {f['compile_s']:.1f} s, from cache {f['cached_s']:.2f} s", "")

@@ -301,9 +301,26 @@ def host_info() -> dict[str, Any]:
             "python": platform.python_version(), "platform": platform.platform()}
 
 
+#: rounds of each figure of :func:`run_bench` (``quick``: 1); a ratio's numerator and denominator are
+#: measured back to back within a round, the figure is the rounds' median and ``<figure>_range``
+#: their range, so a host's drift between minutes shows instead of moving the figure unseen
+BENCH_ROUNDS = 3
+
+
+def in_rounds(measure: Callable[[int], dict[str, Any]], value: Callable[[dict[str, Any]], float],
+              rounds: int) -> tuple[dict[str, Any], float, list[float]]:
+    """``measure(i)`` for ``i`` in ``range(rounds)``: (round 0's result with every round's value under
+    ``"rounds"``, the values' median, their [min, max])."""
+    results = [measure(i) for i in range(rounds)]
+    values = [float(value(r)) for r in results]
+    first = {**results[0], "rounds": values}
+    return first, float(np.median(values)), [min(values), max(values)]
+
+
 def run_bench(quick: bool = False) -> dict[str, Any]:
-    """All four measurements; ``quick`` uses fewer repetitions."""
+    """All four measurements; ``quick`` uses fewer repetitions (one round of each figure)."""
     host = host_info()
+    rounds = 1 if quick else BENCH_ROUNDS
     raw = raw_panda_steps_per_second(1000 if quick else 3000)
     loop = loop_moves_per_second(sessions=2 if quick else 4)
     latency = decision_latency(("layered_rf", "logistic") if quick else DEFAULT_DECISION_TEACHERS)
@@ -312,10 +329,19 @@ def run_bench(quick: bool = False) -> dict[str, Any]:
 
     n_kin = 200 if quick else 1000
     detour = _task("obstacle")
-    kin = measure_throughput(detour, "layered_rf", n_kin)
-    kin_s = measure_throughput(detour, "oracle", n_kin)
-    par = parallel_speedup(workers=min(2, os.cpu_count() or 1), sessions=24 if quick else 60)
-    sph = sessions_per_hour(sessions=2000 if quick else 8000)
+
+    def throughput(teacher: str) -> Callable[[int], dict[str, Any]]:
+        # the one-session-at-a-time kinematic loop (informational, 100 sessions) in the first round only
+        return lambda i: measure_throughput(detour, teacher, n_kin, backends=(
+            ("vectorised", "kinematic", "pybullet") if i == 0 else ("vectorised", "pybullet")))
+
+    speedup = lambda r: r["speedup_vs_pybullet"]  # noqa: E731
+    kin, kin_x, kin_range = in_rounds(throughput("layered_rf"), speedup, rounds)
+    kin_s, kin_s_x, kin_s_range = in_rounds(throughput("oracle"), speedup, rounds)
+    par, par_x, par_range = in_rounds(lambda i: parallel_speedup(workers=min(2, os.cpu_count() or 1), sessions=24 if quick else 60),
+                                      lambda r: r["speedup"], rounds)
+    sph, sph_x, sph_range = in_rounds(lambda i: sessions_per_hour(sessions=2000 if quick else 8000),
+                                      lambda r: r["sessions_per_hour"], rounds)
     rf = {k: v for k, v in latency.items() if k.endswith("rf")} or latency
     worst = min(rf, key=lambda k: rf[k]["speedup"])
 
@@ -347,13 +373,14 @@ def run_bench(quick: bool = False) -> dict[str, Any]:
         "kinematic_speedup": "vectorised layered_rf loop: " + _describe(profile_shares(lambda: run_sessions_vectorised(detour, plan, seeds, batch_size=250))),
         "kinematic_speedup_scripted": "vectorised oracle loop: " + _describe(profile_shares(lambda: run_sessions_vectorised(detour, "oracle", seeds, batch_size=250))),
         "parallel_speedup": (
+            f"rounds {', '.join(f'{v:.2f}' for v in par['rounds'])}; in the first, "
             f"{par['workers']} workers over {par['sessions']} pybullet sessions: {par['one_worker_s']:.2f} s -> "
             f"{par['n_workers_s']:.2f} s; workers busy {par['busy_share']:.0%} of the wall time (the rest: dispatch, "
             f"pickling, waiting for the last chunk), and the same sessions took {par['worker_slowdown']:.2f}x as long "
             f"inside the pool as in one process (above 1: the cores were not free)"
         ),
         "sessions_per_hour": (
-            f"{sph['workers']} workers x {sph['per_worker_sessions_per_s']:.0f} sessions/s each while busy, "
+            f"first round: {sph['workers']} workers x {sph['per_worker_sessions_per_s']:.0f} sessions/s each while busy, "
             f"workers busy {sph['busy_share']:.0%} of the wall time; one process alone ran "
             f"{kin['vectorised']['sessions_per_s']:.0f} sessions/s (kinematic_speedup's measure), so the pool's cores "
             f"gave {sph['per_worker_sessions_per_s'] / kin['vectorised']['sessions_per_s']:.0%} of that each; per worker "
@@ -363,11 +390,16 @@ def run_bench(quick: bool = False) -> dict[str, Any]:
     return {
         "loop_overhead": loop / raw,
         "decision_speedup": rf[worst]["speedup"],
-        "kinematic_speedup": kin["speedup_vs_pybullet"],
-        "kinematic_speedup_scripted": kin_s["speedup_vs_pybullet"],
-        "parallel_speedup": par["speedup"],
-        "sessions_per_hour": sph["sessions_per_hour"],
+        "kinematic_speedup": kin_x,
+        "kinematic_speedup_scripted": kin_s_x,
+        "parallel_speedup": par_x,
+        "sessions_per_hour": sph_x,
         "decision_speedup_range": rf[worst]["speedup_range"],
+        "kinematic_speedup_range": kin_range,
+        "kinematic_speedup_scripted_range": kin_s_range,
+        "parallel_speedup_range": par_range,
+        "sessions_per_hour_range": sph_range,
+        "rounds": rounds,
         "decision_us": {k: v["compiled_us"] for k, v in latency.items()},
         "host": host,
         "limits": limits,
