@@ -335,6 +335,8 @@ def run_bench(quick: bool = False) -> dict[str, Any]:
         return lambda i: measure_throughput(detour, teacher, n_kin, backends=(
             ("vectorised", "kinematic", "pybullet") if i == 0 else ("vectorised", "pybullet")))
 
+    for teacher in ("layered_rf", "oracle"):  # not timed: numba compiles (or loads) the lock-step kernels here
+        measure_throughput(detour, teacher, 20, backends=("vectorised",))
     speedup = lambda r: r["speedup_vs_pybullet"]  # noqa: E731
     kin, kin_x, kin_range = in_rounds(throughput("layered_rf"), speedup, rounds)
     kin_s, kin_s_x, kin_s_range = in_rounds(throughput("oracle"), speedup, rounds)
@@ -366,7 +368,7 @@ def run_bench(quick: bool = False) -> dict[str, Any]:
         "decision_speedup": (
             f"worst forest {worst}: {w['compiled_us']:.1f} us per decision"
             + (f", of which {walk:.1f} us is the first stage's probabilities alone (one kernel call: walk + its "
-               f"Python wrapper) and {w['compiled_us'] - walk:.1f} us the rest (a layered teacher's second stage; a "
+               f"Python wrapper) and {max(w['compiled_us'] - walk, 0.0):.1f} us the rest (a layered teacher's second stage; a "
                f"tuned teacher's calibration map and rule, in the same kernel call; the predictor's Python)" if walk else "")
             + f"; backends {'/'.join(w['backends'])}"
         ),
