@@ -206,33 +206,30 @@ class CompiledModel:
         self.exact = all(s is None or s.exact for s in stages)
         #: how each stage runs: "kernel", "onnx" or "constant"
         self.backends = tuple("constant" if s is None else s.backend for s in stages)
-        # decide_labels is one kernel call: both stages binary forests (no Python between the
-        # stages), or a flat forest that saw all three classes (its argmax is the label)
-        self._fused = not self._post and (
+        # every stage a forest over every label: both stages binary forests (no Python between the
+        # stages), or a flat forest that saw all three classes
+        forests = (
             (self.kind == "layered" and self.backends == ("kernel", "kernel") and len(self.classes1) == len(self.classes2) == 2)
             or (self.kind == "flat" and self.backends == ("kernel",) and len(self.classes) == 3)
         )
-
-        #: a tuned model (calibration map and fitted rule, no people) whose stages are forests over
-        #: every label: decide_labels is one kernel call too (kernel.rule_decide)
-        self._rule_post = self._fused_rule_args()
+        #: decide_labels is one kernel call: the forests' labels (a flat forest's argmax is the label)
+        self._fused = not self._post and forests
+        #: the same for a tuned model (calibration map and fitted rule, no people): ``(kernels, post)``
+        #: for kernel.rule_decide, else None
+        self._rule_post = self._fused_rule_args() if forests else None
 
     def _fused_rule_args(self) -> tuple | None:
         from hirlbench.fit.calibration import STAGED, WEIGHTED
 
-        if self.rule is None or self.person_effects is not None:
-            return None
-        if self.kind == "flat" and not (self.backends == ("kernel",) and len(self.classes) == 3):
-            return None
-        if self.kind == "layered" and not (self.backends == ("kernel", "kernel") and len(self.classes1) == len(self.classes2) == 2):
-            return None
         cal = self.calibrator
-        if cal is not None and len(cal.present_) < 2:
+        if self.rule is None or self.person_effects is not None or (cal is not None and len(cal.present_) < 2):
             return None
         present, coef, intercept = cal.args if cal is not None else (np.zeros(0, np.int64), np.zeros((0, 0)), np.zeros(0))
         kind, values = self.rule
-        return (cal is not None, present, coef, intercept, STAGED if kind == "staged" else WEIGHTED,
-                np.ascontiguousarray(values, dtype=np.float64))
+        stages = (self.stage,) if self.kind == "flat" else (self.stage1, self.stage2)
+        return tuple(s.kernel for s in stages), (cal is not None, present, coef, intercept,
+                                                 STAGED if kind == "staged" else WEIGHTED,
+                                                 np.ascontiguousarray(values, dtype=np.float64))
 
     def __getstate__(self) -> dict[str, Any]:
         """What a worker gets: an exact model leaves its fitted reference behind (only the guard of an
@@ -335,8 +332,8 @@ class CompiledModel:
             if self._rule_post is not None:
                 from hirlbench.fit.kernel import rule_decide
 
-                stages = (self.stage,) if self.kind == "flat" else (self.stage1, self.stage2)
-                return rule_decide(tuple(s.kernel for s in stages), X, self._rule_post)
+                kernels, post = self._rule_post
+                return rule_decide(kernels, X, post)
             return self.predict_labels(self.predict_proba(X), X)
         if self.kind == "flat":
             if self._fused:  # the kernel's argmax, each row's walk stopping once it is certain

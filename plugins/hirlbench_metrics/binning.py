@@ -17,6 +17,7 @@ Where the installed scikit-learn bins differently (before 1.8: no weights in the
 
 from __future__ import annotations
 
+import functools
 import inspect
 import threading
 from contextlib import contextmanager
@@ -35,6 +36,7 @@ def _module():
     return binning
 
 
+@functools.cache  # asked once a fit; the installed scikit-learn does not change
 def supported() -> bool:
     """Whether the installed scikit-learn bins with weights through ``_weighted_percentile`` (>= 1.8)."""
     try:
@@ -49,7 +51,7 @@ def supported() -> bool:
 
 def find_thresholds(col_data: np.ndarray, max_bins: int, sample_weight: np.ndarray | None = None) -> np.ndarray:
     """The bin edges of one feature column, equal to scikit-learn's ``_find_binning_thresholds``."""
-    from sklearn.ensemble._hist_gradient_boosting.common import ALMOST_INF, X_DTYPE
+    from sklearn.ensemble._hist_gradient_boosting.common import ALMOST_INF
     from sklearn.utils.stats import _weighted_percentile
 
     original = _ORIGINAL or _module()._find_binning_thresholds  # scikit-learn's, installed or not
@@ -61,13 +63,10 @@ def find_thresholds(col_data: np.ndarray, max_bins: int, sample_weight: np.ndarr
     values, weights = values[nonzero], weights[nonzero]
     order = np.argsort(values)
     values, weights = values[order], weights[order]
-    distinct = np.unique(values).astype(X_DTYPE)
-    if len(distinct) <= max_bins:  # few values: midpoints (scikit-learn's own path, no percentiles)
+    if len(np.unique(values)) <= max_bins:  # few values: midpoints (scikit-learn's own path, no percentiles)
         return original(col_data, max_bins, sample_weight)
     ranks = np.linspace(0, 100, num=max_bins + 1)[1:-1]
-    edges = np.asarray(_weighted_percentile(values, weights, ranks, average=True))
-    if len(np.unique(edges)) != len(edges):
-        edges = np.unique(edges)
+    edges = np.unique(_weighted_percentile(values, weights, ranks, average=True))  # sorted; duplicates dropped
     return np.clip(edges, None, ALMOST_INF)
 
 
