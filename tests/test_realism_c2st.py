@@ -250,6 +250,29 @@ def test_the_fast_bin_edges_are_scikit_learns():
         assert skl._find_binning_thresholds is not binning.find_thresholds  # put back
 
 
+@pytest.mark.skipif(not __import__("hirlbench_metrics.binning").binning.supported(),
+                    reason="this scikit-learn has no averaged weighted percentile")
+def test_the_vectorised_percentiles_are_scikit_learns_bit_for_bit():
+    from sklearn.utils.stats import _weighted_percentile
+
+    from hirlbench_metrics.binning import averaged_percentiles
+
+    rng = np.random.default_rng(13)
+    ranks = np.linspace(0, 100, num=256)[1:-1]
+    for trial in range(60):
+        n = int(rng.integers(2, 3000))
+        values = [rng.normal(size=n), np.round(rng.normal(size=n) * 9) / 7,  # continuous, tied
+                  rng.integers(0, 3, n).astype(float), np.sort(rng.normal(size=n))][trial % 4]  # 3 values, sorted
+        weights = [rng.random(n) ** 3 + 1e-9, np.ones(n), np.round(rng.random(n) * 4) + 1][trial % 3]
+        want = _weighted_percentile(values, weights, ranks, average=True)
+        got = averaged_percentiles(values, weights, ranks)
+        assert got.tobytes() == want.tobytes(), trial
+    with pytest.raises(ValueError, match="without NaN or zero weights"):
+        averaged_percentiles(np.array([1.0, np.nan]), np.ones(2), ranks)
+    with pytest.raises(ValueError, match="without NaN or zero weights"):
+        averaged_percentiles(np.array([1.0, 2.0]), np.array([1.0, 0.0]), ranks)
+
+
 def test_a_classifier_fitted_with_the_fast_edges_is_scikit_learns():
     from sklearn.ensemble import HistGradientBoostingClassifier
 
