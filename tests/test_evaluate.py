@@ -129,7 +129,7 @@ def test_nll_and_brier_score_the_out_of_fold_probabilities(frame):
     from hirlbench.fit.scores import brier, decision_nll, label_shares
 
     spec = get_registry().teacher("flat_rf")
-    rec, models, _ = fit_and_score(spec, frame, "decision", 0, params=FAST)
+    rec, models, *_ = fit_and_score(spec, frame, "decision", 0, params=FAST)
     X, y = compute_features(frame), label_codes(frame)
     splits = fold_splits(frame, "decision", 0)
     test = np.concatenate([te for _, te in splits])

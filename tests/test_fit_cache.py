@@ -94,3 +94,57 @@ def test_an_entry_too_large_is_not_kept(frame, monkeypatch, tmp_path):
     monkeypatch.setattr(cache, "MAX_ENTRY_BYTES", 10)
     fit_and_score(get_registry().teacher("flat_rf"), frame, "decision", 0, params=FAST, folds=3)
     assert not list((tmp_path / "cache" / "fits").glob("*.pkl"))
+
+
+def test_folds_compiled_where_they_were_fitted_equal_folds_compiled_here(frame, monkeypatch):
+    from hirlbench.fit.compile import CompiledModel, compile_model
+
+    monkeypatch.setenv("HIRLBENCH_CACHE", "off")
+    spec = get_registry().teacher("flat_rf")
+    X = np.random.default_rng(0).random((200, 6))
+    for n_jobs in (1, 2):
+        fit = fit_and_score(spec, frame, "decision", 0, params=FAST, folds=3, n_jobs=n_jobs, compile_check=True)
+        assert len(fit.compiled) == 3 and all(isinstance(c, CompiledModel) for c in fit.compiled)
+        for model, compiled in zip(fit.models, fit.compiled):
+            here = compile_model(model)
+            assert np.array_equal(compiled.predict_proba(X), here.predict_proba(X))
+            assert np.array_equal(compiled.decide_labels(X), here.decide_labels(X))
+    assert fit_and_score(spec, frame, "decision", 0, params=FAST, folds=3).compiled is None
+
+
+def _same_values(a, b) -> bool:
+    """Equal field by field, arrays by dtype, shape and value (two pickles of equal objects may
+    differ in how they share dtype objects: a model sent back from a worker is one)."""
+    if isinstance(a, np.ndarray):
+        return isinstance(b, np.ndarray) and a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b, equal_nan=True)
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_same_values(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return type(a) is type(b) and len(a) == len(b) and all(_same_values(x, y) for x, y in zip(a, b))
+    if hasattr(a, "__dict__") and not isinstance(a, type):
+        return type(a) is type(b) and _same_values(vars(a), vars(b))
+    return a == b or (a != a and b != b)
+
+
+def test_fold_content_policies_are_kept_per_dataset_and_folds_and_loaded_equal(frame, monkeypatch, tmp_path):
+    from hirlbench.fit.deploy import content_policies, fold_content_policies
+
+    monkeypatch.setenv("HIRLBENCH_CACHE", str(tmp_path / "cache"))
+    people = sorted(frame["participant_id"].astype(str).unique())
+    folds = [people[:3], people[3:]]
+    who = frame["participant_id"].astype(str)
+    want = [content_policies(frame[~who.isin(held)]) for held in folds]
+    built = fold_content_policies(frame, folds, "digest-a")
+    assert _same_values(built, want)
+    kept = sorted((tmp_path / "cache" / "content").glob("*.pkl"))
+    assert len(kept) == 2
+    stamps = [p.stat().st_mtime_ns for p in kept]
+    loaded = fold_content_policies(frame, folds, "digest-a", n_jobs=2)
+    assert _same_values(loaded, want)
+    assert [p.stat().st_mtime_ns for p in kept] >= stamps and len(list(kept[0].parent.glob("*.pkl"))) == 2  # read, not rebuilt
+    fold_content_policies(frame, [people[:2], people[2:]], "digest-a")  # other folds: other entries
+    fold_content_policies(frame, folds, "digest-b")  # another dataset: other entries
+    assert len(list((tmp_path / "cache" / "content").glob("*.pkl"))) == 6
+    assert _same_values(fold_content_policies(frame, folds, "", n_jobs=2), want)  # no digest: built in 2 processes, not kept
+    assert not _same_values(want[0], want[1])  # the comparison can fail
+    assert len(list((tmp_path / "cache" / "content").glob("*.pkl"))) == 6

@@ -45,7 +45,7 @@ def test_cross_fitting_never_tests_a_model_on_a_participant_it_was_fitted_on(dat
     frame = data.frame
     who = frame["participant_id"].to_numpy()
     splits = fold_splits(frame, "decision", seed=0, folds=5)
-    record, models, _ = fit_and_score(REG.teacher("logistic"), data, "decision", 0, folds=5)
+    record, models, *_ = fit_and_score(REG.teacher("logistic"), data, "decision", 0, folds=5)
     assert len(models) == 5 and record["folds"] == 5
     tested = []
     for (train, test), held in zip(splits, record["fold_participants"]):
@@ -76,13 +76,13 @@ def test_deployed_models_are_fitted_on_decision_points_only(data):
     from hirlbench.plugin.registry import TeacherSpec
 
     spec = TeacherSpec(name="counting", factory=Counting, family="learned", description="counts rows")
-    record, models, _ = fit_and_score(spec, data, "decision", 0, folds=5)
+    record, models, *_ = fit_and_score(spec, data, "decision", 0, folds=5)
     frame = data.frame
     keep = decision_points(frame)
     assert keep.sum() < len(frame)
     for model, held in zip(models, record["fold_participants"]):
         assert model.n_rows_ == int((keep & ~frame["participant_id"].isin(held).to_numpy()).sum())
-    _, all_rows, _ = fit_and_score(spec, data, "grouped", 0, folds=5)
+    _, all_rows, *_ = fit_and_score(spec, data, "grouped", 0, folds=5)
     assert all_rows[0].n_rows_ > models[0].n_rows_
 
 

@@ -51,11 +51,6 @@ def cache_root() -> Path | None:
     return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "hirlbench"
 
 
-def _fits_dir() -> Path | None:
-    root = cache_root()
-    return None if root is None else root / "fits"
-
-
 @functools.lru_cache(maxsize=None)
 def _package_digest(package: str) -> str:
     """sha256 of every ``.py`` file of an imported top-level package (path and bytes), or of a plain
@@ -117,39 +112,60 @@ def fit_key(spec: Any, model: Any, resolved: Mapping[str, Any], X: np.ndarray, y
 
 def load(key: str) -> tuple[Any, float] | None:
     """``(model, fit_seconds)`` stored under ``key``, or None (not cached, caches off, unreadable)."""
-    folder = _fits_dir()
-    if folder is None:
+    entry = load_entry("fits", key, FIT_CACHE_VERSION)
+    if entry is None or "model" not in entry:
         return None
-    path = folder / f"{key}.pkl"
-    try:
-        with open(path, "rb") as fh:
-            entry = pickle.load(fh)
-    except Exception:  # not cached, or a damaged or foreign entry: refit (the same numbers) and overwrite it
-        return None
-    if not (isinstance(entry, dict) and entry.get("version") == FIT_CACHE_VERSION and "model" in entry):
-        return None
-    try:
-        os.utime(path)  # most recently used: pruned last
-    except OSError:
-        pass
     return entry["model"], float(entry.get("fit_seconds", 0.0))
 
 
 def store(key: str, model: Any, fit_seconds: float) -> None:
     """Keep ``model`` under ``key`` (atomic; silently not kept when the folder cannot be written or
     the entry is larger than :data:`MAX_ENTRY_BYTES`: the next run fits again, same numbers)."""
-    folder = _fits_dir()
-    if folder is None:
+    store_entry("fits", key, FIT_CACHE_VERSION, {"model": model, "fit_seconds": float(fit_seconds)})
+
+
+def load_entry(kind: str, key: str, version: int) -> dict | None:
+    """The entry (a dict) kept under ``kind/key`` with this ``version``, or None (not cached, caches
+    off, unreadable, another version: the caller computes it again, the same numbers)."""
+    root = cache_root()
+    if root is None:
+        return None
+    path = root / kind / f"{key}.pkl"
+    try:
+        with open(path, "rb") as fh:
+            entry = pickle.load(fh)
+    except Exception:  # not cached, or a damaged or foreign entry: computed again and overwritten
+        return None
+    if not (isinstance(entry, dict) and entry.get("version") == version):
+        return None
+    try:
+        os.utime(path)  # most recently used: pruned last
+    except OSError:
+        pass
+    return entry
+
+
+def store_entry(kind: str, key: str, version: int, entry: dict) -> None:
+    """Keep ``entry`` under ``kind/key`` (see :func:`store`: atomic, at most :data:`MAX_ENTRY_BYTES`,
+    the folder pruned to :data:`MAX_TOTAL_BYTES`; silently not kept when it cannot be)."""
+    root = cache_root()
+    if root is None:
         return
     try:
-        data = pickle.dumps({"version": FIT_CACHE_VERSION, "model": model, "fit_seconds": float(fit_seconds)},
-                            protocol=pickle.HIGHEST_PROTOCOL)
+        data = pickle.dumps({**entry, "version": version}, protocol=pickle.HIGHEST_PROTOCOL)
     except Exception:  # a plugin's model that does not pickle is simply not cached
         return
     if len(data) > MAX_ENTRY_BYTES:
         return
-    if write_entry(folder, f"{key}.pkl", data):
-        _prune(folder)
+    if write_entry(root / kind, f"{key}.pkl", data):
+        _prune(root / kind)
+
+
+def code_digest(*packages: str) -> str:
+    """A digest of the code and library versions a cached result depends on: every ``.py`` file of
+    ``hirlbench`` and of ``packages``, and the versions of numpy, scikit-learn and the others."""
+    parts = [_package_digest("hirlbench"), *(_package_digest(p) for p in packages), _library_versions()]
+    return hashlib.sha256(repr(parts).encode()).hexdigest()
 
 
 def write_entry(folder: Path, name: str, data: bytes) -> bool:

@@ -17,10 +17,11 @@ used by ``hirlbench tune``'s nested loops.
 
 from __future__ import annotations
 
+import functools
 import inspect
 import math
 import time
-from typing import Any, Mapping, NamedTuple
+from typing import Any, Mapping, NamedTuple, Sequence
 
 import numpy as np
 import pandas as pd
@@ -335,41 +336,79 @@ def evaluate_teacher(spec: TeacherSpec, dataset: Dataset | pd.DataFrame, protoco
 
 class FitResult(NamedTuple):
     """What :func:`fit_and_score` returns: the predictive record, one fitted model per fold (one
-    for ``paper``), and the (train, test) row positions each was fitted and scored on."""
+    for ``paper``), the (train, test) row positions each was fitted and scored on, and (with
+    ``compile_check``) each fold's :class:`~hirlbench.fit.compile.CompiledModel`, or the
+    :class:`~hirlbench.fit.compile.CompileError` that says why it could not be compiled."""
 
     record: dict
     models: list[Any]
     splits: list[tuple[np.ndarray, np.ndarray]]
+    compiled: list[Any] | None = None
+
+
+class FoldOutputs(NamedTuple):
+    """What a fitted fold gives besides its model: its test rows' labels and probabilities (None: the
+    model only predicts labels) and, when asked, its compiled model or the error of compiling it."""
+
+    labels: np.ndarray
+    proba: np.ndarray | None
+    compiled: Any = None
+
+
+def fold_outputs(model: Any, X_test: np.ndarray, X_check: np.ndarray | None = None) -> FoldOutputs:
+    """A fitted fold's :class:`FoldOutputs`: where its fit ran (a worker, when folds fit in parallel),
+    so scoring and compiling the folds run in parallel too. ``X_check``: compile the model and prove
+    it equal to the fitted one on these rows (:func:`~hirlbench.fit.compile.compile_model`)."""
+    labels = np.asarray(model.predict(X_test)).astype(int)
+    proba = np.asarray(model.predict_proba(X_test), dtype=float) if hasattr(model, "predict_proba") else None
+    compiled = None
+    if X_check is not None:
+        from hirlbench.fit.compile import CompileError, compile_model
+
+        try:
+            compiled = compile_model(model, X_check=X_check)
+        except CompileError as exc:  # e.g. a plugin's own classifier: the caller deploys it as fitted
+            compiled = exc
+    return FoldOutputs(labels, proba, compiled)
 
 
 def _fit_one(model: Any, X: np.ndarray, y: np.ndarray, groups: np.ndarray, spec: TeacherSpec,
-             params: Mapping[str, Any]) -> tuple[Any, float]:
-    """Fit one fold's model (with the participant of every row, :func:`fit_with_groups`); the model and
-    its fit seconds (run in a worker when folds fit in parallel)."""
+             params: Mapping[str, Any], after: Any = None) -> tuple[Any, float, Any]:
+    """Fit one fold's model (with the participant of every row, :func:`fit_with_groups`); the model,
+    its fit seconds and ``after(model)`` (run in a worker when folds fit in parallel)."""
+    from hirlbench.run.workers import keep_worker_caches
+
+    keep_worker_caches()  # a worker that fits a fold runs sessions next: loky should not replace it
     start = time.perf_counter()
     with blame_params(spec, params):
         fit_with_groups(model, X, y, groups)
-    return model, time.perf_counter() - start
+    seconds = time.perf_counter() - start
+    return model, seconds, None if after is None else after(model)
 
 
 def _fit_folds(jobs: list[tuple], spec: TeacherSpec, params: Mapping[str, Any], resolved: Mapping[str, Any],
-               n_jobs: int) -> list[tuple[Any, float]]:
-    """``(model, fit seconds)`` of every fold: from the fit cache (:mod:`hirlbench.fit.cache`) where
-    the same fit was made before, the others fitted (in ``n_jobs`` processes when > 1) and kept."""
+               n_jobs: int, after: Sequence[Any] | None = None) -> list[tuple[Any, float, Any]]:
+    """``(model, fit seconds, after[k](model))`` of every fold k: from the fit cache
+    (:mod:`hirlbench.fit.cache`) where the same fit was made before, the others fitted (in ``n_jobs``
+    processes when > 1, ``after`` run beside each fit) and kept."""
     from hirlbench.fit import cache
 
+    after = list(after) if after is not None else [None] * len(jobs)
     keys = [cache.fit_key(spec, m, resolved, Xt, yt, gt) for m, Xt, yt, gt in jobs]
     fitted: list[Any] = [cache.load(k) for k in keys]
     todo = [i for i, hit in enumerate(fitted) if hit is None]
+    for i, hit in enumerate(fitted):
+        if hit is not None:
+            fitted[i] = (*hit, None if after[i] is None else after[i](hit[0]))
     if n_jobs > 1 and len(todo) > 1:
         from joblib import Parallel, delayed
 
         made = Parallel(n_jobs=min(n_jobs, len(todo)), backend="loky")(
-            delayed(_fit_one)(*jobs[i], spec, params) for i in todo)
+            delayed(_fit_one)(*jobs[i], spec, params, after[i]) for i in todo)
     else:
-        made = [_fit_one(*jobs[i], spec, params) for i in todo]
-    for i, (model, seconds) in zip(todo, made):
-        fitted[i] = (model, seconds)
+        made = [_fit_one(*jobs[i], spec, params, after[i]) for i in todo]
+    for i, (model, seconds, extra) in zip(todo, made):
+        fitted[i] = (model, seconds, extra)
         cache.store(keys[i], model, seconds)
     return fitted
 
@@ -384,6 +423,7 @@ def fit_and_score(
     *,
     features: np.ndarray | None = None,
     n_jobs: int = 1,
+    compile_check: bool = False,
 ) -> FitResult:
     """:func:`evaluate_teacher`'s record, the fitted models and their splits (:class:`FitResult`).
 
@@ -392,7 +432,9 @@ def fit_and_score(
     ``features``: the dataset's feature matrix of the fit's feature set (the teacher's ``features``
     param, :func:`feature_set_of`) if the caller has computed it already (the one feature
     function's output); ``n_jobs`` > 1 fits the folds in that many processes (each fold's
-    model is built with its own parameters and seed, so the models are the same either way).
+    model is built with its own parameters and seed, so the models are the same either way), each
+    fold scored (and, with ``compile_check``, compiled and checked on its training rows) in the
+    process that fitted it (:func:`fold_outputs`).
     """
     data = _as_dataset(dataset)
     frame = data.frame
@@ -416,17 +458,18 @@ def fit_and_score(
         check_built(spec, model, params or {})
         built.append(model)
     jobs = [(model, X[train], y[train], groups[train]) for model, (train, _) in zip(built, splits)]
-    fitted = _fit_folds(jobs, spec, params or {}, resolved, n_jobs)
+    after = [functools.partial(fold_outputs, X_test=X[test], X_check=X[train] if compile_check else None)
+             for train, test in splits]
+    fitted = _fit_folds(jobs, spec, params or {}, resolved, n_jobs, after)
     models, tests, preds, probas, fold_f1 = [], [], [], [], []
-    fit_seconds = sum(seconds for _, seconds in fitted)
-    for (model, _), (_, test) in zip(fitted, splits):
-        y_pred = np.asarray(model.predict(X[test])).astype(int)
+    fit_seconds = sum(seconds for _, seconds, _ in fitted)
+    for (model, _, out), (_, test) in zip(fitted, splits):
         models.append(model)
         tests.append(test)
-        preds.append(y_pred)
-        if hasattr(model, "predict_proba"):  # a plugin's model may only predict labels: no nll then
-            probas.append(np.asarray(model.predict_proba(X[test]), dtype=float))
-        fold_f1.append(headline_score(y[test], y_pred))
+        preds.append(out.labels)
+        if out.proba is not None:  # a plugin's model may only predict labels: no nll then
+            probas.append(out.proba)
+        fold_f1.append(headline_score(y[test], out.labels))
     test_all = np.concatenate(tests)
     pred_all = np.concatenate(preds)
     cross = protocol != "paper"
@@ -453,7 +496,7 @@ def fit_and_score(
         "fit_seconds": round(fit_seconds, 4),
         "dataset": data.name,
         "dataset_sha256": data.sha256,
-    }, models, splits)
+    }, models, splits, [out.compiled for _, _, out in fitted] if compile_check else None)
 
 
 def _split_sizes(splits: list, test: np.ndarray, participants: pd.Series, protocol: str) -> dict:

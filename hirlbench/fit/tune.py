@@ -125,7 +125,7 @@ def realism_objective(
     inner = frame[frame["participant_id"].isin(outer_train)].reset_index(drop=True)
     inner_data = Dataset(name=dataset.name, path=dataset.path, sha256=dataset.sha256, frame=inner)
     folds = min(REALISM_FOLDS, inner["participant_id"].nunique())
-    record, models, _ = fit_and_score(spec, inner_data, "decision", _inner_seed(seed, 0), params=dict(params) or None,
+    record, models, *_ = fit_and_score(spec, inner_data, "decision", _inner_seed(seed, 0), params=dict(params) or None,
                                    folds=folds)
     who = inner["participant_id"].astype(str)
     deployed = [

@@ -36,6 +36,7 @@ from hirlbench.run.plan import (
     LearnerPlan, RunContext, TeacherPlan, fit_data, plan_learners, plan_teachers, run_context,
 )
 from hirlbench.run.staging import Staging
+from hirlbench.run.workers import keep_worker_caches
 from hirlbench.run.records import RecordStore, human_sessions, provenance
 from hirlbench.sim.guard import guarded_factory
 from hirlbench.sim.session import DEFAULT_BATCH_SIZE
@@ -102,6 +103,7 @@ def run_chunk(plan: TeacherPlan, task: str, indices: Sequence[int], ctx: RunCont
     from hirlbench.sim.session import SessionConfig
 
     watch_parent(ctx.parent_pid)
+    keep_worker_caches()
     learner = learner or plan_learners(None)[0]
     backend = ctx.backend
     reg = manager.get_registry()
@@ -354,7 +356,7 @@ def run_benchmark(config: RunConfig, progress: Progress | None = None, *, leader
     if config.resume:
         check_resume_reference(store, people.info)
     plans, predictive = plan_teachers(config, dataset, data, n_jobs=jobs, notes=notes)
-    ctx = run_context(config, dataset, data, task_versions)
+    ctx = run_context(config, dataset, data, task_versions, n_jobs=jobs)
     learners = plan_learners(config)
     if config.resume:
         check_resume_params(str(store.folder), store.iter_records(), plans, learners)

@@ -199,7 +199,7 @@ def plan_teachers(config: RunConfig, dataset: Any, data: FitData, n_jobs: int = 
     anything is written. A learned plugin whose model fails to fit gets plans marked failed (its
     sessions become error records); a model that cannot be compiled is deployed as fitted.
     """
-    from hirlbench.fit.compile import CompileError, FittedPredictor, compile_model
+    from hirlbench.fit.compile import CompileError, FittedPredictor
     from hirlbench.fit.evaluate import feature_set_of, fit_and_score, resolve_params
     from hirlbench.plugin import manager
 
@@ -218,8 +218,9 @@ def plan_teachers(config: RunConfig, dataset: Any, data: FitData, n_jobs: int = 
             continue
         try:
             X = data.matrix(feature_set_of(resolve_params(spec, params or None, seed)))
-            record, models, splits = fit_and_score(spec, dataset, data.protocol, seed, params=params or None,
-                                                   folds=config.folds, features=X, n_jobs=n_jobs)
+            record, models, _, compiled = fit_and_score(
+                spec, dataset, data.protocol, seed, params=params or None, folds=config.folds, features=X,
+                n_jobs=n_jobs, compile_check=config.compiled)  # folds compiled where they were fitted
         except HirlbenchError:
             raise
         except Exception as exc:  # the plugin's model failed to fit: its sessions fail, the others run
@@ -238,14 +239,12 @@ def plan_teachers(config: RunConfig, dataset: Any, data: FitData, n_jobs: int = 
             "run": {"seed": seed, "dataset": dataset.provenance()},
             **record,
         })
-        for k, (model, (train, _)) in enumerate(zip(models, splits)):
-            predictor = None
-            if config.compiled:
-                try:
-                    predictor = compile_model(model, X_check=X[train])
-                except CompileError as exc:  # e.g. a plugin's own classifier: deploy it as fitted
-                    if notes is not None and k == 0:
-                        notes.append(f"teacher {spec.name!r} is deployed as fitted, not compiled: {exc}")
+        for k, model in enumerate(models):
+            predictor = compiled[k] if compiled is not None else None
+            if isinstance(predictor, CompileError):  # e.g. a plugin's own classifier: deploy it as fitted
+                if notes is not None and k == 0:
+                    notes.append(f"teacher {spec.name!r} is deployed as fitted, not compiled: {predictor}")
+                predictor = None
             if predictor is None:
                 predictor = FittedPredictor(model)
             predictor = GuardedPredictor(predictor, spec.plugin, spec.name)
@@ -254,18 +253,18 @@ def plan_teachers(config: RunConfig, dataset: Any, data: FitData, n_jobs: int = 
     return plans, predictive
 
 
-def run_context(config: RunConfig, dataset: Any, data: FitData, task_versions: dict[str, int]) -> RunContext:
-    """The :class:`RunContext` of ``config`` on ``dataset``: budgets, per-fold content, provenance."""
-    from hirlbench.fit.deploy import content_policies
+def run_context(config: RunConfig, dataset: Any, data: FitData, task_versions: dict[str, int],
+                n_jobs: int = 1) -> RunContext:
+    """The :class:`RunContext` of ``config`` on ``dataset``: budgets, per-fold content (built in
+    ``n_jobs`` processes, or loaded: :func:`~hirlbench.fit.deploy.fold_content_policies`), provenance."""
+    from hirlbench.fit.deploy import fold_content_policies
     from hirlbench.sim.session import SessionConfig
 
-    frame = dataset.frame
-    who = frame["participant_id"].astype(str)
     session_config = SessionConfig()
     return RunContext(
         seed=config.seed, backend=config.backend, session_config=session_config,
         setup=setup_digest(session_config),
-        content=[content_policies(frame[~who.isin(held)]) for held in data.folds],
+        content=fold_content_policies(dataset.frame, data.folds, dataset.sha256, n_jobs=n_jobs),
         folds=config.folds, task_versions=task_versions, dataset=dataset.provenance(),
         time_limit_s=config.decision_time_limit_s, isolation=config.plugin_isolation,
         steps_dir=str(Path(config.out).resolve()) if config.steps else None,
