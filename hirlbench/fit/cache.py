@@ -161,11 +161,10 @@ def store_entry(kind: str, key: str, version: int, entry: dict) -> None:
         _prune(root / kind)
 
 
-def code_digest(*packages: str) -> str:
+def code_digest() -> str:
     """A digest of the code and library versions a cached result depends on: every ``.py`` file of
-    ``hirlbench`` and of ``packages``, and the versions of numpy, scikit-learn and the others."""
-    parts = [_package_digest("hirlbench"), *(_package_digest(p) for p in packages), _library_versions()]
-    return hashlib.sha256(repr(parts).encode()).hexdigest()
+    ``hirlbench`` and the versions of numpy, scikit-learn and the others."""
+    return hashlib.sha256(repr((_package_digest("hirlbench"), _library_versions())).encode()).hexdigest()
 
 
 def write_entry(folder: Path, name: str, data: bytes) -> bool:

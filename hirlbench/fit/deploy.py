@@ -509,8 +509,7 @@ def valence_agreement(frame: pd.DataFrame, folds: list[list[str]], mode: str = "
     who = frame["participant_id"].astype(str)
     hits: Counter[str] = Counter()
     seen: Counter[str] = Counter()
-    for held in folds:
-        policies = content_policies(frame[~who.isin(held)], optimal)
+    for held, policies in zip(folds, fold_content_policies(frame, folds)):
         test = frame[who.isin(held).to_numpy() & (frame["label"] == "feedback").to_numpy()]
         for task, rows in test.groupby("task", sort=True):
             policy = policies.get(str(task))
@@ -799,8 +798,7 @@ def demo_move_accuracy(frame: pd.DataFrame, folds: list[list[str]]) -> dict[str,
     who = frame["participant_id"].astype(str)
     hits = {"model": 0.0, "lookup": 0.0, "optimal": 0.0}
     n, demos, early = 0, 0, 0
-    for held in folds:
-        policies = content_policies(frame[~who.isin(held)], optimal)
+    for held, policies in zip(folds, fold_content_policies(frame, folds)):
         test = demo_rows(frame[who.isin(held).to_numpy()])
         for (task, _, _), rows in test.groupby(["task", "session_id", "demo_id"], sort=True):
             policy = policies.get(str(task))

@@ -373,7 +373,7 @@ def fold_outputs(model: Any, X_test: np.ndarray, X_check: np.ndarray | None = No
 
 
 def _fit_one(model: Any, X: np.ndarray, y: np.ndarray, groups: np.ndarray, spec: TeacherSpec,
-             params: Mapping[str, Any], after: Any = None) -> tuple[Any, float, Any]:
+             params: Mapping[str, Any], after: Any) -> tuple[Any, float, Any]:
     """Fit one fold's model (with the participant of every row, :func:`fit_with_groups`); the model,
     its fit seconds and ``after(model)`` (run in a worker when folds fit in parallel)."""
     from hirlbench.run.workers import keep_worker_caches
@@ -383,23 +383,22 @@ def _fit_one(model: Any, X: np.ndarray, y: np.ndarray, groups: np.ndarray, spec:
     with blame_params(spec, params):
         fit_with_groups(model, X, y, groups)
     seconds = time.perf_counter() - start
-    return model, seconds, None if after is None else after(model)
+    return model, seconds, after(model)
 
 
 def _fit_folds(jobs: list[tuple], spec: TeacherSpec, params: Mapping[str, Any], resolved: Mapping[str, Any],
-               n_jobs: int, after: Sequence[Any] | None = None) -> list[tuple[Any, float, Any]]:
+               n_jobs: int, after: Sequence[Any]) -> list[tuple[Any, float, Any]]:
     """``(model, fit seconds, after[k](model))`` of every fold k: from the fit cache
     (:mod:`hirlbench.fit.cache`) where the same fit was made before, the others fitted (in ``n_jobs``
     processes when > 1, ``after`` run beside each fit) and kept."""
     from hirlbench.fit import cache
 
-    after = list(after) if after is not None else [None] * len(jobs)
     keys = [cache.fit_key(spec, m, resolved, Xt, yt, gt) for m, Xt, yt, gt in jobs]
     fitted: list[Any] = [cache.load(k) for k in keys]
     todo = [i for i, hit in enumerate(fitted) if hit is None]
     for i, hit in enumerate(fitted):
         if hit is not None:
-            fitted[i] = (*hit, None if after[i] is None else after[i](hit[0]))
+            fitted[i] = (*hit, after[i](hit[0]))
     if n_jobs > 1 and len(todo) > 1:
         from joblib import Parallel, delayed
 
