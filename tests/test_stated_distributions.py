@@ -184,3 +184,28 @@ def test_the_leaderboard_shows_the_scripted_teachers_decision_and_valence_nll(st
     expected = -(agree * math.log(1 - EPS / 2) + (1 - agree) * math.log(EPS / 2))
     for name in ("oracle_importance", "oracle_mistake", "bpref_skip"):
         assert stated_run[name]["valence_nll"] == pytest.approx(expected, abs=1e-6)
+
+
+def test_a_sessions_view_is_built_once_for_its_tables_and_read_only():
+    """Every scripted teacher reads the same session's view (decision_nll and valence_nll): it is
+    built once per (rows, tables, budgets), equal to a fresh one, and cannot be changed in place."""
+    from dataclasses import replace
+
+    from hirlbench_teachers import recorded as rec
+
+    rows = _person()
+    recorded = _recorded(rows)
+    view = rec.recorded_rows(rows, recorded)
+    assert rec.recorded_rows(rows, replace(recorded, gamma=0.5)) is view  # the same tables: the same view
+    fresh = rec._recorded_rows(rows, recorded)
+    for name, value in vars(view).items():
+        if isinstance(value, np.ndarray):
+            assert np.array_equal(value, getattr(fresh, name)), name
+            with pytest.raises(ValueError):
+                value[...] = value
+        else:
+            assert value == getattr(fresh, name), name
+    fewer = replace(recorded, feedback_budget=1)
+    assert rec.recorded_rows(rows, fewer) is not view
+    assert rec.recorded_rows(rows, fewer).fb_left.sum() < view.fb_left.sum()
+    assert rec.recorded_rows(rows.copy(), recorded) is not view  # other rows (a copy too): built again

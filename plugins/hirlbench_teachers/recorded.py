@@ -21,6 +21,7 @@ is then mixed the same way.
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass
 from typing import Any
 
@@ -50,8 +51,45 @@ class RecordedRows:
     expert: list[Any] | None  #: per row (rewards, lengths, moves left), or None when the task cannot say
 
 
+#: views already built, by the id of the rows' DataFrame (a weak reference beside it proves it the
+#: same object; the entry goes with the frame): every scripted teacher of a run reads the same
+#: session's view twice (decision_nll, valence_nll), for the same RecordedSession tables
+_VIEWS: dict[int, tuple[Any, list]] = {}
+
+
 def recorded_rows(rows: Any, recorded: Any) -> RecordedRows:
-    """The rows of one recorded session (in order) under the scripted teachers' view."""
+    """The rows of one recorded session (in order) under the scripted teachers' view.
+
+    Built once per (rows, tables): a later call with the same ``rows`` object and a
+    ``recorded`` with the same ``optimal`` and ``expert`` tables and budgets returns the same
+    view, whose arrays are read-only (the rows must not be changed in between; the likelihood
+    records never do).
+    """
+    held = _VIEWS.get(id(rows))
+    if held is not None and held[0]() is rows:
+        kept = held[1]
+    else:
+        kept = []
+        try:
+            ref = weakref.ref(rows, lambda _, key=id(rows): _VIEWS.pop(key, None))
+        except TypeError:  # rows that cannot be weakly referenced: no memo
+            ref = None
+        if ref is not None:
+            _VIEWS[id(rows)] = (ref, kept)
+    for optimal, expert, budgets, view in kept:
+        if optimal is recorded.optimal and expert is recorded.expert and budgets == (recorded.demo_budget,
+                                                                                       recorded.feedback_budget):
+            return view
+    view = _recorded_rows(rows, recorded)
+    for value in vars(view).values():
+        if isinstance(value, np.ndarray):
+            value.flags.writeable = False
+    # the tables are held here, so an `is` match cannot be a new table at a freed table's address
+    kept.append((recorded.optimal, recorded.expert, (recorded.demo_budget, recorded.feedback_budget), view))
+    return view
+
+
+def _recorded_rows(rows: Any, recorded: Any) -> RecordedRows:
     from hirlbench.data.features import move_good
     from hirlbench.data.structure import decision_points  # pandas: not imported with the teachers
 
