@@ -112,6 +112,32 @@ def test_folds_compiled_where_they_were_fitted_equal_folds_compiled_here(frame, 
     assert fit_and_score(spec, frame, "decision", 0, params=FAST, folds=3).compiled is None
 
 
+def test_a_loaded_fit_loads_its_compiled_folds_instead_of_compiling_them_again(frame, monkeypatch, tmp_path):
+    from hirlbench.fit.compile import CompiledModel, compile_model
+
+    monkeypatch.setenv("HIRLBENCH_CACHE", str(tmp_path / "cache"))
+    spec = get_registry().teacher("flat_rf")
+    X = np.random.default_rng(1).random((200, 6))
+    first = fit_and_score(spec, frame, "decision", 0, params=FAST, folds=3, compile_check=True)
+    assert len(list((tmp_path / "cache" / "outputs").glob("*.pkl"))) == 3
+    calls = []
+    monkeypatch.setattr(evaluate, "fold_outputs", lambda *a, **k: calls.append(1))
+    again = fit_and_score(spec, frame, "decision", 0, params=FAST, folds=3, compile_check=True)
+    assert not calls  # nothing predicted, compiled or checked: all loaded
+    assert again.record == first.record
+    for model, compiled, was in zip(again.models, again.compiled, first.compiled):
+        assert isinstance(compiled, CompiledModel) and compiled.reference is model  # the loaded fit, as compiled
+        here = compile_model(model)
+        for got in (compiled, was):
+            assert np.array_equal(got.predict_proba(X), here.predict_proba(X))
+            assert np.array_equal(got.decide_labels(X), here.decide_labels(X))
+    # other test rows (another protocol's split of the same training rows) or no compile: other entries
+    monkeypatch.undo()
+    monkeypatch.setenv("HIRLBENCH_CACHE", str(tmp_path / "cache"))
+    assert fit_and_score(spec, frame, "decision", 0, params=FAST, folds=3).compiled is None
+    assert len(list((tmp_path / "cache" / "outputs").glob("*.pkl"))) == 6
+
+
 def _same_values(a, b) -> bool:
     """Equal field by field, arrays by dtype, shape and value (two pickles of equal objects may
     differ in how they share dtype objects: a model sent back from a worker is one)."""

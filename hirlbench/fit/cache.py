@@ -118,10 +118,45 @@ def load(key: str) -> tuple[Any, float] | None:
     return entry["model"], float(entry.get("fit_seconds", 0.0))
 
 
-def store(key: str, model: Any, fit_seconds: float) -> None:
+def store(key: str, model: Any, fit_seconds: float) -> bool:
     """Keep ``model`` under ``key`` (atomic; silently not kept when the folder cannot be written or
-    the entry is larger than :data:`MAX_ENTRY_BYTES`: the next run fits again, same numbers)."""
-    store_entry("fits", key, FIT_CACHE_VERSION, {"model": model, "fit_seconds": float(fit_seconds)})
+    the entry is larger than :data:`MAX_ENTRY_BYTES`: the next run fits again, same numbers).
+    Whether it was kept."""
+    return store_entry("fits", key, FIT_CACHE_VERSION, {"model": model, "fit_seconds": float(fit_seconds)})
+
+
+#: bump when what an outputs entry holds changes (:func:`store_outputs`)
+OUTPUTS_CACHE_VERSION = 1
+
+
+def outputs_key(fit: str, X_test: np.ndarray, compile_check: bool) -> str:
+    """The digest of a fold's outputs (:class:`~hirlbench.fit.evaluate.FoldOutputs`): its fit's key,
+    its test rows and whether it is compiled (then checked on the fit's own training rows)."""
+    X_test = np.ascontiguousarray(X_test, dtype=np.float64)
+    h = hashlib.sha256(repr((OUTPUTS_CACHE_VERSION, fit, bool(compile_check), X_test.shape)).encode())
+    h.update(X_test.tobytes())
+    return h.hexdigest()
+
+
+def load_outputs(key: str, model: Any) -> Any | None:
+    """The fold outputs kept under ``key`` for the fitted ``model`` (loaded from the fit cache), or
+    None. An exact compiled model is pickled without its fitted reference (``CompiledModel.__getstate__``):
+    it gets ``model`` back, as the compile that made it had."""
+    entry = load_entry("outputs", key, OUTPUTS_CACHE_VERSION)
+    if entry is None or "outputs" not in entry:
+        return None
+    out = entry["outputs"]
+    compiled = getattr(out, "compiled", None)
+    if compiled is not None and getattr(compiled, "reference", "") is None:
+        compiled.reference = model
+    return out
+
+
+def store_outputs(key: str, outputs: Any) -> None:
+    """Keep a fold's outputs (its test rows' labels and probabilities, its compiled model or the
+    error compiling it) under ``key``: a run that loads the fit loads them too, instead of
+    predicting, compiling and checking again (same values; silently not kept, as :func:`store`)."""
+    store_entry("outputs", key, OUTPUTS_CACHE_VERSION, {"outputs": outputs})
 
 
 def load_entry(kind: str, key: str, version: int) -> dict | None:
@@ -145,20 +180,22 @@ def load_entry(kind: str, key: str, version: int) -> dict | None:
     return entry
 
 
-def store_entry(kind: str, key: str, version: int, entry: dict) -> None:
+def store_entry(kind: str, key: str, version: int, entry: dict) -> bool:
     """Keep ``entry`` under ``kind/key`` (see :func:`store`: atomic, at most :data:`MAX_ENTRY_BYTES`,
-    the folder pruned to :data:`MAX_TOTAL_BYTES`; silently not kept when it cannot be)."""
+    the folder pruned to :data:`MAX_TOTAL_BYTES`; silently not kept when it cannot be). Whether it was kept."""
     root = cache_root()
     if root is None:
-        return
+        return False
     try:
         data = pickle.dumps({**entry, "version": version}, protocol=pickle.HIGHEST_PROTOCOL)
     except Exception:  # a plugin's model that does not pickle is simply not cached
-        return
+        return False
     if len(data) > MAX_ENTRY_BYTES:
-        return
-    if write_entry(root / kind, f"{key}.pkl", data):
-        _prune(root / kind)
+        return False
+    if not write_entry(root / kind, f"{key}.pkl", data):
+        return False
+    _prune(root / kind)
+    return True
 
 
 def code_digest() -> str:

@@ -17,7 +17,6 @@ used by ``hirlbench tune``'s nested loops.
 
 from __future__ import annotations
 
-import functools
 import inspect
 import math
 import time
@@ -373,9 +372,9 @@ def fold_outputs(model: Any, X_test: np.ndarray, X_check: np.ndarray | None = No
 
 
 def _fit_one(model: Any, X: np.ndarray, y: np.ndarray, groups: np.ndarray, spec: TeacherSpec,
-             params: Mapping[str, Any], after: Any) -> tuple[Any, float, Any]:
+             params: Mapping[str, Any], X_test: np.ndarray, compile_check: bool) -> tuple[Any, float, FoldOutputs]:
     """Fit one fold's model (with the participant of every row, :func:`fit_with_groups`); the model,
-    its fit seconds and ``after(model)`` (run in a worker when folds fit in parallel)."""
+    its fit seconds and its :func:`fold_outputs` (run in a worker when folds fit in parallel)."""
     from hirlbench.run.workers import keep_worker_caches
 
     keep_worker_caches()  # a worker that fits a fold runs sessions next: loky should not replace it
@@ -383,32 +382,40 @@ def _fit_one(model: Any, X: np.ndarray, y: np.ndarray, groups: np.ndarray, spec:
     with blame_params(spec, params):
         fit_with_groups(model, X, y, groups)
     seconds = time.perf_counter() - start
-    return model, seconds, after(model)
+    return model, seconds, fold_outputs(model, X_test, X if compile_check else None)
 
 
 def _fit_folds(jobs: list[tuple], spec: TeacherSpec, params: Mapping[str, Any], resolved: Mapping[str, Any],
-               n_jobs: int, after: Sequence[Any]) -> list[tuple[Any, float, Any]]:
-    """``(model, fit seconds, after[k](model))`` of every fold k: from the fit cache
-    (:mod:`hirlbench.fit.cache`) where the same fit was made before, the others fitted (in ``n_jobs``
-    processes when > 1, ``after`` run beside each fit) and kept."""
+               n_jobs: int, tests: Sequence[np.ndarray], compile_check: bool) -> list[tuple[Any, float, FoldOutputs]]:
+    """``(model, fit seconds, outputs)`` of every fold k (``outputs``: :func:`fold_outputs` on its
+    test rows ``tests[k]``, compiled and checked on its training rows with ``compile_check``): from
+    the fit cache (:mod:`hirlbench.fit.cache`) where the same fit was made before, the others
+    fitted (in ``n_jobs`` processes when > 1, each fold's outputs where it was fitted) and kept."""
     from hirlbench.fit import cache
 
     keys = [cache.fit_key(spec, m, resolved, Xt, yt, gt) for m, Xt, yt, gt in jobs]
+    out_keys = [cache.outputs_key(k, X_test, compile_check) for k, X_test in zip(keys, tests)]
     fitted: list[Any] = [cache.load(k) for k in keys]
     todo = [i for i, hit in enumerate(fitted) if hit is None]
     for i, hit in enumerate(fitted):
         if hit is not None:
-            fitted[i] = (*hit, after[i](hit[0]))
+            model = hit[0]
+            out = cache.load_outputs(out_keys[i], model)
+            if out is None:
+                out = fold_outputs(model, tests[i], jobs[i][1] if compile_check else None)
+                cache.store_outputs(out_keys[i], out)
+            fitted[i] = (*hit, out)
     if n_jobs > 1 and len(todo) > 1:
         from joblib import Parallel, delayed
 
         made = Parallel(n_jobs=min(n_jobs, len(todo)), backend="loky")(
-            delayed(_fit_one)(*jobs[i], spec, params, after[i]) for i in todo)
+            delayed(_fit_one)(*jobs[i], spec, params, tests[i], compile_check) for i in todo)
     else:
-        made = [_fit_one(*jobs[i], spec, params, after[i]) for i in todo]
-    for i, (model, seconds, extra) in zip(todo, made):
-        fitted[i] = (model, seconds, extra)
-        cache.store(keys[i], model, seconds)
+        made = [_fit_one(*jobs[i], spec, params, tests[i], compile_check) for i in todo]
+    for i, (model, seconds, out) in zip(todo, made):
+        fitted[i] = (model, seconds, out)
+        if cache.store(keys[i], model, seconds):  # outputs are kept only beside their fit
+            cache.store_outputs(out_keys[i], out)
     return fitted
 
 
@@ -457,9 +464,7 @@ def fit_and_score(
         check_built(spec, model, params or {})
         built.append(model)
     jobs = [(model, X[train], y[train], groups[train]) for model, (train, _) in zip(built, splits)]
-    after = [functools.partial(fold_outputs, X_test=X[test], X_check=X[train] if compile_check else None)
-             for train, test in splits]
-    fitted = _fit_folds(jobs, spec, params or {}, resolved, n_jobs, after)
+    fitted = _fit_folds(jobs, spec, params or {}, resolved, n_jobs, [X[test] for _, test in splits], compile_check)
     models, tests, preds, probas, fold_f1 = [], [], [], [], []
     fit_seconds = sum(seconds for _, seconds, _ in fitted)
     for (model, _, out), (_, test) in zip(fitted, splits):
