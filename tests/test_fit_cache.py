@@ -138,6 +138,21 @@ def test_a_loaded_fit_loads_its_compiled_folds_instead_of_compiling_them_again(f
     assert len(list((tmp_path / "cache" / "outputs").glob("*.pkl"))) == 6
 
 
+def test_a_whole_frame_fit_is_kept_and_loaded_equal(frame, monkeypatch, tmp_path):
+    """fit_teacher_model (``hirlbench bench``'s fits, the paper protocol's): the same fit loaded."""
+    monkeypatch.setenv("HIRLBENCH_CACHE", str(tmp_path / "cache"))
+    spec = get_registry().teacher("flat_rf")
+    X = np.random.default_rng(2).random((100, 6))
+    first = evaluate.fit_teacher_model(spec, frame, params=FAST, seed=2)
+    calls = []
+    monkeypatch.setattr(evaluate, "fit_with_groups", lambda *a: calls.append(1))
+    again = evaluate.fit_teacher_model(spec, frame, params=FAST, seed=2)
+    assert not calls and again is not first
+    assert np.array_equal(again.predict_proba(X), first.predict_proba(X))
+    evaluate.fit_teacher_model(spec, frame, params=FAST, seed=3)  # another seed: fitted
+    assert calls == [1]
+
+
 def _same_values(a, b) -> bool:
     """Equal field by field, arrays by dtype, shape and value (two pickles of equal objects may
     differ in how they share dtype objects: a model sent back from a worker is one)."""

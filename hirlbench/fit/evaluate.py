@@ -218,12 +218,23 @@ def feature_matrix(frame: pd.DataFrame, feature_set: str = DEFAULT_FEATURE_SET) 
 def fit_teacher_model(
     spec: TeacherSpec, frame: pd.DataFrame, params: Mapping[str, Any] | None = None, seed: int = 0
 ) -> Any:
-    """``spec``'s decision model fitted on every row of ``frame`` (features via ``compute_features``)."""
+    """``spec``'s decision model fitted on every row of ``frame`` (features via ``compute_features``);
+    loaded from the fit cache (:mod:`hirlbench.fit.cache`) where the same fit was made before."""
+    from hirlbench.fit import cache
+
     model = build_model(spec, params, seed)
     check_built(spec, model, params or {})
-    X = feature_matrix(frame, feature_set_of(resolve_params(spec, params, seed)))
+    resolved = resolve_params(spec, params, seed)
+    X = feature_matrix(frame, feature_set_of(resolved))
+    y, groups = label_codes(frame), frame["participant_id"].astype(str).to_numpy()
+    key = cache.fit_key(spec, model, resolved, X, y, groups)
+    hit = cache.load(key)
+    if hit is not None:
+        return hit[0]
+    start = time.perf_counter()
     with blame_params(spec, params or {}):
-        fit_with_groups(model, X, label_codes(frame), frame["participant_id"].astype(str).to_numpy())
+        fit_with_groups(model, X, y, groups)
+    cache.store(key, model, time.perf_counter() - start)
     return model
 
 
