@@ -165,12 +165,14 @@ def test_a_session_with_feedback_and_no_demonstration_has_one_event_per_feedback
     assert len(table) == n_fb and set(table["label"]) == {2.0} and (table["demo_length"] == 0).all()
 
 
-def test_the_classifier_test_gives_the_same_scores_on_two_workers_as_in_process():
+def test_the_classifier_test_gives_the_same_scores_on_two_workers_as_in_process(monkeypatch):
     """The leaderboard fits the folds on the run's workers (joblib.parallel_config): same numbers."""
     from joblib import parallel_config
 
     from hirlbench.data.events import EVENT_FEATURES
     from hirlbench_metrics import c2st
+
+    monkeypatch.setenv("HIRLBENCH_CACHE", "off")  # every fit really made, on the workers too
 
     rng = np.random.default_rng(4)
 
@@ -217,6 +219,43 @@ def test_the_ceiling_is_kept_between_leaderboards_and_read_back_to_the_same_numb
     monkeypatch.setenv("HIRLBENCH_CACHE", "off")
     assert c2st.human_ceiling(people, 30) == first
     assert len(list((tmp_path / "cache" / "c2st-ceiling").glob("*.json"))) == 1
+
+
+def test_a_classifier_tests_fits_are_kept_and_read_back_to_the_same_scores(tmp_path, monkeypatch):
+    """The same events, folds and seed: the fold fits loaded from the c2st/ cache, the same scores;
+    another seed fits again; HIRLBENCH_CACHE=off keeps nothing."""
+    from hirlbench.data.events import EVENT_FEATURES
+    from hirlbench_metrics import c2st
+
+    rng = np.random.default_rng(6)
+
+    def sessions(n, shift):
+        return [{"fold": i % 5, "events": rng.normal(shift, 1.0, size=(int(rng.integers(3, 9)), len(EVENT_FEATURES)))}
+                for i in range(n)]
+
+    people, sim = sessions(20, 0.0), sessions(20, 0.5)
+    monkeypatch.setenv("HIRLBENCH_CACHE", str(tmp_path / "cache"))
+    first = c2st._fit(sim, people, 0)
+    assert len(list((tmp_path / "cache" / "c2st").glob("*.pkl"))) == 1
+    real = c2st._fold_logit
+
+    def no_fit(*args):
+        raise AssertionError("a kept test was fitted again")
+
+    monkeypatch.setattr(c2st, "_fold_logit", no_fit)
+    again = c2st._fit(sim, people, 0)
+    for side in ("human", "sim"):
+        for a, b in zip(first[side], again[side]):
+            np.testing.assert_array_equal(a, b)
+    with pytest.raises(AssertionError, match="fitted again"):
+        c2st._fit(sim, people, 1)
+    monkeypatch.setattr(c2st, "_fold_logit", real)
+    monkeypatch.setenv("HIRLBENCH_CACHE", "off")
+    off = c2st._fit(sim, people, 0)
+    for side in ("human", "sim"):
+        for a, b in zip(first[side], off[side]):
+            np.testing.assert_array_equal(a, b)
+    assert len(list((tmp_path / "cache" / "c2st").glob("*.pkl"))) == 1
 
 
 def _binning_columns():

@@ -19,6 +19,10 @@ apart. The headline ``realism_score = clip(2 (1 − AUC), 0, 1)``.
 
 Intervals resample sessions of both sides (within folds) with the classifier's scores fixed
 (the classifier is fitted once per row: refitting per resample would cost 200 fits).
+
+A test's fold fits are kept in the ``c2st/`` cache (``hirlbench.fit.cache``) under a digest of its
+events, weights, folds, seed, the classifier's parameters and the code: a leaderboard rebuilt
+from the same records (``hirlbench leaderboard``, a resumed run's unchanged rows) loads them.
 """
 
 from __future__ import annotations
@@ -176,10 +180,46 @@ def _fit_many(pairs: Sequence[tuple[Any, Any, int]]) -> list[dict[str, Any]]:
     same whatever the number of workers."""
     from joblib import Parallel
 
+    from hirlbench.fit import cache
+
     designs = [_design(sim, human) for sim, human, _ in pairs]
-    calls = [c for d, (_, _, seed) in zip(designs, pairs) if d is not None for c in _fold_calls(d, seed)]
+    keys = [None if d is None else _design_key(d, seed) for d, (_, _, seed) in zip(designs, pairs)]
+    kept = [None if k is None else cache.load_entry("c2st", k, C2ST_CACHE_VERSION) for k in keys]
+    todo = [i for i, d in enumerate(designs) if d is not None and kept[i] is None]
+    calls = [c for i in todo for c in _fold_calls(designs[i], pairs[i][2])]
     fits = iter(Parallel()(calls) if calls else [])
-    return [_assemble(d, [next(fits) for _ in d["tests"]] if d is not None else []) for d in designs]
+    out = []
+    for i, d in enumerate(designs):
+        if d is None:
+            out.append(_assemble(None, []))
+            continue
+        if kept[i] is not None:
+            folds = kept[i]["fits"]
+        else:
+            folds = [next(fits) for _ in d["tests"]]
+            cache.store_entry("c2st", keys[i], C2ST_CACHE_VERSION, {"fits": folds})
+        out.append(_assemble(d, folds))
+    return out
+
+
+#: bump when what a kept test holds changes (:func:`_fit_many`'s ``c2st/`` cache entries)
+C2ST_CACHE_VERSION = 1
+
+
+def _design_key(d: dict[str, Any], seed: int) -> str:
+    """The digest of a test's fold fits: its events, labels, weights and held-out folds, the seed,
+    the classifier's parameters, and the code and library versions (``hirlbench.fit.cache``)."""
+    import hashlib
+
+    from hirlbench.fit import cache
+
+    h = hashlib.sha256(repr((C2ST_CACHE_VERSION, int(seed), sorted(_PARAMS.items()), cache.code_digest(),
+                             cache._package_digest("hirlbench_metrics"))).encode())
+    for part in (d["X"], d["y"], d["w"], *d["tests"]):
+        part = np.ascontiguousarray(part)
+        h.update(repr((part.dtype.str, part.shape)).encode())
+        h.update(part.tobytes())
+    return h.hexdigest()
 
 
 def _fit(sim, human, seed: int) -> dict[str, Any]:
