@@ -103,9 +103,7 @@ def fit_key(spec: Any, model: Any, resolved: Mapping[str, Any], X: np.ndarray, y
         json.dumps(json_ready(dict(resolved)), sort_keys=True, default=repr),
         _package_digest("hirlbench"), owner, _package_digest(owner), _library_versions(),
     )).encode())
-    for part in (np.ascontiguousarray(X, dtype=np.float64), np.ascontiguousarray(y, dtype=np.int64)):
-        h.update(repr(part.shape).encode())
-        h.update(part.tobytes())
+    update_with_arrays(h, np.asarray(X, dtype=np.float64), np.asarray(y, dtype=np.int64))
     h.update("\x1f".join(map(str, groups)).encode())
     return h.hexdigest()
 
@@ -132,9 +130,8 @@ OUTPUTS_CACHE_VERSION = 1
 def outputs_key(fit: str, X_test: np.ndarray, compile_check: bool) -> str:
     """The digest of a fold's outputs (:class:`~hirlbench.fit.evaluate.FoldOutputs`): its fit's key,
     its test rows and whether it is compiled (then checked on the fit's own training rows)."""
-    X_test = np.ascontiguousarray(X_test, dtype=np.float64)
-    h = hashlib.sha256(repr((OUTPUTS_CACHE_VERSION, fit, bool(compile_check), X_test.shape)).encode())
-    h.update(X_test.tobytes())
+    h = hashlib.sha256(repr((OUTPUTS_CACHE_VERSION, fit, bool(compile_check))).encode())
+    update_with_arrays(h, np.asarray(X_test, dtype=np.float64))
     return h.hexdigest()
 
 
@@ -198,10 +195,21 @@ def store_entry(kind: str, key: str, version: int, entry: dict) -> bool:
     return True
 
 
-def code_digest() -> str:
+def code_digest(*packages: str) -> str:
     """A digest of the code and library versions a cached result depends on: every ``.py`` file of
-    ``hirlbench`` and the versions of numpy, scikit-learn and the others."""
-    return hashlib.sha256(repr((_package_digest("hirlbench"), _library_versions())).encode()).hexdigest()
+    ``hirlbench`` (and of each of ``packages``, e.g. the plugin computing it) and the versions of
+    numpy, scikit-learn and the others."""
+    parts = (_package_digest("hirlbench"), _library_versions(), *(_package_digest(p) for p in packages))
+    return hashlib.sha256(repr(parts).encode()).hexdigest()
+
+
+def update_with_arrays(h: Any, *arrays: np.ndarray) -> None:
+    """Feed each array's shape and bytes (C order) to the hash ``h``: the part of a cache key that
+    digests data (callers fix the dtypes)."""
+    for part in arrays:
+        part = np.ascontiguousarray(part)
+        h.update(repr(part.shape).encode())
+        h.update(part.tobytes())
 
 
 def write_entry(folder: Path, name: str, data: bytes) -> bool:

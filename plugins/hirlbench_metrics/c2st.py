@@ -213,12 +213,10 @@ def _design_key(d: dict[str, Any], seed: int) -> str:
 
     from hirlbench.fit import cache
 
-    h = hashlib.sha256(repr((C2ST_CACHE_VERSION, int(seed), sorted(_PARAMS.items()), cache.code_digest(),
-                             cache._package_digest("hirlbench_metrics"))).encode())
-    for part in (d["X"], d["y"], d["w"], *d["tests"]):
-        part = np.ascontiguousarray(part)
-        h.update(repr((part.dtype.str, part.shape)).encode())
-        h.update(part.tobytes())
+    h = hashlib.sha256(repr((C2ST_CACHE_VERSION, int(seed), sorted(_PARAMS.items()),
+                             cache.code_digest("hirlbench_metrics"))).encode())
+    cache.update_with_arrays(h, *(np.asarray(a, dtype=np.float64) for a in (d["X"], d["y"], d["w"])),
+                             *(np.asarray(t, dtype=bool) for t in d["tests"]))
     return h.hexdigest()
 
 
