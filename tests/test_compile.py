@@ -140,9 +140,32 @@ def test_kernel_probabilities_equal_scikit_learns_on_and_beside_every_threshold(
     estimator.fit(X, y)
     kernel = ForestKernel(estimator)
     forest = estimator if hasattr(estimator, "estimators_") else type("F", (), {"estimators_": [estimator]})
-    rows = np.vstack([X, _threshold_rows(forest, 5, rng), -np.zeros((1, 5)), np.zeros((1, 5))])
+    big = np.finfo(np.float32).max  # the extreme finite rows: -FLT_MAX's key is the smallest above every leaf key
+    rows = np.vstack([X, _threshold_rows(forest, 5, rng), -np.zeros((1, 5)), np.zeros((1, 5)),
+                      np.full((1, 5), -big), np.full((1, 5), big), np.array([[-big, big, -big, big, -big]])])
     for batch in (rows, rows[:3], rows[:1], rows[:9]):
         assert kernel(batch).tobytes() == estimator.predict_proba(batch).tobytes()
+
+
+def test_a_forests_leaves_key_one_table_of_its_distinct_value_rows_below_every_finite_key():
+    from hirlbench.fit.kernel import LEAF_KEY, MAX_LEAF_ROWS, float_keys
+
+    rng = np.random.default_rng(5)
+    X = rng.normal(size=(300, 4))
+    y = (X[:, 0] + rng.normal(size=300) > 0).astype(int) + (X[:, 1] > 0.5)
+    for forest in (RandomForestClassifier(n_estimators=6, random_state=0),  # pure leaves: a handful of rows
+                   RandomForestClassifier(n_estimators=6, min_samples_leaf=4, random_state=0)):  # mixed leaves
+        forest.fit(X, y)
+        kernel = ForestKernel(forest)
+        leaf_rows = np.concatenate([t.tree_.value[t.tree_.children_left < 0, 0, :] for t in forest.estimators_])
+        distinct = {r.tobytes() for r in leaf_rows}
+        assert len(kernel.val) == len(distinct) and {r.tobytes() for r in kernel.val} == distinct
+        is_leaf = np.concatenate([t.tree_.children_left < 0 for t in forest.estimators_])
+        keys = kernel.nodes[:, 0].astype(np.int64)
+        assert (keys[is_leaf] >= LEAF_KEY).all() and (keys[is_leaf] - LEAF_KEY < len(kernel.val)).all()
+        # each leaf's row is its own tree_.value row, bit for bit
+        assert kernel.val[keys[is_leaf] - LEAF_KEY].tobytes() == np.ascontiguousarray(leaf_rows).tobytes()
+    assert LEAF_KEY + MAX_LEAF_ROWS <= int(float_keys(np.float32(-np.finfo(np.float32).max)))
 
 
 def test_a_row_with_nan_is_refused_like_the_fitted_model_refuses_it(bundled):

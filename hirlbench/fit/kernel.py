@@ -3,9 +3,12 @@
 :class:`ForestKernel` holds a compact copy of every tree's ``tree_`` arrays, all trees in one
 array of 8-byte nodes: an int32 key of the threshold (:func:`float_keys`, order-preserving) and
 the right child packed with the feature index; the left child of node ``i`` is ``i + 1``
-(scikit-learn's depth-first order, asserted; trees grown best-first are renumbered). The
-leaves' ``tree_.value`` rows (class fractions) sit in a float64 array beside it. A leaf points
-right at itself below every key, so a walk step is branch-free and 8 walks advance in
+(scikit-learn's depth-first order, asserted; trees grown best-first are renumbered). A leaf's
+key is ``LEAF_KEY + v`` with ``v`` its row in a table of the forest's distinct ``tree_.value``
+rows (class fractions, bit for bit; an unpruned forest has a few dozen): below every finite
+float32's key, so a leaf points right at itself and a walk step is branch-free, and the row is
+read from the node the walk already stands on (31 rows for the 219 k leaves of the default
+balanced_rf, 744 bytes where a value row per node took 10.5 MB). 8 walks advance in
 lock-step until all 8 stand on leaves: 8 rows through one tree in a batch (every row through a
 tree before the next tree, which stays in cache), 8 trees for a single row. Memory latency of
 the unpruned trees (about a million nodes per 100-tree forest) is what limits the walk. A batch
@@ -44,6 +47,14 @@ import numpy as np
 
 #: walks advanced in lock-step (rows of a batch, or trees for a single row)
 LANES = 8
+
+#: a leaf's key is LEAF_KEY + its row in the forest's table of distinct value rows: below the key
+#: of every finite float32 (the smallest, -FLT_MAX's, is LEAF_KEY + 2**23), so below every
+#: threshold a walk compares
+LEAF_KEY = -(2**31)
+
+#: distinct value rows a forest may have (leaf keys stay below every finite float32's key)
+MAX_LEAF_ROWS = 2**23
 
 #: seconds spent compiling (or loading from numba's cache) on this process's first call
 FIRST_CALL_SECONDS: dict[str, float] = {}
@@ -161,6 +172,12 @@ def _lockstep_row(xs, base, node, nodes, shift, mask):
 
 
 @numba.njit(nogil=True, boundscheck=False, error_model="numpy")
+def _leaf_row(nodes, k):
+    """The value-table row of leaf ``k`` (its key less :data:`LEAF_KEY`; the node a walk ends on is in cache)."""
+    return np.int64(nodes[k, 0]) - LEAF_KEY
+
+
+@numba.njit(nogil=True, boundscheck=False, error_model="numpy")
 def _first_max(out, r):
     """The first column of row ``r`` holding its maximum (NumPy's argmax)."""
     a = 0
@@ -185,7 +202,7 @@ def _certain(out, r, left, n_trees, stop):
 
 @numba.njit(nogil=True, boundscheck=False, error_model="numpy")
 def _walk(xs, n, nodes, shift, mask, roots, val, out, decided, stop):
-    """``out[r] = sum over trees in order of val[leaf(tree, row r)] / n_trees`` for the first ``n`` key rows ``xs``.
+    """``out[r] = sum over trees in order of val[row of leaf(tree, row r)] / n_trees`` for the first ``n`` key rows ``xs``.
 
     With ``stop`` other than FULL a row walks no more trees once :func:`_certain` holds: it is
     marked ``decided`` and its ``out`` keeps the undivided partial sums. The other rows' ``out``
@@ -204,9 +221,9 @@ def _walk(xs, n, nodes, shift, mask, roots, val, out, decided, stop):
         for c in range(nc):
             out[r, c] = 0.0
     node = np.empty(LANES, np.int64)
-    rows = np.empty(LANES, np.int64)
-    base = np.empty(LANES, np.int64)
     if n >= LANES:
+        rows = np.empty(LANES, np.int64)
+        base = np.empty(LANES, np.int64)
         active = np.arange(n)
         na = n
         for t in range(n_trees):
@@ -217,8 +234,9 @@ def _walk(xs, n, nodes, shift, mask, roots, val, out, decided, stop):
                     base[j] = rows[j] * nf
                 _lockstep(flat, base, node, nodes, shift, mask)
                 for j in range(min(LANES, na - b)):
+                    v = _leaf_row(nodes, node[j])
                     for c in range(nc):
-                        out[rows[j], c] += val[node[j], c]
+                        out[rows[j], c] += val[v, c]
             left = n_trees - 1 - t
             if stop != FULL and 0 < left <= t + 1:
                 m = 0
@@ -242,8 +260,9 @@ def _walk(xs, n, nodes, shift, mask, roots, val, out, decided, stop):
                 node[j] = roots[min(t0 + j, n_trees - 1)]
             _lockstep_row(flat, r * nf, node, nodes, shift, mask)
             for j in range(min(LANES, n_trees - t0)):
+                v = _leaf_row(nodes, node[j])
                 for c in range(nc):
-                    out[r, c] += val[node[j], c]
+                    out[r, c] += val[v, c]
             left = n_trees - min(t0 + LANES, n_trees)
             if stop != FULL and left > 0 and _certain(out, r, left, n_trees, stop):
                 decided[r] = True
@@ -504,7 +523,7 @@ class ForestKernel:
             raise ValueError("only single-output forests have a kernel")
         self.n_classes = int(np.atleast_1d(estimator.n_classes_)[0])
         self.n_features = int(estimator.n_features_in_)
-        rights, feats, keys_all, vals, roots = [], [], [], [], []
+        rights, feats, keys_all, leaves, vals, roots = [], [], [], [], [], []
         offset = 0
         for tree in trees:
             right, feature, threshold, value, is_leaf = _depth_first(tree)
@@ -515,21 +534,32 @@ class ForestKernel:
             sums = value[is_leaf].sum(axis=1)
             if not np.allclose(sums, 1.0, rtol=0, atol=1e-9):
                 raise ValueError("tree_.value does not hold class fractions (scikit-learn < 1.4?)")
-            keys = float_keys(_round_down_f32(threshold))
-            keys[is_leaf] = np.iinfo(np.int32).min  # every finite x is above it: a leaf points right at itself
-            keys_all.append(keys)
+            keys_all.append(float_keys(_round_down_f32(threshold)))
+            leaves.append(is_leaf)
             rights.append(right + offset)
             feats.append(np.where(is_leaf, 0, feature))
-            vals.append(value)
+            vals.append(np.ascontiguousarray(value[is_leaf], dtype=np.float64))
             roots.append(offset)
             offset += len(right)
         self.shift = max(1, int(self.n_features - 1).bit_length())
         if offset >= 2 ** (31 - self.shift):
             raise ValueError("forest too large for the kernel's packed 32-bit nodes")
-        self.nodes = np.empty((offset, 2), dtype=np.int32)  # [threshold key, right child << shift | feature]
-        self.nodes[:, 0] = np.concatenate(keys_all)
+        # the distinct value rows, bit for bit (compared as bytes), in order of first appearance
+        leaf_vals = np.concatenate(vals)
+        _, first, inverse = np.unique(leaf_vals.view(np.dtype((np.void, leaf_vals.itemsize * self.n_classes))).ravel(),
+                                      return_index=True, return_inverse=True)
+        order = np.argsort(first)
+        rank = np.empty(len(order), dtype=np.int64)
+        rank[order] = np.arange(len(order))
+        if len(order) > MAX_LEAF_ROWS:
+            raise ValueError(f"forest has {len(order)} distinct leaf value rows, the kernel keys at most {MAX_LEAF_ROWS}")
+        keys = np.concatenate(keys_all)
+        keys[np.concatenate(leaves)] = LEAF_KEY + rank[inverse.ravel()]  # below every finite x: a leaf points right at itself
+        self.nodes = np.empty((offset, 2), dtype=np.int32)  # [threshold key or leaf key, right child << shift | feature]
+        self.nodes[:, 0] = keys
         self.nodes[:, 1] = (np.concatenate(rights) << self.shift) | np.concatenate(feats)
-        self.val = np.ascontiguousarray(np.concatenate(vals), dtype=np.float64)
+        #: the forest's distinct leaf value rows (class fractions), indexed by a leaf's key less LEAF_KEY
+        self.val = np.ascontiguousarray(leaf_vals[first[order]])
         self.roots = np.asarray(roots, dtype=np.int64)
         self.n_nodes = offset
 
