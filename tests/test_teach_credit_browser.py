@@ -76,7 +76,7 @@ def _consent(page, pid: str) -> None:
 
 def test_the_practice_calibrates_the_reaction_delay(tmp_path):
     out = tmp_path / "study"
-    proc, url = _start(out, "--pace", "1.0", "--time-limit", "10", "--practice-moves", "5")
+    proc, url = _start(out, "--pace", "1.0", "--time-limit", "10", "--practice-moves", "5", "--practice-gap", "0.8,1.2")
     try:
         with sync_playwright() as p:
             browser = launch(p)
@@ -104,7 +104,8 @@ def test_the_practice_calibrates_the_reaction_delay(tmp_path):
 
 def test_a_press_is_credited_to_the_move_just_made_and_the_page_says_which(tmp_path):
     out = tmp_path / "study"
-    proc, url = _start(out, "--pace", "2.0", "--time-limit", "12", "--practice-moves", "5", "--seed", "3")
+    proc, url = _start(out, "--pace", "2.0", "--time-limit", "6", "--practice-moves", "5", "--practice-gap", "0.8,1.2",
+                       "--seed", "3")
     try:
         with sync_playwright() as p:
             browser = launch(p)
@@ -149,15 +150,15 @@ def test_a_press_is_credited_to_the_move_just_made_and_the_page_says_which(tmp_p
 
 def test_the_pilot_reports_credit_accuracy_the_bound_latencies_and_a_valid_folder(tmp_path):
     out = tmp_path / "pilot"
-    r = subprocess.run([*HIRLBENCH, "teach", "pilot", "--participants", "2", "--task", "reach", "--time-limit", "20",
-                        "--pace", "0.8", "--practice-moves", "5", "--seed", "2", "--out", str(out), "--json"],
+    r = subprocess.run([*HIRLBENCH, "teach", "pilot", "--participants", "2", "--task", "reach", "--time-limit", "10",
+                        "--pace", "0.8", "--practice-moves", "5", "--practice-gap", "1.5,2", "--seed", "2", "--out", str(out), "--json"],
                        capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr
     report = json.loads(r.stdout)
     assert report["participants"] == 2 and report["presses"] > 0 and report["credit"] == "past"
     assert 0.0 <= report["credit_accuracy"] <= 1.0 and 0.0 < report["fixed_delay_bound"] <= 1.0
     assert set(report["press_to_confirmation_ms"]) == {"p50", "p90", "p99"}
-    assert report["validation"]["valid"] and report["validation"]["rows"] == 40
+    assert report["validation"]["valid"] and report["validation"]["rows"] == 20
     assert all(p["calibrated"]["n"] >= 1 for p in report["per_participant"])
     rows = load_dataset(out / "sessions.csv")
     assert set(rows["participant_id"]) == {"pilot01", "pilot02"}

@@ -35,6 +35,7 @@ def test_init_writes_the_template_once_and_it_loads(tmp_path):
     sf = load_study_file(path)
     assert sf.tasks == ("reach", "reach_obstacle", "sequential") and sf.counterbalance == "latin"
     assert sf.out == tmp_path / "study-data" and "Institution" in sf.consent_text and sf.participant_ids == "server"
+    assert sf.practice_gap_s == (2.2, 3.6)
 
 
 @pytest.mark.parametrize("change, words", [
@@ -42,6 +43,8 @@ def test_init_writes_the_template_once_and_it_loads(tmp_path):
     (("pace_s = 1.0", 'pace_s = "fast"'), "study.pace_s must be a int or float"),
     (("credit = \"past\"", "credit = \"later\""), "study.credit must be one of past, next"),
     (("practice_moves = 10", "practice_moves = -1"), "study.practice_moves must be an integer in [0, 100]"),
+    (("practice_gap_s = [2.2, 3.6]", "practice_gap_s = [3.6, 2.2]"), "study.practice_gap_s must be two numbers of seconds"),
+    (("practice_gap_s = [2.2, 3.6]", "practice_gap_s = [0.05, 1]"), "with 0.2 <= low <= high <= 60, got [0.05, 1]"),
     (('names = ["reach", "reach_obstacle", "sequential"]', 'names = ["reach", "reach"]'), "tasks.names lists a task twice"),
     (('counterbalance = "latin"', 'counterbalance = "random"'), 'tasks.counterbalance must be "latin" or "fixed"'),
     (('participant_ids = "server"', 'participant_ids = "list"'), 'participant_ids = "list" needs participants.ids'),

@@ -42,6 +42,7 @@ def teach(
     abandon_after: float = typer.Option(300.0, "--abandon-after", help="End a session whose page has been closed this many seconds."),
     credit: str = typer.Option("past", "--credit", help="What a judgement refers to: 'past' (the move just made, credited after the person's measured reaction delay) or 'next' (the announced next move, run at once)."),
     practice_moves: int = typer.Option(10, "--practice-moves", min=0, max=100, help="Moves of the practice block that measures each participant's reaction delay (0: none, the default delay model)."),
+    practice_gap: str = typer.Option("2.2,3.6", "--practice-gap", help="LOW,HIGH: practice moves come at uniform gaps in this range of seconds (unforeseeable, so a press measures a reaction)."),
     study_file: Optional[Path] = typer.Option(None, "--study", help="A study file (`hirlbench teach init` writes a template): texts, tasks, counterbalancing, practice, pace, limits, breaks, end code, learner, participant IDs. Replaces the study options above; --out overrides its folder."),
     max_live: int = typer.Option(4, "--max-live", min=1, max=64, help="Sessions running at once (each holds a pybullet scene, ~100 MB); a participant who would exceed it is asked to wait."),
 ) -> None:
@@ -63,7 +64,7 @@ def teach(
         config = _config_from_file(reg, study_file, out if explicit_out else None, max_live, abandon_after)
     else:
         config = _config(reg, task, out, pace, time_limit, demo_budget, feedback_budget, learner, seed, participant,
-                         abandon_after, credit, practice_moves, max_live)
+                         abandon_after, credit, practice_moves, max_live, _practice_gap(practice_gap))
     from hirlbench.run.outdir import check_output_folder
 
     try:  # a file, a dangling link, a read-only place: one sentence before the server starts (as run, generate, tune)
@@ -100,8 +101,22 @@ def _progress(text: str) -> None:
     console.file.flush()
 
 
+def _practice_gap(text: str) -> tuple[float, float]:
+    """``--practice-gap LOW,HIGH`` as two floats (one sentence and exit 2 if wrong)."""
+    from hirlbench.teach.studyfile import practice_gap_problem
+
+    try:
+        gap = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        gap = text
+    problem = practice_gap_problem(gap)
+    if problem:
+        fail(f"--practice-gap must be {problem.replace('got ' + repr(gap), 'got ' + repr(text))}")
+    return gap
+
+
 def _config(reg, task, out, pace, time_limit, demo_budget, feedback_budget, learner, seed, participant,
-            abandon_after, credit, practice_moves, max_live=4):
+            abandon_after, credit, practice_moves, max_live=4, practice_gap=None):
     """The StudyConfig of the command's options, each checked (one sentence and exit 2 if wrong)."""
     from hirlbench.teach.live import Refused
     from hirlbench.teach.study import BACKEND, StudyConfig, check_participant_id
@@ -133,6 +148,7 @@ def _config(reg, task, out, pace, time_limit, demo_budget, feedback_budget, lear
         tasks=tasks, out=out, pace_s=pace, time_limit_s=time_limit, demo_budget=demo_budget,
         feedback_budget=feedback_budget, learner=learner, seed=seed, participant=participant,
         abandon_s=abandon_after, credit=credit, practice_moves=practice_moves, max_live=max_live,
+        **({} if practice_gap is None else {"practice_gap_s": practice_gap}),
     )
 
 
@@ -147,7 +163,8 @@ def _config_from_file(reg, path: Path, out: Optional[Path], max_live: int, aband
     except StudyFileError as exc:
         fail(str(exc))
     base = _config(reg, [",".join(sf.tasks)], out or sf.out, sf.pace_s, sf.time_limit_s, sf.demo_budget,
-                   sf.feedback_budget, sf.learner, sf.seed, None, abandon_after, sf.credit, sf.practice_moves, max_live)
+                   sf.feedback_budget, sf.learner, sf.seed, None, abandon_after, sf.credit, sf.practice_moves, max_live,
+                   sf.practice_gap_s)
     return replace(base, counterbalance=sf.counterbalance, participant_ids=sf.participant_ids, ids=sf.ids,
                    break_s=sf.break_s, title=sf.title, consent_text=sf.consent_text,
                    instructions_text=sf.instructions_text, end_code=sf.end_code, end_link=sf.end_link)
@@ -178,6 +195,7 @@ def pilot(
     time_limit: Optional[float] = typer.Option(None, "--time-limit", help="Session time limit in simulated seconds."),
     credit: str = typer.Option("past", "--credit", help="'past' or 'next', as for `hirlbench teach`."),
     practice_moves: int = typer.Option(10, "--practice-moves", min=0, help="Moves of the practice block."),
+    practice_gap: str = typer.Option("2.2,3.6", "--practice-gap", help="LOW,HIGH: practice moves come at uniform gaps in this range of seconds (unforeseeable, so a press measures a reaction)."),
     feedback_budget: int = typer.Option(75, "--feedback-budget", min=0, help="Feedback signals per session."),
     learner: Optional[str] = typer.Option(None, "--learner", help="The learning robot (default: the first registered)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the simulated participants (personas, presses) and the sessions."),
@@ -200,7 +218,7 @@ def pilot(
         config = _config_from_file(reg, study_file, out, max(participants, 4), 300.0)
     else:
         config = _config(reg, task, out, pace, time_limit, 150, feedback_budget, learner, seed, None, 300.0, credit,
-                         practice_moves, max(participants, 4))
+                         practice_moves, max(participants, 4), _practice_gap(practice_gap))
     from hirlbench.errors import OutputFolderError
 
     if out.exists() and any(out.iterdir()):

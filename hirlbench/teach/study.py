@@ -34,7 +34,7 @@ from hirlbench.sim.session import DEFAULT_DEMO_BUDGET, DEFAULT_FEEDBACK_BUDGET, 
 from hirlbench.teach import view
 from hirlbench.teach.credit import fit_delay
 from hirlbench.teach.live import PAGE_CLOSED, BrowserTeacher, Live, Refused, SessionStopped, row_writer
-from hirlbench.teach.studyfile import task_order
+from hirlbench.teach.studyfile import DEFAULT_PRACTICE_GAP_S, task_order
 from hirlbench.teach.record import Recorder
 
 #: pybullet clients are created and closed one at a time
@@ -60,7 +60,7 @@ class StudyConfig:
     abandon_s: float = 300.0  #: paused this long: the session ends (its rows are kept)
     credit: str = "past"  #: "past": a press judges the move just made; "next": the announced next move
     practice_moves: int = 10  #: moves of the practice block that measures the reaction delay (0: none)
-    practice_gap_s: tuple[float, float] = (2.2, 3.6)  #: practice moves come at uniform gaps in this range (s)
+    practice_gap_s: tuple[float, float] = DEFAULT_PRACTICE_GAP_S  #: practice moves come at uniform gaps in this range (s)
     max_live: int = 4  #: sessions (practice or task) running at once; more wait (each holds a pybullet scene)
     counterbalance: str = "fixed"  #: "latin": a balanced Latin square of task orders over participants
     participant_ids: str = "typed"  #: "typed" (the consent page asks), "server" (issued P001, ...), "list"

@@ -30,6 +30,7 @@ time_limit_s = 120            # per task, in seconds of the session clock (one m
 demo_budget = 150             # demonstration moves per task
 feedback_budget = 75          # judgements per task
 practice_moves = 10           # the practice block before the first task (0: none)
+practice_gap_s = [2.2, 3.6]   # practice moves come at unforeseeable gaps, uniform in this range (s)
 break_s = 0                   # the shortest break between two tasks, in seconds
 seed = 1                      # root seed of the sessions (recorded)
 participant_ids = "server"    # "server": the server issues P001, P002, ...; "list": only [participants] ids
@@ -67,6 +68,18 @@ class StudyFileError(Exception):
     """A study file that cannot be used (one sentence naming the file, the field and the value)."""
 
 
+#: practice moves come at uniform gaps in this range (s): unforeseeable, so a press measures a reaction
+DEFAULT_PRACTICE_GAP_S = (2.2, 3.6)
+
+
+def practice_gap_problem(gap: Any) -> str | None:
+    """None for a valid practice gap range ``[low, high]`` (seconds), else what it must be and what it is."""
+    ok = (isinstance(gap, (list, tuple)) and len(gap) == 2
+          and all(isinstance(g, (int, float)) and not isinstance(g, bool) and math.isfinite(g) for g in gap)
+          and 0.2 <= gap[0] <= gap[1] <= 60)
+    return None if ok else f"two numbers of seconds low, high with 0.2 <= low <= high <= 60, got {gap!r}"
+
+
 @dataclass(frozen=True)
 class StudyFile:
     """A checked study file."""
@@ -81,6 +94,7 @@ class StudyFile:
     demo_budget: int = 150
     feedback_budget: int = 75
     practice_moves: int = 10
+    practice_gap_s: tuple[float, float] = DEFAULT_PRACTICE_GAP_S
     break_s: float = 0.0
     seed: int | None = None
     participant_ids: str = "server"
@@ -153,7 +167,7 @@ def load_study_file(path: str | Path) -> StudyFile:
             raise StudyFileError(f"{p}: {name!r} must be a table")
     s = data.get("study", {})
     study_fields = {"title", "out", "learner", "credit", "pace_s", "time_limit_s", "demo_budget", "feedback_budget",
-                    "practice_moves", "break_s", "seed", "participant_ids", "end_code", "end_link"}
+                    "practice_moves", "practice_gap_s", "break_s", "seed", "participant_ids", "end_code", "end_link"}
     for table, fields in (("study", study_fields), ("tasks", {"names", "counterbalance"}), ("consent", {"text"}),
                           ("instructions", {"text"}), ("participants", {"ids"})):
         bad = sorted(set(data.get(table, {})) - fields)
@@ -170,6 +184,9 @@ def load_study_file(path: str | Path) -> StudyFile:
     brk = float(_get(s, "break_s", num, w, 0.0))
     if not (math.isfinite(brk) and 0 <= brk <= 3600):
         raise StudyFileError(f"{w}.break_s must be a number of seconds in [0, 3600], got {brk!r}")
+    gap = s.get("practice_gap_s", list(DEFAULT_PRACTICE_GAP_S))
+    if practice_gap_problem(gap):
+        raise StudyFileError(f"{w}.practice_gap_s must be {practice_gap_problem(gap)}")
     ints = {}
     for name, lo, hi, default in (("demo_budget", 0, 10**6, 150), ("feedback_budget", 0, 10**6, 75),
                                   ("practice_moves", 0, 100, 10)):
@@ -217,6 +234,7 @@ def load_study_file(path: str | Path) -> StudyFile:
     return StudyFile(
         path=p, title=_get(s, "title", str, w, "Teach the robot arm"), out=out, learner=_get(s, "learner", str, w, None),
         credit=credit, pace_s=pace, time_limit_s=None if limit is None else float(limit), break_s=brk, seed=seed,
+        practice_gap_s=(float(gap[0]), float(gap[1])),
         participant_ids=mode, ids=tuple(ids), end_code=_get(s, "end_code", str, w, ""), end_link=link,
         tasks=tuple(names), counterbalance=cb, consent_text=texts["consent"], instructions_text=texts["instructions"],
         **ints,
