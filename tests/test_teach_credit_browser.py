@@ -76,7 +76,7 @@ def _consent(page, pid: str) -> None:
 
 def test_the_practice_calibrates_the_reaction_delay(tmp_path):
     out = tmp_path / "study"
-    proc, url = _start(out, "--pace", "1.0", "--time-limit", "10", "--practice-moves", "5", "--practice-gap", "0.8,1.2")
+    proc, url = _start(out, "--pace", "1.0", "--time-limit", "10", "--practice-moves", "5", "--practice-gap", "1.2,1.6")
     try:
         with sync_playwright() as p:
             browser = launch(p)
@@ -104,7 +104,7 @@ def test_the_practice_calibrates_the_reaction_delay(tmp_path):
 
 def test_a_press_is_credited_to_the_move_just_made_and_the_page_says_which(tmp_path):
     out = tmp_path / "study"
-    proc, url = _start(out, "--pace", "2.0", "--time-limit", "6", "--practice-moves", "5", "--practice-gap", "0.8,1.2",
+    proc, url = _start(out, "--pace", "2.0", "--time-limit", "6", "--practice-moves", "5", "--practice-gap", "1.2,1.6",
                        "--seed", "3")
     try:
         with sync_playwright() as p:
