@@ -103,20 +103,19 @@ def _progress(text: str) -> None:
 
 def _practice_gap(text: str) -> tuple[float, float]:
     """``--practice-gap LOW,HIGH`` as two floats (one sentence and exit 2 if wrong)."""
-    from hirlbench.teach.studyfile import practice_gap_problem
+    from hirlbench.teach.studyfile import PRACTICE_GAP_RULE, practice_gap_ok
 
     try:
         gap = tuple(float(v) for v in text.split(","))
     except ValueError:
-        gap = text
-    problem = practice_gap_problem(gap)
-    if problem:
-        fail(f"--practice-gap must be {problem.replace('got ' + repr(gap), 'got ' + repr(text))}")
+        gap = None
+    if not practice_gap_ok(gap):
+        fail(f"--practice-gap must be {PRACTICE_GAP_RULE}, got {text!r}")
     return gap
 
 
 def _config(reg, task, out, pace, time_limit, demo_budget, feedback_budget, learner, seed, participant,
-            abandon_after, credit, practice_moves, max_live=4, practice_gap=None):
+            abandon_after, credit, practice_moves, max_live, practice_gap):
     """The StudyConfig of the command's options, each checked (one sentence and exit 2 if wrong)."""
     from hirlbench.teach.live import Refused
     from hirlbench.teach.study import BACKEND, StudyConfig, check_participant_id
@@ -148,7 +147,7 @@ def _config(reg, task, out, pace, time_limit, demo_budget, feedback_budget, lear
         tasks=tasks, out=out, pace_s=pace, time_limit_s=time_limit, demo_budget=demo_budget,
         feedback_budget=feedback_budget, learner=learner, seed=seed, participant=participant,
         abandon_s=abandon_after, credit=credit, practice_moves=practice_moves, max_live=max_live,
-        **({} if practice_gap is None else {"practice_gap_s": practice_gap}),
+        practice_gap_s=practice_gap,
     )
 
 

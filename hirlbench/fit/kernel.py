@@ -544,22 +544,19 @@ class ForestKernel:
         self.shift = max(1, int(self.n_features - 1).bit_length())
         if offset >= 2 ** (31 - self.shift):
             raise ValueError("forest too large for the kernel's packed 32-bit nodes")
-        # the distinct value rows, bit for bit (compared as bytes), in order of first appearance
+        # the distinct value rows, bit for bit (each row compared as its bytes)
         leaf_vals = np.concatenate(vals)
-        _, first, inverse = np.unique(leaf_vals.view(np.dtype((np.void, leaf_vals.itemsize * self.n_classes))).ravel(),
-                                      return_index=True, return_inverse=True)
-        order = np.argsort(first)
-        rank = np.empty(len(order), dtype=np.int64)
-        rank[order] = np.arange(len(order))
-        if len(order) > MAX_LEAF_ROWS:
-            raise ValueError(f"forest has {len(order)} distinct leaf value rows, the kernel keys at most {MAX_LEAF_ROWS}")
+        row_bytes = np.dtype((np.void, leaf_vals.itemsize * self.n_classes))
+        distinct, inverse = np.unique(leaf_vals.view(row_bytes).ravel(), return_inverse=True)
+        if len(distinct) > MAX_LEAF_ROWS:
+            raise ValueError(f"forest has {len(distinct)} distinct leaf value rows, the kernel keys at most {MAX_LEAF_ROWS}")
         keys = np.concatenate(keys_all)
-        keys[np.concatenate(leaves)] = LEAF_KEY + rank[inverse.ravel()]  # below every finite x: a leaf points right at itself
+        keys[np.concatenate(leaves)] = LEAF_KEY + inverse.ravel()  # below every finite x: a leaf points right at itself
         self.nodes = np.empty((offset, 2), dtype=np.int32)  # [threshold key or leaf key, right child << shift | feature]
         self.nodes[:, 0] = keys
         self.nodes[:, 1] = (np.concatenate(rights) << self.shift) | np.concatenate(feats)
         #: the forest's distinct leaf value rows (class fractions), indexed by a leaf's key less LEAF_KEY
-        self.val = np.ascontiguousarray(leaf_vals[first[order]])
+        self.val = np.ascontiguousarray(distinct.view(np.float64).reshape(-1, self.n_classes))
         self.roots = np.asarray(roots, dtype=np.int64)
         self.n_nodes = offset
 

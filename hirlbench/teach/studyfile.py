@@ -72,12 +72,15 @@ class StudyFileError(Exception):
 DEFAULT_PRACTICE_GAP_S = (2.2, 3.6)
 
 
-def practice_gap_problem(gap: Any) -> str | None:
-    """None for a valid practice gap range ``[low, high]`` (seconds), else what it must be and what it is."""
-    ok = (isinstance(gap, (list, tuple)) and len(gap) == 2
-          and all(isinstance(g, (int, float)) and not isinstance(g, bool) and math.isfinite(g) for g in gap)
-          and 0.2 <= gap[0] <= gap[1] <= 60)
-    return None if ok else f"two numbers of seconds low, high with 0.2 <= low <= high <= 60, got {gap!r}"
+#: what a practice gap range must be (the study file's ``practice_gap_s``, ``--practice-gap``)
+PRACTICE_GAP_RULE = "two numbers of seconds low, high with 0.2 <= low <= high <= 60"
+
+
+def practice_gap_ok(gap: Any) -> bool:
+    """Whether ``gap`` is a valid practice gap range ``[low, high]`` (:data:`PRACTICE_GAP_RULE`)."""
+    return (isinstance(gap, (list, tuple)) and len(gap) == 2
+            and all(isinstance(g, (int, float)) and not isinstance(g, bool) and math.isfinite(g) for g in gap)
+            and 0.2 <= gap[0] <= gap[1] <= 60)
 
 
 @dataclass(frozen=True)
@@ -185,8 +188,8 @@ def load_study_file(path: str | Path) -> StudyFile:
     if not (math.isfinite(brk) and 0 <= brk <= 3600):
         raise StudyFileError(f"{w}.break_s must be a number of seconds in [0, 3600], got {brk!r}")
     gap = s.get("practice_gap_s", list(DEFAULT_PRACTICE_GAP_S))
-    if practice_gap_problem(gap):
-        raise StudyFileError(f"{w}.practice_gap_s must be {practice_gap_problem(gap)}")
+    if not practice_gap_ok(gap):
+        raise StudyFileError(f"{w}.practice_gap_s must be {PRACTICE_GAP_RULE}, got {gap!r}")
     ints = {}
     for name, lo, hi, default in (("demo_budget", 0, 10**6, 150), ("feedback_budget", 0, 10**6, 75),
                                   ("practice_moves", 0, 100, 10)):
